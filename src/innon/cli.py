@@ -1,0 +1,162 @@
+"""The `innon` command, generated from typed frozen dataclasses.
+
+Each stage declares its commands in `innon/<stage>/commands.py` as frozen dataclasses
+decorated with :func:`command`; the fields become arguments (``positional`` ones in field
+order, the rest as ``--flags``), the class docstring becomes the help text and ``run()``
+does the work. Command modules are discovered automatically, so adding a stage never
+means editing this file. Keep command modules light: import heavy libraries inside ``run``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import pkgutil
+import sys
+import types
+import typing
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin
+
+_COMMANDS: dict[tuple[str, ...], type] = {}
+
+
+def command(path: str):
+    """Register a frozen dataclass as the command ``innon <path>`` (words separated by spaces)."""
+
+    def wrap(cls):
+        if not dataclasses.is_dataclass(cls):
+            raise TypeError(f"{cls.__name__} must be a dataclass to be a command")
+        key = tuple(path.split())
+        if key in _COMMANDS and _COMMANDS[key] is not cls:
+            raise ValueError(f"command 'innon {path}' is registered twice")
+        _COMMANDS[key] = cls
+        return cls
+
+    return wrap
+
+
+def arg(default: Any = dataclasses.MISSING, *, help: str = "", positional: bool = False, short: str = ""):
+    """A dataclass field with CLI metadata."""
+    meta = {"help": help, "positional": positional, "short": short}
+    if isinstance(default, list | dict | set):
+        raise TypeError("use a tuple for sequence defaults (configs are frozen)")
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def _unwrap_optional(tp):
+    if get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in get_args(tp) if a is not type(None)]
+        if len(args) == 1:
+            return args[0], True
+    return tp, False
+
+
+def _add_field(parser: argparse.ArgumentParser, f: dataclasses.Field, hints: dict[str, Any]) -> None:
+    tp, optional = _unwrap_optional(hints[f.name])
+    meta = f.metadata
+    has_default = f.default is not dataclasses.MISSING
+    kwargs: dict[str, Any] = {"help": meta.get("help", "")}
+    name = f.name.replace("_", "-")
+    if get_origin(tp) is Literal:
+        kwargs["choices"] = list(get_args(tp))
+        kwargs["type"] = type(get_args(tp)[0])
+    elif get_origin(tp) is tuple:
+        inner = get_args(tp)[0]
+        kwargs["nargs"] = "*" if has_default else "+"
+        kwargs["type"] = inner
+    elif tp is bool:
+        if meta.get("positional"):
+            raise TypeError(f"boolean field {f.name} cannot be positional")
+        parser.add_argument(
+            f"--{name}", dest=f.name, action=argparse.BooleanOptionalAction, default=f.default, **kwargs
+        )
+        return
+    elif tp in (int, float, str, Path):
+        kwargs["type"] = tp
+    else:
+        raise TypeError(f"unsupported CLI field type for {f.name}: {tp}")
+    if has_default:
+        kwargs["default"] = f.default
+        if kwargs["help"] is not None and f.default not in (None, ""):
+            kwargs["help"] += f" (default: {f.default})"
+    if meta.get("positional"):
+        if has_default:
+            kwargs["nargs"] = "?"
+        parser.add_argument(f.name, **kwargs)
+    else:
+        flags = [f"--{name}"] + ([f"-{meta['short']}"] if meta.get("short") else [])
+        parser.add_argument(*flags, dest=f.name, required=not has_default and not optional, **kwargs)
+
+
+def _discover() -> None:
+    import innon
+
+    for info in pkgutil.iter_modules(innon.__path__):
+        if info.ispkg:
+            spec = importlib.util.find_spec(f"innon.{info.name}.commands")
+            if spec is not None:
+                importlib.import_module(f"innon.{info.name}.commands")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    _discover()
+    root = argparse.ArgumentParser(
+        prog="innon", description="In-N-On: human-centric egocentric manipulation."
+    )
+    tree: dict[tuple[str, ...], argparse._SubParsersAction] = {}
+    parsers: dict[tuple[str, ...], argparse.ArgumentParser] = {(): root}
+
+    def parser_for(prefix: tuple[str, ...], doc: str) -> argparse.ArgumentParser:
+        if prefix in parsers:
+            return parsers[prefix]
+        parent = parser_for(prefix[:-1], "")
+        if prefix[:-1] not in tree:
+            tree[prefix[:-1]] = parent.add_subparsers(dest=f"_cmd{len(prefix) - 1}", metavar="COMMAND")
+        first_line = (doc or "").strip().splitlines()[0] if doc else ""
+        p = tree[prefix[:-1]].add_parser(
+            prefix[-1], help=first_line, description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
+        )
+        parsers[prefix] = p
+        return p
+
+    for key in sorted(_COMMANDS):
+        cls = _COMMANDS[key]
+        p = parser_for(key, cls.__doc__ or "")
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if f.metadata.get("cli", True):
+                _add_field(p, f, hints)
+        p.set_defaults(_command=cls)
+    return root
+
+
+def parse(argv: list[str] | None = None):
+    """Parse ``argv`` into a command instance (a frozen dataclass)."""
+    parser = build_parser()
+    ns = parser.parse_args(argv)
+    cls = getattr(ns, "_command", None)
+    if cls is None:
+        parser.print_help()
+        raise SystemExit(2)
+    values = {f.name: getattr(ns, f.name) for f in dataclasses.fields(cls) if hasattr(ns, f.name)}
+    for f in dataclasses.fields(cls):
+        tp = get_origin(typing.get_type_hints(cls)[f.name])
+        if tp is tuple and isinstance(values.get(f.name), list):
+            values[f.name] = tuple(values[f.name])
+    return cls(**values)
+
+
+def main(argv: list[str] | None = None) -> int:
+    cmd = parse(argv)
+    try:
+        result = cmd.run()
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    return int(result or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
