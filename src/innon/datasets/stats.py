@@ -1,0 +1,373 @@
+"""Streaming, exactly mergeable per-feature statistics for (N, D) arrays with validity masks.
+
+`RunningStats(dim)` accumulates count, mean, std (Chan's parallel update, float64), min, max and
+a per-dimension histogram on a FIXED, data-independent grid: a signed logarithmic grid (bins
+``[m0·g^k, m0·g^(k+1))`` for both signs, ``g = 1 + relative_bin_width``, one zero bin for
+``|x| < m0``). Because every `RunningStats` with the same grid parameters bins values
+identically, merging is adding counts: the histogram of merged stats IS the histogram of the
+concatenated data, and quantiles read from it are within one bin width (0.5 % of the value
+by default) of the exact quantiles of the concatenated data. Quantiles are never averaged.
+
+Masked slots (mask False) are excluded per dimension; counts are per dimension.
+See docs/PIPELINE.md.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+STATS_FORMAT = "innon.running_stats/1"
+# Quantiles LeRobot (v3, 0.6) writes into meta/stats.json.
+LEROBOT_QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
+
+
+class StatsError(ValueError):
+    """Bad input to statistics (shape, mask, non-finite values, incompatible grids)."""
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The shared histogram grid. Two stats merge only if their grids are equal."""
+
+    relative_bin_width: float = 0.005
+    min_magnitude: float = 1e-6  # |x| below this falls in the zero bin (width 2·min_magnitude)
+    max_magnitude: float = 1e6  # |x| above this is clipped into the outermost bin (min/max stay exact)
+
+    @property
+    def k(self) -> int:
+        """Number of magnitude bins per sign."""
+        return math.ceil(
+            math.log(self.max_magnitude / self.min_magnitude) / math.log1p(self.relative_bin_width)
+        )
+
+    @property
+    def n_bins(self) -> int:
+        return 2 * self.k + 1
+
+    def bin_index(self, x: np.ndarray) -> np.ndarray:
+        """Bin of every value (float64 in, int64 out); the zero bin is index ``k``."""
+        k = self.k
+        a = np.abs(x)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mag = np.floor(
+                np.log(np.maximum(a, self.min_magnitude) / self.min_magnitude)
+                / math.log1p(self.relative_bin_width)
+            )
+        mag = np.clip(mag, 0, k - 1).astype(np.int64)
+        idx = np.where(x >= 0, k + 1 + mag, k - 1 - mag)
+        return np.where(a < self.min_magnitude, k, idx)
+
+    def bin_edges(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper value of bins ``idx``."""
+        k = self.k
+        g = 1.0 + self.relative_bin_width
+        idx = np.asarray(idx, dtype=np.int64)
+        pos = idx - (k + 1)
+        neg = (k - 1) - idx
+        lo_pos = self.min_magnitude * g ** pos.astype(np.float64)
+        hi_pos = lo_pos * g
+        hi_neg = -self.min_magnitude * g ** neg.astype(np.float64)
+        lo_neg = hi_neg * g
+        lo = np.where(idx > k, lo_pos, np.where(idx < k, lo_neg, -self.min_magnitude))
+        hi = np.where(idx > k, hi_pos, np.where(idx < k, hi_neg, self.min_magnitude))
+        return lo, hi
+
+    def to_dict(self) -> dict[str, float]:
+        return {
+            "relative_bin_width": self.relative_bin_width,
+            "min_magnitude": self.min_magnitude,
+            "max_magnitude": self.max_magnitude,
+        }
+
+
+DEFAULT_GRID = Grid()
+
+
+class RunningStats:
+    """Per-dimension statistics of a stream of (N, D) arrays, mergeable exactly.
+
+    >>> s = RunningStats(3); s.update(x, mask); s.merge(other); s.summary()["q01"]
+    """
+
+    def __init__(self, dim: int, grid: Grid = DEFAULT_GRID, name: str = ""):
+        if dim <= 0:
+            raise StatsError(f"{name or 'stats'}: dim must be positive, got {dim}")
+        self.dim = int(dim)
+        self.grid = grid
+        self.name = name
+        self.frames = 0  # rows seen (masked or not): LeRobot's scalar "count"
+        self.count = np.zeros(dim, np.int64)
+        self.mean = np.zeros(dim, np.float64)
+        self.m2 = np.zeros(dim, np.float64)
+        self.min = np.full(dim, np.inf)
+        self.max = np.full(dim, -np.inf)
+        self.hist = np.zeros((dim, grid.n_bins), np.int64)
+
+    # ------------------------------------------------------------------ accumulation
+    def update(self, x: Any, mask: Any = None, *, ignore_nan: bool = False, where: str = "") -> RunningStats:
+        """Add rows ``x`` (N, D) (or (D,)); ``mask`` (N, D) or (D,) bool, True = valid.
+
+        Non-finite values in valid slots are an error unless ``ignore_nan`` (then they count as
+        masked: e.g. 2D keypoints that are NaN where not visible). ``where`` names the source in errors.
+        """
+        x = _as_numpy(x).astype(np.float64, copy=False)
+        label = where or self.name or "stats"
+        if x.ndim == 1:
+            x = x[None]
+        if x.ndim != 2 or x.shape[1] != self.dim:
+            raise StatsError(f"{label}: expected shape (N, {self.dim}), got {tuple(x.shape)}")
+        if mask is None:
+            valid = np.ones(x.shape, bool)
+        else:
+            m = _as_numpy(mask).astype(bool)
+            if m.ndim == 1:
+                m = m[None]
+            if m.shape not in (x.shape, (1, self.dim)):
+                raise StatsError(f"{label}: mask shape {np.shape(mask)} does not match values {x.shape}")
+            valid = np.broadcast_to(m, x.shape)
+        finite = np.isfinite(x)
+        if not ignore_nan and not finite[valid].all():
+            rows, cols = np.nonzero(valid & ~finite)
+            raise StatsError(
+                f"{label}: non-finite value in a valid slot at row {rows[0]}, dim {cols[0]} "
+                f"({len(rows)} in all); mask it or pass ignore_nan=True"
+            )
+        valid = valid & finite
+        self.frames += x.shape[0]
+        n_b = valid.sum(0)
+        if not n_b.any():
+            return self
+        xz = np.where(valid, x, 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean_b = np.where(n_b > 0, xz.sum(0) / np.maximum(n_b, 1), 0.0)
+        m2_b = (np.where(valid, x - mean_b, 0.0) ** 2).sum(0)
+        self._merge_moments(n_b, mean_b, m2_b)
+        self.min = np.minimum(self.min, np.where(valid, x, np.inf).min(0))
+        self.max = np.maximum(self.max, np.where(valid, x, -np.inf).max(0))
+        rows, cols = np.nonzero(valid)
+        flat = cols * self.grid.n_bins + self.grid.bin_index(x[rows, cols])
+        self.hist += np.bincount(flat, minlength=self.dim * self.grid.n_bins).reshape(self.hist.shape)
+        return self
+
+    def _merge_moments(self, n_b: np.ndarray, mean_b: np.ndarray, m2_b: np.ndarray) -> None:
+        # Chan et al.'s pairwise update: stable for any split of the data.
+        n_a = self.count
+        n = n_a + n_b
+        safe = np.maximum(n, 1)
+        delta = mean_b - self.mean
+        self.mean = np.where(n > 0, self.mean + delta * (n_b / safe), 0.0)
+        self.m2 = self.m2 + m2_b + delta**2 * (n_a * n_b / safe)
+        self.count = n
+
+    def merge(self, other: RunningStats) -> RunningStats:
+        """Add ``other``'s data into ``self`` (in place); returns self."""
+        if other.dim != self.dim:
+            raise StatsError(f"cannot merge stats of dim {other.dim} into dim {self.dim} ({self.name})")
+        if other.grid != self.grid:
+            raise StatsError(f"cannot merge stats on different histogram grids ({other.grid} vs {self.grid})")
+        self._merge_moments(other.count, other.mean, other.m2)
+        self.min = np.minimum(self.min, other.min)
+        self.max = np.maximum(self.max, other.max)
+        self.hist += other.hist
+        self.frames += other.frames
+        return self
+
+    def copy(self) -> RunningStats:
+        out = RunningStats(self.dim, self.grid, self.name)
+        out.merge(self)
+        return out
+
+    # ------------------------------------------------------------------ results
+    @property
+    def std(self) -> np.ndarray:
+        """Population standard deviation (ddof=0, as numpy and LeRobot)."""
+        return np.sqrt(np.maximum(self.m2, 0.0) / np.maximum(self.count, 1))
+
+    def quantile(self, q: float | Iterable[float]) -> np.ndarray:
+        """Quantiles (numpy's 'linear' definition) per dimension, (len(q), D) or (D,).
+
+        Each bracketing order statistic is located in its histogram bin and placed inside it by
+        rank, so the error is below one bin width. Dimensions without valid values give 0.
+        """
+        qs = np.atleast_1d(np.asarray(q, np.float64))
+        if ((qs < 0) | (qs > 1)).any():
+            raise StatsError(f"quantiles must be in [0, 1], got {qs}")
+        out = np.zeros((len(qs), self.dim))
+        cum = np.cumsum(self.hist, axis=1)
+        for d in np.nonzero(self.count > 0)[0]:
+            n = self.count[d]
+            r = qs * (n - 1)
+            k0 = np.floor(r).astype(np.int64)
+            k1 = np.minimum(k0 + 1, n - 1)
+            f = r - k0
+            v0 = self._order_stat(d, cum[d], k0)
+            v1 = self._order_stat(d, cum[d], k1)
+            out[:, d] = (1 - f) * v0 + f * v1
+        return out if np.ndim(q) else out[0]
+
+    def _order_stat(self, d: int, cum: np.ndarray, k: np.ndarray) -> np.ndarray:
+        b = np.searchsorted(cum, k, side="right")  # first bin whose cumulative count exceeds k
+        before = np.where(b > 0, cum[np.maximum(b - 1, 0)], 0)
+        c = self.hist[d, b]
+        lo, hi = self.grid.bin_edges(b)
+        lo = np.clip(lo, self.min[d], self.max[d])
+        hi = np.clip(hi, self.min[d], self.max[d])
+        v = lo + (k - before + 0.5) / c * (hi - lo)
+        # Values in the zero bin are |x| < min_magnitude: report them as 0; the extreme ranks are exact.
+        v = np.where(b == self.grid.k, np.clip(0.0, self.min[d], self.max[d]), v)
+        return np.where(k == 0, self.min[d], np.where(k == self.count[d] - 1, self.max[d], v))
+
+    def summary(self, quantiles: Iterable[float] = (0.01, 0.99)) -> dict[str, list]:
+        """``{mean, std, min, max, q01, q99, count}`` as lists (dims never valid: zeros, count 0)."""
+        quantiles = tuple(quantiles)
+        has = self.count > 0
+        out = {
+            "mean": np.where(has, self.mean, 0.0).tolist(),
+            "std": np.where(has, self.std, 0.0).tolist(),
+            "min": np.where(has, self.min, 0.0).tolist(),
+            "max": np.where(has, self.max, 0.0).tolist(),
+        }
+        for q, row in zip(quantiles, self.quantile(quantiles)):
+            out[quantile_key(q)] = row.tolist()
+        out["count"] = self.count.tolist()
+        return out
+
+    # ------------------------------------------------------------------ serialisation
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable state, sufficient to merge later (histograms stored sparsely)."""
+        nz_d, nz_b = np.nonzero(self.hist)
+        return {
+            "format": STATS_FORMAT,
+            "name": self.name,
+            "dim": self.dim,
+            "grid": self.grid.to_dict(),
+            "frames": int(self.frames),
+            "count": self.count.tolist(),
+            "mean": self.mean.tolist(),
+            "m2": self.m2.tolist(),
+            "min": [float(v) if np.isfinite(v) else None for v in self.min],
+            "max": [float(v) if np.isfinite(v) else None for v in self.max],
+            "hist": {"dim": nz_d.tolist(), "bin": nz_b.tolist(), "count": self.hist[nz_d, nz_b].tolist()},
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], where: str = "") -> RunningStats:
+        label = where or str(d.get("name", "stats"))
+        if d.get("format") != STATS_FORMAT:
+            raise StatsError(
+                f"{label}: not a RunningStats dict (format {d.get('format')!r}, want {STATS_FORMAT})"
+            )
+        try:
+            out = cls(int(d["dim"]), Grid(**d["grid"]), str(d.get("name", "")))
+            out.frames = int(d["frames"])
+            out.count = np.asarray(d["count"], np.int64)
+            out.mean = np.asarray(d["mean"], np.float64)
+            out.m2 = np.asarray(d["m2"], np.float64)
+            out.min = np.array([np.inf if v is None else v for v in d["min"]], np.float64)
+            out.max = np.array([-np.inf if v is None else v for v in d["max"]], np.float64)
+            h = d["hist"]
+            np.add.at(out.hist, (np.asarray(h["dim"], np.int64), np.asarray(h["bin"], np.int64)), h["count"])
+        except (KeyError, TypeError, ValueError, IndexError) as e:
+            raise StatsError(f"{label}: malformed RunningStats dict: {e!r}") from e
+        for key in ("count", "mean", "m2", "min", "max"):
+            if getattr(out, key).shape != (out.dim,):
+                raise StatsError(
+                    f"{label}: field '{key}' has shape {getattr(out, key).shape}, want ({out.dim},)"
+                )
+        if int(out.hist.sum()) != int(out.count.sum()):
+            raise StatsError(f"{label}: histogram total {out.hist.sum()} != valid count {out.count.sum()}")
+        return out
+
+    def __repr__(self) -> str:
+        return f"RunningStats(dim={self.dim}, frames={self.frames}, name={self.name!r})"
+
+
+def quantile_key(q: float) -> str:
+    """0.01 -> 'q01', 0.5 -> 'q50', 0.995 -> 'q99_5'."""
+    v = round(q * 100, 6)
+    return f"q{int(v):02d}" if v == int(v) else "q" + f"{v:g}".replace(".", "_")
+
+
+def merge_all(stats: Iterable[RunningStats]) -> RunningStats:
+    """Merge several stats into a new one (inputs untouched)."""
+    stats = list(stats)
+    if not stats:
+        raise StatsError("merge_all needs at least one RunningStats")
+    out = stats[0].copy()
+    for s in stats[1:]:
+        out.merge(s)
+    return out
+
+
+def lerobot_entry(stats: RunningStats, shape: tuple[int, ...] | None = None) -> dict[str, list]:
+    """One feature's entry of LeRobot's ``meta/stats.json``.
+
+    Keys min, max, mean, std, count (``[frames]``, a one-element list as LeRobot writes it) and
+    q01, q10, q50, q90, q99. ``shape`` reshapes the per-dimension arrays, e.g. ``(3, 1, 1)`` for
+    per-channel image stats as LeRobot stores them.
+    """
+    s = stats.summary(LEROBOT_QUANTILES)
+    out: dict[str, list] = {}
+    for key in ("min", "max", "mean", "std"):
+        out[key] = _shaped(s[key], shape)
+    out["count"] = [int(stats.frames)]
+    for q in LEROBOT_QUANTILES:
+        out[quantile_key(q)] = _shaped(s[quantile_key(q)], shape)
+    return out
+
+
+def lerobot_stats(
+    features: Mapping[str, RunningStats], shapes: Mapping[str, tuple[int, ...]] | None = None
+) -> dict:
+    """``meta/stats.json`` content for several features: ``{feature: lerobot_entry(...)}``."""
+    shapes = shapes or {}
+    return {k: lerobot_entry(v, shapes.get(k)) for k, v in features.items()}
+
+
+def stats_state(groups: Mapping[str, Mapping[str, RunningStats]]) -> dict[str, Any]:
+    """Mergeable state of grouped stats, e.g. ``{embodiment: {feature: stats}}`` -> JSON dict."""
+    return {
+        "format": "innon.stats_state/1",
+        "groups": {g: {f: s.to_dict() for f, s in feats.items()} for g, feats in groups.items()},
+    }
+
+
+def load_stats_state(d: Mapping[str, Any], where: str = "") -> dict[str, dict[str, RunningStats]]:
+    """Inverse of :func:`stats_state`."""
+    if d.get("format") != "innon.stats_state/1":
+        raise StatsError(f"{where or 'stats state'}: unknown format {d.get('format')!r}")
+    return {
+        g: {f: RunningStats.from_dict(s, where=f"{where}: {g}/{f}") for f, s in feats.items()}
+        for g, feats in d["groups"].items()
+    }
+
+
+def merge_groups(
+    *groups: Mapping[str, Mapping[str, RunningStats]],
+) -> dict[str, dict[str, RunningStats]]:
+    """Merge grouped stats from several datasets group by group and feature by feature."""
+    out: dict[str, dict[str, RunningStats]] = {}
+    for g in groups:
+        for name, feats in g.items():
+            dst = out.setdefault(name, {})
+            for f, s in feats.items():
+                if f in dst:
+                    dst[f].merge(s)
+                else:
+                    dst[f] = s.copy()
+    return out
+
+
+def _shaped(values: list, shape: tuple[int, ...] | None) -> list:
+    return np.asarray(values).reshape(shape).tolist() if shape else values
+
+
+def _as_numpy(x: Any) -> np.ndarray:
+    if hasattr(x, "detach"):  # torch tensor, without importing torch here
+        x = x.detach().cpu().numpy()
+    return np.asarray(x)
