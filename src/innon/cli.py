@@ -159,4 +159,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # Run through the imported module so that command modules register where we look.
+    from innon.cli import main as _main
+
+    raise SystemExit(_main())

@@ -1,0 +1,415 @@
+"""Video I/O for the unified dataset: encode uint8 RGB frames to mp4, decode arbitrary frames, resize.
+
+Encoding: H.264 (libx264), yuv420p, a short GOP (`VideoSpec.gop`, default 8) and no B-frames, so a
+random frame costs at most `gop - 1` extra decoded frames (see benchmarks/convert.py for the measured
+random-access speed against a default-GOP encoding). One encoder thread by default: the converters
+scale with worker processes, and a fixed thread count keeps the bitstream deterministic across
+machines (x264's output depends on its thread count).
+
+Timestamps: frame i has pts = i / fps exactly (time base 1/fps), which is what LeRobot's
+timestamp-based decoders expect.
+
+Resizing: centre-crop to 4:3, then area-resize to 320x240 (exact box averaging: an integer
+factor is a batched reshape-mean, other factors use Pillow's BOX filter, also exact area).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+TARGET_HEIGHT = 240
+TARGET_WIDTH = 320
+
+
+class VideoError(ValueError):
+    """A video that cannot be read or written, naming the file and the problem."""
+
+    def __init__(self, path, problem: str):
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{path}: {problem}")
+
+
+@dataclass(frozen=True)
+class VideoSpec:
+    """How videos are encoded. Recorded in info.json's `features[key].info` (LeRobot's keys)."""
+
+    codec: str = "libx264"
+    pix_fmt: str = "yuv420p"
+    gop: int = 8
+    crf: int = 20
+    preset: str = "veryfast"
+    threads: int = 1
+
+    def options(self) -> dict[str, str]:
+        # bf=0: no B-frames, so decode order == display order and seeking never needs future frames.
+        # Fixed GOP (no scene-cut keyframes) so every frame is at most gop-1 frames after a keyframe.
+        params = f"keyint={self.gop}:min-keyint={self.gop}:scenecut=0:bframes=0"
+        return {
+            "crf": str(self.crf),
+            "preset": self.preset,
+            "threads": str(self.threads),
+            "x264-params": params,
+        }
+
+    def info(self, height: int, width: int, fps: float) -> dict:
+        """The `info` block LeRobot v3 writes for a video feature."""
+        return {
+            "video.height": int(height),
+            "video.width": int(width),
+            "video.codec": "h264" if self.codec in ("libx264", "h264") else self.codec,
+            "video.pix_fmt": self.pix_fmt,
+            "video.fps": int(fps) if float(fps).is_integer() else float(fps),
+            "video.channels": 3,
+            "has_audio": False,
+            "video.g": int(self.gop),
+            "video.crf": int(self.crf),
+            "video.preset": self.preset,
+            "video.fast_decode": 0,
+            "video.video_backend": "pyav",
+            "video.extra_options": {"bf": 0},
+            "is_depth_map": False,
+        }
+
+
+DEFAULT_SPEC = VideoSpec()
+
+
+def _fps_fraction(fps: float) -> Fraction:
+    return Fraction(fps).limit_denominator(1001)
+
+
+def encode_video(
+    path, frames: np.ndarray | Iterable[np.ndarray], fps: float = 30.0, spec: VideoSpec = DEFAULT_SPEC
+):
+    """Encode uint8 RGB frames (T,H,W,3) (or an iterable of (H,W,3) / (n,H,W,3) blocks) to `path`.
+
+    Written to a temporary name in the same folder, then renamed: a crash never leaves a partial mp4.
+    Returns the number of frames written.
+    """
+    import av
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    rate = _fps_fraction(fps)
+    n = 0
+    blocks = [frames] if isinstance(frames, np.ndarray) else frames
+    try:
+        with av.open(str(tmp), mode="w", format="mp4") as container:
+            stream = None
+            for block in blocks:
+                block = np.asarray(block)
+                if block.ndim == 3:
+                    block = block[None]
+                if block.ndim != 4 or block.shape[-1] != 3 or block.dtype != np.uint8:
+                    raise VideoError(path, f"frames must be uint8 (T,H,W,3), got {block.dtype} {block.shape}")
+                if stream is None:
+                    h, w = block.shape[1:3]
+                    if h % 2 or w % 2:
+                        raise VideoError(path, f"yuv420p needs even height and width, got {h}x{w}")
+                    stream = container.add_stream(spec.codec, rate=rate, options=spec.options())
+                    stream.width, stream.height, stream.pix_fmt = w, h, spec.pix_fmt
+                    stream.codec_context.gop_size = spec.gop
+                    stream.codec_context.time_base = 1 / rate
+                elif block.shape[1:3] != (stream.height, stream.width):
+                    raise VideoError(path, f"frame size changed to {block.shape[1:3]} mid-video")
+                for img in block:
+                    frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")
+                    frame.pts = n
+                    frame.time_base = 1 / rate
+                    container.mux(stream.encode(frame))
+                    n += 1
+            if stream is None:
+                raise VideoError(path, "no frames to encode")
+            container.mux(stream.encode(None))
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return n
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    num_frames: int
+    height: int
+    width: int
+    fps: float
+    codec: str
+    keyframes: np.ndarray  # frame indices of keyframes
+
+
+class VideoReader:
+    """Random access to the frames of one video file.
+
+    Opening demuxes the packets once (no decoding) to index the frames and keyframes; `read(indices)`
+    then decodes each requested frame, seeking to the nearest keyframe only when that is cheaper than
+    decoding forward. Indices are frame positions in display order.
+    """
+
+    def __init__(self, path, threads: int = 1):
+        import av
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise VideoError(self.path, "file not found")
+        try:
+            self._container = av.open(str(self.path))
+            streams = self._container.streams.video
+            if not streams:
+                raise VideoError(self.path, "no video stream")
+            self._stream = streams[0]
+            # Frame threading makes the decoder buffer several frames after every seek; random access
+            # is faster single-threaded (sequential throughput comes from worker processes).
+            self._stream.codec_context.thread_count = threads
+            pts, key = [], []
+            for packet in self._container.demux(self._stream):
+                if packet.pts is None:
+                    continue
+                pts.append(packet.pts)
+                key.append(packet.is_keyframe)
+        except av.error.FFmpegError as e:
+            raise VideoError(self.path, f"cannot read video: {e}") from e
+        if not pts:
+            raise VideoError(self.path, "video has no frames")
+        order = np.argsort(pts, kind="stable")
+        self._pts = np.asarray(pts, dtype=np.int64)[order]
+        self._key = np.asarray(key, dtype=bool)[order]
+        self._key[0] = True
+        self._pos: int | None = None  # index of the next frame the decoder will return
+        self._iter: Iterator | None = None
+        s = self._stream
+        fps = float(s.average_rate or s.guessed_rate or 0)
+        self.info = VideoInfo(
+            num_frames=len(self._pts),
+            height=s.codec_context.height,
+            width=s.codec_context.width,
+            fps=fps,
+            codec=s.codec_context.name,
+            keyframes=np.flatnonzero(self._key),
+        )
+        self._time_base = float(s.time_base)
+
+    def __len__(self) -> int:
+        return self.info.num_frames
+
+    @property
+    def timestamps(self) -> np.ndarray:
+        """Presentation time of each frame in seconds, relative to the first."""
+        return (self._pts - self._pts[0]) * self._time_base
+
+    def close(self) -> None:
+        self._container.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _seek(self, index: int) -> None:
+        key = int(self.info.keyframes[np.searchsorted(self.info.keyframes, index, side="right") - 1])
+        self._container.seek(int(self._pts[key]), stream=self._stream, backward=True, any_frame=False)
+        self._iter = self._container.decode(self._stream)
+        self._pos = None  # resolved from the first decoded frame's pts
+
+    def _next(self):
+        import av
+
+        try:
+            frame = next(self._iter)
+        except StopIteration:
+            raise VideoError(self.path, "video ended before the requested frame") from None
+        except av.error.FFmpegError as e:
+            raise VideoError(self.path, f"corrupt video data: {e}") from e
+        self._pos = int(np.searchsorted(self._pts, frame.pts))
+        return frame
+
+    def read(self, indices: Sequence[int] | np.ndarray) -> np.ndarray:
+        """Frames at the given indices (any order, repeats allowed) as uint8 (n,H,W,3)."""
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        n = len(self)
+        if idx.size and (idx.min() < 0 or idx.max() >= n):
+            raise VideoError(self.path, f"frame index out of range 0..{n - 1}: {idx.min()}..{idx.max()}")
+        out = np.empty((idx.size, self.info.height, self.info.width, 3), dtype=np.uint8)
+        order = np.argsort(idx, kind="stable")
+        last, last_img = -1, None
+        for j in order:
+            target = int(idx[j])
+            if target == last:
+                out[j] = last_img
+                continue
+            # Seek unless the target lies ahead in the current GOP (decoding forward is then cheaper).
+            next_key = np.searchsorted(self.info.keyframes, target, side="right") - 1
+            if (
+                self._pos is None
+                or self._iter is None
+                or target < self._pos
+                or (self.info.keyframes[next_key] > self._pos)
+            ):
+                self._seek(target)
+            frame = self._next()
+            while self._pos < target:
+                frame = self._next()
+            if self._pos != target:
+                raise VideoError(self.path, f"frame {target} missing from the stream")
+            self._pos += 1
+            last, last_img = target, frame.to_ndarray(format="rgb24")
+            out[j] = last_img
+        return out
+
+    def iter_blocks(self, block: int = 32) -> Iterator[np.ndarray]:
+        """All frames in order, as uint8 blocks (<=block,H,W,3): sequential decode, no seeking."""
+        import av
+
+        self._container.seek(int(self._pts[0]), stream=self._stream, backward=True, any_frame=False)
+        buf = []
+        try:
+            for frame in self._container.decode(self._stream):
+                buf.append(frame.to_ndarray(format="rgb24"))
+                if len(buf) == block:
+                    yield np.stack(buf)
+                    buf = []
+        except av.error.FFmpegError as e:
+            raise VideoError(self.path, f"corrupt video data: {e}") from e
+        if buf:
+            yield np.stack(buf)
+        self._iter, self._pos = None, None
+
+
+def read_all(path) -> np.ndarray:
+    """Every frame of a video, uint8 (T,H,W,3)."""
+    with VideoReader(path) as r:
+        blocks = list(r.iter_blocks())
+    return np.concatenate(blocks) if blocks else np.zeros((0, 0, 0, 3), np.uint8)
+
+
+def read_frames(path, indices) -> np.ndarray:
+    with VideoReader(path) as r:
+        return r.read(indices)
+
+
+def crop_box_4x3(height: int, width: int) -> tuple[int, int, int, int]:
+    """(top, left, h, w) of the centred 4:3 (width:height) crop of an image."""
+    if width * 3 >= height * 4:  # too wide: crop width
+        w = (height * 4) // 3
+        h = height
+    else:  # too tall: crop height
+        h = (width * 3) // 4
+        w = width
+    return (height - h) // 2, (width - w) // 2, h, w
+
+
+def crop_resize_transform(height: int, width: int, out_h: int = TARGET_HEIGHT, out_w: int = TARGET_WIDTH):
+    """(scale_x, scale_y, offset_x, offset_y) mapping source pixel coords to output pixel coords.
+
+    u_out = (u_src - left) * sx, v_out = (v_src - top) * sy (pixel-centre convention preserved when
+    intrinsics are adjusted by `adjust_intrinsics`).
+    """
+    top, left, h, w = crop_box_4x3(height, width)
+    return out_w / w, out_h / h, left, top
+
+
+def adjust_intrinsics(
+    K: np.ndarray, height: int, width: int, out_h: int = TARGET_HEIGHT, out_w: int = TARGET_WIDTH
+):
+    """Camera matrix of the cropped and resized image, from that of the source image.
+
+    With pixel centres at integer+0.5 in continuous coordinates, a crop shifts the principal point and
+    a resize by s maps u -> s*u, so K' = S @ (K - crop offset), identical for the intrinsics' (cx, cy)
+    in the common integer-centre convention up to (s - 1)/2 px, which we account for.
+    """
+    sx, sy, left, top = crop_resize_transform(height, width, out_h, out_w)
+    K = np.asarray(K, dtype=np.float64)
+    out = K.copy()
+    out[0, 0] = K[0, 0] * sx
+    out[1, 1] = K[1, 1] * sy
+    out[0, 1] = K[0, 1] * sx
+    # Integer-centre convention: u_out + 0.5 = (u_src + 0.5 - left) * s.
+    out[0, 2] = (K[0, 2] + 0.5 - left) * sx - 0.5
+    out[1, 2] = (K[1, 2] + 0.5 - top) * sy - 0.5
+    return out
+
+
+def _area_resize_pil(frames: np.ndarray, out_h: int, out_w: int) -> np.ndarray:
+    from PIL import Image
+
+    out = np.empty((frames.shape[0], out_h, out_w, 3), dtype=np.uint8)
+    for i, img in enumerate(frames):
+        out[i] = np.asarray(Image.fromarray(img).resize((out_w, out_h), Image.Resampling.BOX))
+    return out
+
+
+def area_resize(frames: np.ndarray, out_h: int, out_w: int) -> np.ndarray:
+    """Area (box) resize of uint8 (T,H,W,3) frames; batched when the factors are integers."""
+    frames = np.asarray(frames)
+    t, h, w = frames.shape[:3]
+    if (h, w) == (out_h, out_w):
+        return np.ascontiguousarray(frames)
+    if h % out_h == 0 and w % out_w == 0:
+        fy, fx = h // out_h, w // out_w
+        x = frames.reshape(t, out_h, fy, out_w, fx, 3)
+        # Sum in uint16/uint32 (exact), then round-half-up to uint8 like box filters do.
+        s = x.sum(axis=(2, 4), dtype=np.uint32)
+        n = fy * fx
+        return ((s + n // 2) // n).astype(np.uint8)
+    return _area_resize_pil(np.ascontiguousarray(frames), out_h, out_w)
+
+
+def crop_resize(frames: np.ndarray, out_h: int = TARGET_HEIGHT, out_w: int = TARGET_WIDTH) -> np.ndarray:
+    """Centre-crop uint8 (T,H,W,3) frames to 4:3, then area-resize to (out_h, out_w)."""
+    frames = np.asarray(frames)
+    if frames.ndim == 3:
+        return crop_resize(frames[None], out_h, out_w)[0]
+    if frames.ndim != 4 or frames.shape[-1] != 3:
+        raise ValueError(f"frames must be (T,H,W,3), got {frames.shape}")
+    top, left, h, w = crop_box_4x3(*frames.shape[1:3])
+    return area_resize(frames[:, top : top + h, left : left + w], out_h, out_w)
+
+
+def convert_video(
+    src,
+    dst,
+    fps: float | None = None,
+    frame_indices=None,
+    spec: VideoSpec = DEFAULT_SPEC,
+    block: int = 32,
+    out_h: int = TARGET_HEIGHT,
+    out_w: int = TARGET_WIDTH,
+) -> int:
+    """Decode `src`, keep `frame_indices` (sorted, or all), crop-resize, encode to `dst`. Returns frames."""
+    with VideoReader(src) as r:
+        rate = fps or r.info.fps or 30.0
+        if frame_indices is None:
+            blocks = (crop_resize(b, out_h, out_w) for b in r.iter_blocks(block))
+        else:
+            keep = np.asarray(frame_indices, dtype=np.int64)
+            blocks = _selected_blocks(r, keep, block, out_h, out_w)
+        return encode_video(dst, blocks, fps=rate, spec=spec)
+
+
+def _selected_blocks(r: VideoReader, keep: np.ndarray, block: int, out_h: int, out_w: int):
+    """Sequentially decode and yield the frames at the (non-decreasing) indices `keep`, crop-resized."""
+    if keep.size and np.any(np.diff(keep) < 0):
+        raise ValueError("frame_indices must be non-decreasing")
+    pos = 0
+    k = 0
+    for b in r.iter_blocks(block):
+        ids = np.arange(pos, pos + len(b))
+        pos += len(b)
+        stop = np.searchsorted(keep, pos)
+        sel = keep[k:stop] - ids[0]
+        k = stop
+        if sel.size:
+            yield crop_resize(b[sel], out_h, out_w)
+        if k >= keep.size:
+            break
+    if k < keep.size:
+        raise VideoError(r.path, f"video has {pos} frames, frame {int(keep[k])} requested")
