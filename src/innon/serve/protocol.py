@@ -40,6 +40,10 @@ class RequestError(ValueError):
         self.problem = problem
 
 
+class PolicyError(ValueError):
+    """A well-formed request the policy cannot answer (unknown embodiment, wrong joint count...)."""
+
+
 @dataclass(frozen=True)
 class RequestLimits:
     max_image_side: int = 2048
