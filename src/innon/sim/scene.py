@@ -30,7 +30,9 @@ class RobotSource:
     nominal_q: np.ndarray | None = None
 
 
-def robot_source(robot: Any, joint_names: Sequence[str] | None = None, name: str | None = None) -> RobotSource:
+def robot_source(
+    robot: Any, joint_names: Sequence[str] | None = None, name: str | None = None
+) -> RobotSource:
     """A `RobotSource` from an `innon.robots` robot, a `RobotSource`, or a description path.
 
     For a bare path without ``joint_names``, the order is MuJoCo's (every hinge/slide joint).
@@ -52,7 +54,7 @@ def robot_source(robot: Any, joint_names: Sequence[str] | None = None, name: str
         joint_names = [
             m.joint(j).name
             for j in range(m.njnt)
-            if m.jnt_type[j] in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)
+            if int(m.jnt_type[j]) in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
         ]
     return RobotSource(name=name or path.stem, description_path=path, joint_names=tuple(joint_names))
 
@@ -200,7 +202,9 @@ def geom_extent(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) -
     return np.stack([lo, hi])
 
 
-def look_at_quat(pos: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+def look_at_quat(
+    pos: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])
+) -> np.ndarray:
     """Quaternion (w, x, y, z) of a MuJoCo camera at ``pos`` looking at ``target`` (camera -z)."""
     z = np.asarray(pos, float) - np.asarray(target, float)
     z /= np.linalg.norm(z)
@@ -220,9 +224,9 @@ def build_scene(
     """A compiled scene with ``robots`` (sources, `innon.robots` robots or paths) side by side.
 
     ``extra(spec)`` may add more to the spec before compiling (a table, objects, cameras).
-    Robots are at their nominal posture (or zeros), feet on the floor, the first at y = +...,
-    spaced along -y so that from the figure camera (in front, looking back at them) they read
-    left to right in the given order.
+    Robots are at their nominal posture (or zeros), feet on the floor, spaced along +y so that
+    from the figure camera (in front of them, looking back along -x) they read left to right
+    in the given order.
     """
     sources = [robot_source(r) for r in robots]
     names = [s.name for s in sources]
@@ -271,13 +275,15 @@ def arrange(scene: Scene, cfg: SceneConfig = SceneConfig()) -> None:
     n = len(scene.robots)
     for k, (name, r) in enumerate(scene.robots.items()):
         e = extents[name]
-        y_target = (n - 1) / 2 * spacing - k * spacing
+        y_target = -(n - 1) / 2 * spacing + k * spacing
         m.body_pos[r.root_body] += np.array(
             [-(e[0, 0] + e[1, 0]) / 2, y_target - (e[0, 1] + e[1, 1]) / 2, -e[0, 2] if cfg.floor else 0.0]
         )
     mujoco.mj_kinematics(m, d)
     if n:
-        ext = geom_extent(m, d, np.concatenate([_subtree_geoms(m, r.root_body) for r in scene.robots.values()]))
+        ext = geom_extent(
+            m, d, np.concatenate([_subtree_geoms(m, r.root_body) for r in scene.robots.values()])
+        )
         centre = ext.mean(0)
         size = ext[1] - ext[0]
         cam = m.camera("figure")

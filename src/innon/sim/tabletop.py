@@ -1,0 +1,213 @@
+"""A small tabletop scene, seen from a head camera, for a human or a robot.
+
+Room frame R: z up, floor at z = 0, the agent standing at the origin facing +x, a table in front.
+The space's per-episode world W (head at the origin on the first frame) is placed in the room
+by ``T_R_W`` (by default: straight up by the head height), so human landmarks and head poses
+given in W land at the table the same way for every episode.
+
+The human view draws hands and forearms as skin-coloured capsules and spheres from hand
+landmarks (`innon.space.frames.LANDMARKS` order); the robot view shows the robot's own arms.
+Both use the same table, objects, lights and head camera model, so the two kinds of episode
+differ the way real human and robot videos do (whose arm is in the picture), not in the scene.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from .camera import HEAD_CAMERA, CameraSpec, head_to_camera_pose, set_free_camera
+from .render import renderer
+from .scene import Scene, SceneConfig, build_scene
+
+SKIN = (0.86, 0.66, 0.53, 1.0)
+
+
+@dataclass(frozen=True)
+class TableObject:
+    name: str
+    shape: str  # box | cylinder | sphere
+    size: tuple[float, ...]  # MuJoCo geom size (half extents / radius, half height)
+    xy: tuple[float, float]  # position on the table top, relative to the table centre
+    rgba: tuple[float, float, float, float]
+
+
+DEFAULT_OBJECTS = (
+    TableObject("red_cube", "box", (0.03, 0.03, 0.03), (-0.05, -0.15), (0.85, 0.15, 0.12, 1)),
+    TableObject("green_can", "cylinder", (0.03, 0.05), (0.05, 0.12), (0.15, 0.65, 0.2, 1)),
+    TableObject("blue_ball", "sphere", (0.035,), (0.10, -0.02), (0.15, 0.3, 0.85, 1)),
+    TableObject("yellow_box", "box", (0.06, 0.04, 0.02), (-0.08, 0.25), (0.95, 0.8, 0.15, 1)),
+)
+
+
+@dataclass(frozen=True)
+class TabletopConfig:
+    table_distance: float = 0.55  # table centre ahead of the agent (m, along +x)
+    table_size: tuple[float, float] = (0.5, 1.0)  # (depth x, width y)
+    table_below_head: float = 0.7  # table top this far below the head (fits each agent's height)
+    objects: tuple[TableObject, ...] = DEFAULT_OBJECTS
+    table_rgba: tuple[float, float, float, float] = (0.55, 0.4, 0.28, 1.0)
+    camera: CameraSpec = field(default_factory=lambda: HEAD_CAMERA)
+
+
+def add_tabletop(spec: mujoco.MjSpec, cfg: TabletopConfig = TabletopConfig()) -> None:
+    """Add the table (a body named ``table`` whose origin is the table top's centre), its
+    objects and a world camera ``head`` (moved every frame) to ``spec``."""
+    dx, dy = cfg.table_size
+    table = spec.worldbody.add_body(name="table", pos=[cfg.table_distance, 0.0, 0.8])
+    top = 0.02
+    table.add_geom(
+        name="table_top",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[dx / 2, dy / 2, top],
+        pos=[0, 0, -top],
+        rgba=list(cfg.table_rgba),
+    )
+    for i, (sx, sy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1))):
+        table.add_geom(
+            name=f"table_leg{i}",
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=[0.02, 0.4],
+            pos=[sx * (dx / 2 - 0.04), sy * (dy / 2 - 0.04), -0.42],
+            rgba=[0.3, 0.22, 0.15, 1],
+        )
+    shapes = {"box": mujoco.mjtGeom.mjGEOM_BOX, "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
+              "sphere": mujoco.mjtGeom.mjGEOM_SPHERE}  # fmt: skip
+    for o in cfg.objects:
+        if o.shape not in shapes:
+            raise ValueError(f"table object {o.name}: unknown shape {o.shape!r} (box, cylinder, sphere)")
+        half_h = o.size[0] if o.shape == "sphere" else o.size[-1]
+        table.add_geom(
+            name=o.name,
+            type=shapes[o.shape],
+            size=list(o.size) + [0.0] * (3 - len(o.size)),
+            pos=[o.xy[0], o.xy[1], half_h],
+            rgba=list(o.rgba),
+        )
+    spec.worldbody.add_camera(name="head", pos=[0, 0, 1.6], fovy=float(cfg.camera.fovy))
+
+
+def fit_table(scene: Scene, head_height: float, cfg: TabletopConfig = TabletopConfig()) -> None:
+    """Move the table so its top is ``cfg.table_below_head`` below a head at ``head_height``."""
+    b = scene.model.body("table").id
+    scene.model.body_pos[b] = [cfg.table_distance, 0.0, max(head_height - cfg.table_below_head, 0.3)]
+    mujoco.mj_kinematics(scene.model, scene.data)
+
+
+# --------------------------------------------------------------------------- the human view
+
+
+def room_from_world(head_height: float = 1.6) -> np.ndarray:
+    """T_R_W: the episode world W (head at its origin on frame 0) placed in the room."""
+    T = np.eye(4)
+    T[2, 3] = head_height
+    return T
+
+
+def build_human_scene(cfg: TabletopConfig = TabletopConfig(), head_height: float = 1.6) -> Scene:
+    """Floor, lights, the table fitted to a human head height, and the head camera."""
+    scene = build_scene(
+        [],
+        SceneConfig(offscreen=(max(cfg.camera.width, 640), max(cfg.camera.height, 480))),
+        extra=lambda s: add_tabletop(s, cfg),
+    )
+    fit_table(scene, head_height, cfg)
+    return scene
+
+
+def _ring_mcp(lm: np.ndarray) -> np.ndarray:
+    return 0.5 * (lm[..., 2, :] + lm[..., 3, :])
+
+
+def hand_primitives(
+    landmarks: np.ndarray, forearm: float = 0.26
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Capsules and spheres drawing hands from landmarks (T, 2, 9, 3) -> (ends (T, K, 2, 3),
+    radii (K,), spheres (T, S, 4) as x, y, z, radius). Batched over frames; NaN where invalid."""
+    lm = np.asarray(landmarks, dtype=np.float64)
+    wrist, index, middle, little = lm[..., 0, :], lm[..., 1, :], lm[..., 2, :], lm[..., 3, :]
+    tips = lm[..., 4:9, :]  # thumb, index, middle, ring, little
+    ring = _ring_mcp(lm)
+    thumb_root = wrist + 0.45 * (index - wrist) + 0.25 * (index - little)
+    along = middle - wrist
+    along = along / np.linalg.norm(along, axis=-1, keepdims=True)
+    elbow = wrist - forearm * along
+    segs = [
+        (wrist, index, 0.016), (wrist, little, 0.016), (wrist, middle, 0.02), (index, little, 0.014),
+        (wrist, thumb_root, 0.016), (thumb_root, tips[..., 0, :], 0.010),
+        (index, tips[..., 1, :], 0.009), (middle, tips[..., 2, :], 0.0095),
+        (ring, tips[..., 3, :], 0.009), (little, tips[..., 4, :], 0.008),
+        (elbow, wrist, 0.03),
+    ]  # fmt: skip
+    ends = np.stack([np.stack([a, b], axis=-2) for a, b, _ in segs], axis=-3)  # (T, 2, K, 2, 3)
+    radii = np.array([r for _, _, r in segs])
+    T = lm.shape[0]
+    ends = ends.reshape(T, -1, 2, 3)
+    radii = np.tile(radii, lm.shape[1])
+    centres = np.concatenate([tips, index[..., None, :], middle[..., None, :], little[..., None, :]], axis=-2)
+    rs = np.array([0.010, 0.009, 0.0095, 0.009, 0.008, 0.014, 0.014, 0.012])
+    spheres = np.concatenate([centres, np.broadcast_to(rs[:, None], centres.shape[:-1] + (1,))], axis=-1)
+    return ends, radii, spheres.reshape(T, -1, 4)
+
+
+def add_primitives(
+    scn: mujoco.MjvScene, ends: np.ndarray, radii: np.ndarray, spheres: np.ndarray, rgba=SKIN
+) -> None:
+    """Append capsules (K, 2, 3) and spheres (S, 4) to a scene for one frame (skips NaN ones)."""
+    rgba = np.asarray(rgba, dtype=np.float32)
+    for (a, b), r in zip(ends, radii):
+        if scn.ngeom >= scn.maxgeom or not (np.isfinite(a).all() and np.isfinite(b).all()):
+            continue
+        g = scn.geoms[scn.ngeom]
+        mujoco.mjv_initGeom(
+            g, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.eye(3).ravel(), rgba
+        )
+        mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, float(r), a, b)
+        scn.ngeom += 1
+    for s in spheres:
+        if scn.ngeom >= scn.maxgeom or not np.isfinite(s).all():
+            continue
+        g = scn.geoms[scn.ngeom]
+        mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_SPHERE, np.full(3, s[3]), s[:3], np.eye(3).ravel(), rgba)
+        scn.ngeom += 1
+
+
+def render_human(
+    scene: Scene,
+    head_W: np.ndarray,
+    landmarks_W: np.ndarray,
+    T_R_W: np.ndarray | None = None,
+    camera: CameraSpec = HEAD_CAMERA,
+    skin: Sequence[float] = SKIN,
+) -> np.ndarray:
+    """Head-camera frames (T, H, W, 3) of human hands in the tabletop scene.
+
+    ``head_W`` (T, 4, 4) head poses and ``landmarks_W`` (T, 2, 9, 3) in the episode world W
+    (NaN landmarks are not drawn); ``T_R_W`` places W in the room (default: head height 1.6 m).
+    """
+    head_W = np.asarray(head_W, dtype=np.float64)
+    lm = np.asarray(landmarks_W, dtype=np.float64)
+    if head_W.ndim != 3 or head_W.shape[1:] != (4, 4):
+        raise ValueError(f"head poses must be (T, 4, 4), got {head_W.shape}")
+    if lm.shape != (head_W.shape[0], 2, 9, 3):
+        raise ValueError(
+            f"landmarks must be (T, 2, 9, 3) like head poses (T={head_W.shape[0]}), got {lm.shape}"
+        )
+    T_R_W = room_from_world() if T_R_W is None else np.asarray(T_R_W, dtype=np.float64)
+    cams = head_to_camera_pose(T_R_W @ head_W)  # (T, 4, 4), batched
+    lm_R = lm @ T_R_W[:3, :3].T + T_R_W[:3, 3]
+    ends, radii, spheres = hand_primitives(lm_R)
+    m, d = scene.model, scene.data
+    mujoco.mj_kinematics(m, d)
+    frames = np.empty((head_W.shape[0], camera.height, camera.width, 3), dtype=np.uint8)
+    m.cam_fovy[m.camera("head").id] = camera.fovy
+    with renderer(m, camera.width, camera.height) as r:
+        for t in range(head_W.shape[0]):
+            set_free_camera(m, d, "head", cams[t])
+            r.update_scene(d, camera="head")
+            add_primitives(r.scene, ends[t], radii, spheres[t], skin)
+            frames[t] = r.render()
+    return frames
