@@ -1,6 +1,6 @@
 """Video I/O for the unified dataset: encode uint8 RGB frames to mp4, decode arbitrary frames, resize.
 
-Encoding: H.264 (libx264), yuv420p, a short GOP (`VideoSpec.gop`, default 8) and no B-frames, so a
+Encoding: H.264 (libx264), yuv420p, a short fixed GOP (`VideoSpec.gop`, default 4) and no B-frames, so a
 random frame costs at most `gop - 1` extra decoded frames (see benchmarks/convert.py for the measured
 random-access speed against a default-GOP encoding). One encoder thread by default: the converters
 scale with worker processes, and a fixed thread count keeps the bitstream deterministic across
@@ -42,7 +42,7 @@ class VideoSpec:
 
     codec: str = "libx264"
     pix_fmt: str = "yuv420p"
-    gop: int = 8
+    gop: int = 4
     crf: int = 20
     preset: str = "veryfast"
     threads: int = 1

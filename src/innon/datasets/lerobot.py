@@ -1,0 +1,720 @@
+"""The unified dataset on disk: a LeRobot v3 writer and reader (see docs/DATASETS.md).
+
+Layout (LeRobot v3.0, checked against a dataset written by LeRobot 0.6.1 itself)::
+
+    meta/info.json  meta/stats.json  meta/tasks.parquet  meta/episodes/chunk-XXX/file-XXX.parquet
+    data/chunk-XXX/file-XXX.parquet  videos/<key>/chunk-XXX/file-XXX.mp4
+    meta/embodiment_stats.json       (innon: mergeable masked statistics per embodiment)
+    .innon/parts/slot-XXXXXXXXX/     (innon: per-episode parts, the unit of resume and sharding)
+
+Every episode occupies one "slot" (its position in the converter's sorted list of source episodes,
+or the order of `add_episode`): its data file and video files are `chunk-{slot // chunks_size}` /
+`file-{slot % chunks_size}`, and LeRobot finds them through the episode table's
+`data/chunk_index`, `data/file_index`, `videos/<key>/chunk_index`, ... columns. Slots of
+skipped episodes stay empty. Episode indices are then assigned densely in slot order at
+finalisation, which makes the output independent of the order in which parallel workers or
+shards finish, and a rerun that finds every part produces byte-identical files.
+
+Writing is atomic: a part is written into a temporary folder and renamed; every meta and data
+file is written under a temporary name and renamed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from innon.space import DIM, FINGERS, SIDES, SLOTS
+
+from .stats import RunningStats, lerobot_entry, load_stats_state, merge_groups, stats_state
+from .video import DEFAULT_SPEC, VideoReader, VideoSpec, encode_video
+
+CODEBASE_VERSION = "v3.0"
+HEAD_IMAGE = "observation.images.head"
+STATE = "observation.state"
+STATE_MASK = "observation.state_mask"
+ACTION = "action"
+ACTION_MASK = "action_mask"
+KEYPOINTS = "observation.keypoints_2d"
+IMAGE_SHAPE = (240, 320, 3)
+KEYPOINT_POINTS = ("wrist",) + tuple(f"{f}_tip" for f in FINGERS)
+KEYPOINT_DIM = 2 * len(KEYPOINT_POINTS) * 2  # sides x points x (u, v) = 24
+PART_FORMAT = "innon.episode_part/1"
+EXTRA_EPISODE_COLUMNS = ("embodiment", "source", "instruction", "original_file")
+DEFAULT_CHUNKS_SIZE = 1000
+
+
+class DatasetError(ValueError):
+    """Bad episode data or a malformed dataset: names the file/episode and the field."""
+
+    def __init__(self, where: str, field: str, problem: str):
+        self.where, self.field, self.problem = where, field, problem
+        super().__init__(f"{where}: {field}: {problem}")
+
+
+def _dim_names() -> list[str]:
+    names = []
+    for s in SLOTS:
+        if "fingertips" in s.name:
+            side = s.name.split("_")[0]
+            names += [f"{side}_{f}_tip.{a}" for f in FINGERS for a in "xyz"]
+        elif s.size == 3:
+            names += [f"{s.name}.{a}" for a in "xyz"]
+        elif s.size == 6:
+            names += [f"{s.name}.{i}" for i in range(6)]
+        else:
+            names += [s.name]
+    assert len(names) == DIM
+    return names
+
+
+STATE_NAMES = _dim_names()
+KEYPOINT_NAMES = [f"{side}_{p}.{a}" for side in SIDES for p in KEYPOINT_POINTS for a in "uv"]
+
+
+@dataclass
+class EpisodeData:
+    """One episode in the unified space at 30 Hz (T frames).
+
+    keypoints_2d: per side (left, right) wrist + 5 fingertips, (u, v) pixels in the 240x320 head
+    image, NaN where not visible. timestamps: seconds from the episode start.
+    """
+
+    state: np.ndarray  # (T, 59) float32
+    state_mask: np.ndarray  # (T, 59) bool
+    action: np.ndarray  # (T, 59) float32
+    action_mask: np.ndarray  # (T, 59) bool
+    keypoints_2d: np.ndarray  # (T, 24) float32
+    timestamps: np.ndarray  # (T,) float64
+    images: dict[str, np.ndarray] = field(default_factory=dict)  # key -> (T, 240, 320, 3) uint8
+    task: str = ""
+    embodiment: str = "human"
+    source: str = ""
+    original_file: str = ""
+
+    def __len__(self) -> int:
+        return int(np.shape(self.state)[0])
+
+    def validate(self, where: str = "episode", fps: float = 30.0) -> None:
+        """Check shapes, dtypes, finiteness of valid slots and timestamps; raise DatasetError."""
+        T = len(self)
+        if T < 1:
+            raise DatasetError(where, STATE, "episode has no frames")
+        for name, arr, shape in (
+            (STATE, self.state, (T, DIM)),
+            (STATE_MASK, self.state_mask, (T, DIM)),
+            (ACTION, self.action, (T, DIM)),
+            (ACTION_MASK, self.action_mask, (T, DIM)),
+            (KEYPOINTS, self.keypoints_2d, (T, KEYPOINT_DIM)),
+            ("timestamp", self.timestamps, (T,)),
+        ):
+            if np.shape(arr) != shape:
+                raise DatasetError(where, name, f"shape {np.shape(arr)}, expected {shape}")
+        for name, arr, mask in (
+            (STATE, self.state, self.state_mask),
+            (ACTION, self.action, self.action_mask),
+        ):
+            bad = np.asarray(mask, bool) & ~np.isfinite(arr)
+            if bad.any():
+                r, c = np.argwhere(bad)[0]
+                raise DatasetError(where, name, f"non-finite value in a valid slot (frame {r}, dim {c})")
+        ts = np.asarray(self.timestamps, np.float64)
+        if not np.isfinite(ts).all():
+            raise DatasetError(where, "timestamp", "non-finite timestamps")
+        if not np.allclose(ts, np.arange(T) / fps, atol=1e-4):
+            raise DatasetError(where, "timestamp", f"timestamps must be frame_index / {fps} (uniform from 0)")
+        if not self.task:
+            raise DatasetError(where, "task", "empty language instruction")
+        for key, img in self.images.items():
+            if np.shape(img) != (T, *IMAGE_SHAPE) or np.asarray(img).dtype != np.uint8:
+                raise DatasetError(
+                    where,
+                    key,
+                    f"images must be uint8 {(T, *IMAGE_SHAPE)}, got {np.asarray(img).dtype} {np.shape(img)}",
+                )
+
+
+# ---------------------------------------------------------------------------------------------- schema
+def _list_type(dtype: pa.DataType, n: int) -> pa.DataType:
+    return pa.list_(dtype, n)
+
+
+_NUMERIC_FEATURES: tuple[tuple[str, str, int, list[str] | None], ...] = (
+    (STATE, "float32", DIM, STATE_NAMES),
+    (STATE_MASK, "bool", DIM, STATE_NAMES),
+    (ACTION, "float32", DIM, STATE_NAMES),
+    (ACTION_MASK, "bool", DIM, STATE_NAMES),
+    (KEYPOINTS, "float32", KEYPOINT_DIM, KEYPOINT_NAMES),
+)
+_INDEX_FEATURES = (
+    ("timestamp", "float32"),
+    ("frame_index", "int64"),
+    ("episode_index", "int64"),
+    ("index", "int64"),
+    ("task_index", "int64"),
+)
+_PA = {"float32": pa.float32(), "bool": pa.bool_(), "int64": pa.int64()}
+
+
+def data_schema() -> pa.Schema:
+    """Schema of data/*.parquet with the `huggingface` metadata LeRobot (HF datasets) writes."""
+    fields = [pa.field(k, _list_type(_PA[d], n)) for k, d, n, _ in _NUMERIC_FEATURES]
+    fields += [pa.field(k, _PA[d]) for k, d in _INDEX_FEATURES]
+    hf = {
+        k: {"feature": {"dtype": d, "_type": "Value"}, "length": n, "_type": "List"}
+        for k, d, n, _ in _NUMERIC_FEATURES
+    }
+    hf.update({k: {"dtype": d, "_type": "Value"} for k, d in _INDEX_FEATURES})
+    meta = {b"huggingface": json.dumps({"info": {"features": hf}}, separators=(",", ":")).encode()}
+    return pa.schema(fields, metadata=meta)
+
+
+def info_features(image_keys: Sequence[str], fps: float, spec: VideoSpec) -> dict:
+    feats: dict[str, Any] = {}
+    for key in image_keys:
+        feats[key] = {
+            "dtype": "video",
+            "shape": list(IMAGE_SHAPE),
+            "names": ["height", "width", "channels"],
+            "info": spec.info(IMAGE_SHAPE[0], IMAGE_SHAPE[1], fps),
+        }
+    for k, d, n, names in _NUMERIC_FEATURES:
+        feats[k] = {"dtype": d, "shape": [n], "names": names}
+    for k, d in _INDEX_FEATURES:
+        feats[k] = {"dtype": d, "shape": [1], "names": None}
+    return feats
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _atomic_write_json(path: Path, obj: Any) -> None:
+    _atomic_write_bytes(path, (json.dumps(obj, indent=4, allow_nan=False) + "\n").encode())
+
+
+def _atomic_write_table(path: Path, table: pa.Table) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    pq.write_table(table, tmp, compression="snappy")
+    os.replace(tmp, path)
+
+
+def _fixed_list(arr: np.ndarray, dtype: pa.DataType) -> pa.Array:
+    arr = np.ascontiguousarray(arr)
+    flat = pa.array(arr.reshape(-1), type=dtype)
+    return pa.FixedSizeListArray.from_arrays(flat, arr.shape[1])
+
+
+def chunk_file(slot: int, chunks_size: int = DEFAULT_CHUNKS_SIZE) -> tuple[int, int]:
+    return slot // chunks_size, slot % chunks_size
+
+
+def data_path(chunk: int, file: int) -> str:
+    return f"data/chunk-{chunk:03d}/file-{file:03d}.parquet"
+
+
+def video_path(key: str, chunk: int, file: int) -> str:
+    return f"videos/{key}/chunk-{chunk:03d}/file-{file:03d}.mp4"
+
+
+def _image_stats(frames: np.ndarray) -> RunningStats:
+    """Per-channel stats of images scaled to [0, 1] on a subsample of frames and pixels (as LeRobot)."""
+    T = frames.shape[0]
+    step = max(1, T // 100)
+    sub = frames[::step, ::4, ::4].reshape(-1, 3).astype(np.float64) / 255.0
+    rs = RunningStats(3)
+    rs.update(sub)
+    rs.frames = int(T)
+    return rs
+
+
+def _episode_stats(ep: EpisodeData, image_keys: Sequence[str]) -> dict[str, RunningStats]:
+    T = len(ep)
+    out = {
+        STATE: RunningStats(DIM, name=STATE).update(ep.state, ep.state_mask),
+        ACTION: RunningStats(DIM, name=ACTION).update(ep.action, ep.action_mask),
+        STATE_MASK: RunningStats(DIM, name=STATE_MASK).update(ep.state_mask.astype(np.float64)),
+        ACTION_MASK: RunningStats(DIM, name=ACTION_MASK).update(ep.action_mask.astype(np.float64)),
+        KEYPOINTS: RunningStats(KEYPOINT_DIM, name=KEYPOINTS).update(ep.keypoints_2d, ignore_nan=True),
+        "timestamp": RunningStats(1).update(np.asarray(ep.timestamps, np.float32)[:, None]),
+        "frame_index": RunningStats(1).update(np.arange(T, dtype=np.float64)[:, None]),
+    }
+    for key in image_keys:
+        out[key] = _image_stats(np.asarray(ep.images[key]))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- parts
+def part_dir(root: Path, slot: int) -> Path:
+    return Path(root) / ".innon" / "parts" / f"slot-{slot:09d}"
+
+
+def part_exists(root, slot: int) -> bool:
+    return (part_dir(Path(root), slot) / "part.json").is_file()
+
+
+def write_part(
+    root,
+    slot: int,
+    ep: EpisodeData,
+    fps: float = 30.0,
+    image_keys: Sequence[str] = (HEAD_IMAGE,),
+    spec: VideoSpec = DEFAULT_SPEC,
+    chunks_size: int = DEFAULT_CHUNKS_SIZE,
+    where: str = "",
+    extra: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write one episode as a part (frames parquet, part.json) plus its final video files.
+
+    Everything goes to temporary names first; the part folder is renamed last, so a part exists
+    only when it is complete. Safe to call from worker processes (each slot is its own files).
+    """
+    root = Path(root)
+    where = where or ep.original_file or f"slot {slot}"
+    ep.validate(where, fps)
+    for key in image_keys:
+        if key not in ep.images:
+            raise DatasetError(where, key, f"missing images (episode has {sorted(ep.images)})")
+    chunk, file = chunk_file(slot, chunks_size)
+    final = part_dir(root, slot)
+    tmp = final.with_name(final.name + f".tmp-{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    try:
+        for key in image_keys:
+            encode_video(root / video_path(key, chunk, file), ep.images[key], fps=fps, spec=spec)
+        T = len(ep)
+        cols = {
+            STATE: _fixed_list(np.asarray(ep.state, np.float32), pa.float32()),
+            STATE_MASK: _fixed_list(np.asarray(ep.state_mask, bool), pa.bool_()),
+            ACTION: _fixed_list(np.asarray(ep.action, np.float32), pa.float32()),
+            ACTION_MASK: _fixed_list(np.asarray(ep.action_mask, bool), pa.bool_()),
+            KEYPOINTS: _fixed_list(np.asarray(ep.keypoints_2d, np.float32), pa.float32()),
+            "timestamp": pa.array((np.arange(T) / fps).astype(np.float32)),
+            "frame_index": pa.array(np.arange(T, dtype=np.int64)),
+        }
+        pq.write_table(pa.table(cols), tmp / "frames.parquet", compression="snappy")
+        stats = _episode_stats(ep, image_keys)
+        meta = {
+            "format": PART_FORMAT,
+            "slot": int(slot),
+            "length": T,
+            "task": ep.task,
+            "embodiment": ep.embodiment,
+            "source": ep.source,
+            "original_file": ep.original_file,
+            "image_keys": list(image_keys),
+            "fps": fps,
+            "stats": stats_state({"episode": stats}),
+            "extra": dict(extra or {}),
+        }
+        (tmp / "part.json").write_text(json.dumps(meta, allow_nan=False))
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return final
+
+
+def _read_part(root: Path, slot_dir: Path) -> dict:
+    try:
+        meta = json.loads((slot_dir / "part.json").read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise DatasetError(str(slot_dir), "part.json", f"unreadable: {e}") from e
+    if meta.get("format") != PART_FORMAT:
+        raise DatasetError(str(slot_dir), "part.json", f"unknown format {meta.get('format')!r}")
+    return meta
+
+
+def list_parts(root) -> list[int]:
+    d = Path(root) / ".innon" / "parts"
+    if not d.is_dir():
+        return []
+    slots = []
+    for p in d.iterdir():
+        if p.name.startswith("slot-") and ".tmp" not in p.name and (p / "part.json").is_file():
+            slots.append(int(p.name[5:]))
+    return sorted(slots)
+
+
+# ---------------------------------------------------------------------------------------------- finalise
+def _stat_columns(features: Mapping[str, RunningStats], shapes: Mapping[str, tuple]) -> dict[str, Any]:
+    row = {}
+    for feat, rs in features.items():
+        for k, v in lerobot_entry(rs, shapes.get(feat)).items():
+            row[f"stats/{feat}/{k}"] = v
+    return row
+
+
+def _tasks_table(tasks: list[str]) -> pa.Table:
+    # pandas metadata as LeRobot writes it (task is the DataFrame index), so pd.read_parquet gives
+    # LeRobot the task-indexed frame it expects.
+    pandas_meta = {
+        "index_columns": ["task"],
+        "column_indexes": [
+            {
+                "name": None,
+                "field_name": None,
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": {"encoding": "UTF-8"},
+            }
+        ],
+        "columns": [
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
+            {
+                "name": "task",
+                "field_name": "task",
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": None,
+            },
+        ],
+        "attributes": {},
+        "creator": {"library": "pyarrow", "version": pa.__version__},
+        "pandas_version": "2.3.3",
+    }
+    schema = pa.schema(
+        [pa.field("task_index", pa.int64()), pa.field("task", pa.string())],
+        metadata={b"pandas": json.dumps(pandas_meta).encode()},
+    )
+    return pa.table({"task_index": np.arange(len(tasks), dtype=np.int64), "task": tasks}, schema=schema)
+
+
+def finalize(
+    root,
+    fps: float = 30.0,
+    robot_type: str | None = None,
+    spec: VideoSpec = DEFAULT_SPEC,
+    chunks_size: int = DEFAULT_CHUNKS_SIZE,
+) -> dict:
+    """Assemble every complete part under `root` into the LeRobot v3 files. Returns info.json's dict.
+
+    Deterministic: depends only on the parts present, not on the order they were written in.
+    """
+    root = Path(root)
+    slots = list_parts(root)
+    parts = [_read_part(root, part_dir(root, s)) for s in slots]
+    image_keys: list[str] = parts[0]["image_keys"] if parts else [HEAD_IMAGE]
+    for p in parts:
+        if p["image_keys"] != image_keys:
+            raise DatasetError(
+                f"slot {p['slot']}", "image_keys", f"{p['image_keys']} differs from {image_keys}"
+            )
+        if abs(p["fps"] - fps) > 1e-9:
+            raise DatasetError(f"slot {p['slot']}", "fps", f"{p['fps']} differs from the dataset's {fps}")
+    tasks: list[str] = []
+    task_index: dict[str, int] = {}
+    for p in parts:
+        if p["task"] not in task_index:
+            task_index[p["task"]] = len(tasks)
+            tasks.append(p["task"])
+    schema = data_schema()
+    shapes = {k: (3, 1, 1) for k in image_keys}
+    rows = []
+    all_stats: dict[str, dict[str, RunningStats]] = {}
+    written_data: set[str] = set()
+    offset = 0
+    for ep_idx, (slot, p) in enumerate(zip(slots, parts)):
+        T = int(p["length"])
+        chunk, file = chunk_file(slot, chunks_size)
+        frames = pq.read_table(part_dir(root, slot) / "frames.parquet")
+        if frames.num_rows != T:
+            raise DatasetError(f"slot {slot}", "frames.parquet", f"{frames.num_rows} rows, part says {T}")
+        cols = {name: frames.column(name) for name in frames.column_names}
+        cols["episode_index"] = pa.array(np.full(T, ep_idx, np.int64))
+        cols["index"] = pa.array(np.arange(offset, offset + T, dtype=np.int64))
+        cols["task_index"] = pa.array(np.full(T, task_index[p["task"]], np.int64))
+        table = pa.table([cols[f.name] for f in schema], schema=schema)
+        rel = data_path(chunk, file)
+        _atomic_write_table(root / rel, table)
+        written_data.add(rel)
+        ep_stats = load_stats_state(p["stats"], where=f"slot {slot}")["episode"]
+        ep_stats["episode_index"] = RunningStats(1).update(np.full((T, 1), ep_idx, np.float64))
+        ep_stats["index"] = RunningStats(1).update(np.arange(offset, offset + T, dtype=np.float64)[:, None])
+        ep_stats["task_index"] = RunningStats(1).update(np.full((T, 1), task_index[p["task"]], np.float64))
+        row: dict[str, Any] = {
+            "episode_index": ep_idx,
+            "tasks": [p["task"]],
+            "length": T,
+            "data/chunk_index": chunk,
+            "data/file_index": file,
+            "dataset_from_index": offset,
+            "dataset_to_index": offset + T,
+        }
+        for key in image_keys:
+            row[f"videos/{key}/chunk_index"] = chunk
+            row[f"videos/{key}/file_index"] = file
+            row[f"videos/{key}/from_timestamp"] = 0.0
+            row[f"videos/{key}/to_timestamp"] = T / fps
+        row.update(_stat_columns(ep_stats, shapes))
+        row["meta/episodes/chunk_index"], row["meta/episodes/file_index"] = chunk_file(
+            ep_idx // chunks_size, chunks_size
+        )
+        for k in EXTRA_EPISODE_COLUMNS:
+            row[k] = p["task"] if k == "instruction" else p[k]
+        rows.append(row)
+        groups = {
+            "all": ep_stats,
+            p["embodiment"]: {k: v for k, v in ep_stats.items() if k in (STATE, ACTION)},
+        }
+        all_stats = merge_groups(all_stats, groups)
+        offset += T
+    # Remove data files of slots that no longer have a part (stale output of an older run).
+    for old in sorted((root / "data").glob("chunk-*/file-*.parquet")):
+        if str(old.relative_to(root)) not in written_data:
+            old.unlink()
+    # Episode table: one file per `chunks_size` episodes.
+    for old in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
+        old.unlink()
+    for start in range(0, len(rows), chunks_size):
+        block = rows[start : start + chunks_size]
+        c, f = chunk_file(start // chunks_size, chunks_size)
+        _atomic_write_table(
+            root / f"meta/episodes/chunk-{c:03d}/file-{f:03d}.parquet", _episodes_table(block)
+        )
+    _atomic_write_table(root / "meta" / "tasks.parquet", _tasks_table(tasks))
+    stats_json = {}
+    if "all" in all_stats:
+        for feat, rs in all_stats["all"].items():
+            stats_json[feat] = lerobot_entry(rs, shapes.get(feat))
+    _atomic_write_json(root / "meta" / "stats.json", stats_json)
+    emb = {g: v for g, v in all_stats.items() if g != "all"}
+    _atomic_write_json(
+        root / "meta" / "embodiment_stats.json",
+        {
+            "format": "innon.embodiment_stats/1",
+            "embodiments": {
+                e: {f: rs.summary((0.01, 0.10, 0.50, 0.90, 0.99)) for f, rs in feats.items()}
+                for e, feats in sorted(emb.items())
+            },
+            "state": stats_state(dict(sorted(emb.items()))),
+        },
+    )
+    embodiments = sorted({p["embodiment"] for p in parts})
+    info = {
+        "codebase_version": CODEBASE_VERSION,
+        "fps": int(fps) if float(fps).is_integer() else fps,
+        "features": info_features(image_keys, fps, spec),
+        "total_episodes": len(parts),
+        "total_frames": offset,
+        "total_tasks": len(tasks),
+        "chunks_size": chunks_size,
+        "data_files_size_in_mb": 100,
+        "video_files_size_in_mb": 200,
+        "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+        "video_path": "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4",
+        "robot_type": robot_type or (embodiments[0] if len(embodiments) == 1 else "mixed"),
+        "splits": {"train": f"0:{len(parts)}"},
+    }
+    _atomic_write_json(root / "meta" / "info.json", info)
+    return info
+
+
+def _episodes_table(rows: list[dict]) -> pa.Table:
+    cols = list(rows[0].keys())
+    arrays = []
+    fields = []
+    for c in cols:
+        vals = [r[c] for r in rows]
+        if c == "tasks":
+            t = pa.list_(pa.string())
+        elif c.startswith("stats/"):
+            depth = np.ndim(vals[0])
+            base = pa.int64() if c.endswith("/count") else pa.float64()
+            t = base
+            for _ in range(depth):
+                t = pa.list_(t)
+        elif c in EXTRA_EPISODE_COLUMNS:
+            t = pa.string()
+        elif c.endswith("_timestamp"):
+            t = pa.float64()
+        else:
+            t = pa.int64()
+        fields.append(pa.field(c, t))
+        arrays.append(pa.array(vals, type=t))
+    return pa.Table.from_arrays(arrays, schema=pa.schema(fields))
+
+
+# ---------------------------------------------------------------------------------------------- writer
+class LeRobotWriter:
+    """Write episodes into a LeRobot v3 dataset; metadata is (re)written on close.
+
+    >>> with LeRobotWriter(root, fps=30, robot_type="human") as w:
+    ...     k = w.add_episode(ep)
+
+    Opening an existing dataset appends after its last slot. Converters with several workers call
+    `write_part` per slot in the workers and `finalize` once (see innon.datasets.convert).
+    """
+
+    def __init__(
+        self,
+        root,
+        fps: float = 30.0,
+        image_keys: Sequence[str] = (HEAD_IMAGE,),
+        robot_type: str | None = None,
+        video_spec: VideoSpec = DEFAULT_SPEC,
+        chunks_size: int = DEFAULT_CHUNKS_SIZE,
+    ):
+        self.root = Path(root)
+        self.fps = float(fps)
+        self.image_keys = tuple(image_keys)
+        self.robot_type = robot_type
+        self.spec = video_spec
+        self.chunks_size = chunks_size
+        self.root.mkdir(parents=True, exist_ok=True)
+        existing = list_parts(self.root)
+        self._next_slot = existing[-1] + 1 if existing else 0
+        self._num_episodes = len(existing)
+        self.info: dict | None = None
+
+    def add_episode(self, ep: EpisodeData, slot: int | None = None) -> int:
+        """Write one episode; returns its episode_index (valid when slots are added in order)."""
+        slot = self._next_slot if slot is None else int(slot)
+        write_part(self.root, slot, ep, self.fps, self.image_keys, self.spec, self.chunks_size)
+        self._next_slot = max(self._next_slot, slot + 1)
+        self._num_episodes += 1
+        return self._num_episodes - 1
+
+    def close(self) -> dict:
+        self.info = finalize(self.root, self.fps, self.robot_type, self.spec, self.chunks_size)
+        return self.info
+
+    def __enter__(self) -> LeRobotWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        # Finalise also after an error: every part already written is complete and stays usable.
+        self.close()
+
+
+# ---------------------------------------------------------------------------------------------- reader
+class LeRobotDataset:
+    """Read a unified (LeRobot v3) dataset: info, episode table, frames as numpy, video frames."""
+
+    def __init__(self, root):
+        self.root = Path(root)
+        info_path = self.root / "meta" / "info.json"
+        if not info_path.is_file():
+            raise DatasetError(str(self.root), "meta/info.json", "missing: not a LeRobot v3 dataset")
+        self.info = json.loads(info_path.read_text())
+        if self.info.get("codebase_version") != CODEBASE_VERSION:
+            raise DatasetError(
+                str(info_path),
+                "codebase_version",
+                f"{self.info.get('codebase_version')!r}, expected {CODEBASE_VERSION}",
+            )
+        self.fps = float(self.info["fps"])
+        self.features = self.info["features"]
+        self.image_keys = [k for k, v in self.features.items() if v["dtype"] == "video"]
+        files = sorted((self.root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+        if files:
+            tables = [pq.read_table(f) for f in files]
+            self._episodes = pa.concat_tables(tables, promote_options="default")
+        else:
+            self._episodes = None
+        t = pq.read_table(self.root / "meta" / "tasks.parquet")
+        self.tasks: list[str] = [None] * t.num_rows  # type: ignore[list-item]
+        for i, s in zip(t.column("task_index").to_pylist(), t.column("task").to_pylist()):
+            self.tasks[i] = s
+        stats_path = self.root / "meta" / "stats.json"
+        self.stats = json.loads(stats_path.read_text()) if stats_path.is_file() else None
+        emb_path = self.root / "meta" / "embodiment_stats.json"
+        self.embodiment_stats = json.loads(emb_path.read_text()) if emb_path.is_file() else None
+        n = self.num_episodes
+        if n != self.info["total_episodes"]:
+            raise DatasetError(
+                str(self.root), "meta/episodes", f"{n} episodes, info.json says {self.info['total_episodes']}"
+            )
+        self._frames_cache: dict[int, pa.Table] = {}
+
+    @property
+    def num_episodes(self) -> int:
+        return 0 if self._episodes is None else self._episodes.num_rows
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.info["total_frames"])
+
+    def episodes(self, columns: Sequence[str] | None = None) -> list[dict]:
+        """The episode table as a list of dicts (stats columns left out unless asked for)."""
+        if self._episodes is None:
+            return []
+        cols = columns or [c for c in self._episodes.column_names if not c.startswith("stats/")]
+        return self._episodes.select(list(cols)).to_pylist()
+
+    def episode(self, k: int) -> dict:
+        if not 0 <= k < self.num_episodes:
+            raise DatasetError(
+                str(self.root), "episode_index", f"{k} out of range 0..{self.num_episodes - 1}"
+            )
+        return self.episodes()[k] if self.num_episodes < 64 else self._episodes.slice(k, 1).to_pylist()[0]
+
+    def _episode_table(self, k: int) -> pa.Table:
+        if k not in self._frames_cache:
+            ep = self.episode(k)
+            path = self.root / data_path(ep["data/chunk_index"], ep["data/file_index"])
+            t = pq.read_table(path)
+            ep_col = np.asarray(t.column("episode_index"))
+            if not (ep_col == k).all():
+                t = t.filter(pa.compute.equal(t.column("episode_index"), k))
+            if t.num_rows != ep["length"]:
+                raise DatasetError(
+                    str(path), "length", f"{t.num_rows} rows for episode {k}, table says {ep['length']}"
+                )
+            self._frames_cache = {k: t}
+        return self._frames_cache[k]
+
+    def frames(self, k: int) -> dict[str, np.ndarray]:
+        """Per-frame columns of episode k as numpy arrays ((T, D) for vectors)."""
+        t = self._episode_table(k)
+        out = {}
+        for name in t.column_names:
+            col = t.column(name).combine_chunks()
+            if pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type):
+                n = col.type.list_size if pa.types.is_fixed_size_list(col.type) else None
+                vals = col.flatten().to_numpy(zero_copy_only=False)
+                out[name] = vals.reshape(len(col), n if n else -1)
+            else:
+                out[name] = col.to_numpy(zero_copy_only=False)
+        return out
+
+    def video_path(self, k: int, key: str = HEAD_IMAGE) -> Path:
+        ep = self.episode(k)
+        return self.root / video_path(key, ep[f"videos/{key}/chunk_index"], ep[f"videos/{key}/file_index"])
+
+    def video_frames(self, k: int, indices=None, key: str = HEAD_IMAGE) -> np.ndarray:
+        """Decoded frames (n, 240, 320, 3) uint8 of episode k (all frames when indices is None)."""
+        ep = self.episode(k)
+        start = float(ep[f"videos/{key}/from_timestamp"])
+        with VideoReader(self.video_path(k, key)) as r:
+            first = int(round(start * self.fps))
+            idx = np.arange(ep["length"]) if indices is None else np.asarray(indices, np.int64)
+            if idx.size and (idx.min() < 0 or idx.max() >= ep["length"]):
+                raise DatasetError(
+                    str(self.video_path(k, key)), key, f"frame index out of range for episode {k}"
+                )
+            return r.read(idx + first)
