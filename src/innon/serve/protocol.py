@@ -10,7 +10,7 @@ An observation is a msgpack map; nested maps are flattened with ``/`` so that bo
   ``observation/joint_positions`` (nq,) float with ``embodiment`` (forward kinematics on the server).
 - ``embodiment``: a robot name the server allows (or ``human``); with a robot the reply also
   carries the joint-target chunk.
-- ``prompt``: the language instruction (openpi's key); ``instruction`` is accepted as an alias.
+- ``prompt``: the language instruction, required (openpi's key); ``instruction`` is an alias.
 """
 
 from __future__ import annotations
@@ -134,7 +134,9 @@ def parse_request(obs, limits: RequestLimits = RequestLimits()) -> Request:
     if len(images) > limits.max_cameras:
         raise RequestError(IMAGE_PREFIX + "*", f"{len(images)} cameras, at most {limits.max_cameras}")
 
-    prompt = flat.get(PROMPT, flat.get("instruction", ""))
+    if PROMPT not in flat and "instruction" not in flat:
+        raise RequestError(PROMPT, "missing: send the language instruction (may be empty)")
+    prompt = flat.get(PROMPT, flat.get("instruction"))
     if isinstance(prompt, bytes):
         prompt = prompt.decode("utf-8", errors="replace")
     if not isinstance(prompt, str):
