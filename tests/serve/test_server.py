@@ -80,7 +80,7 @@ def bad_messages(tmp_path) -> list[tuple[str, object]]:
     pickled = pickle.dumps(np.array([_Boom()], dtype=object))
     rng = np.random.default_rng(0)
     out: list[tuple[str, object]] = []
-    for i in range(12):
+    for _ in range(12):
         out.append(("garbage", rng.integers(0, 256, int(rng.integers(1, 5000)), dtype=np.uint8).tobytes()))
     out += [
         ("text frame", "hello"),
