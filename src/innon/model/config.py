@@ -90,7 +90,9 @@ class Human0Config:
 
     def __post_init__(self) -> None:
         if self.backbone.depth != self.expert.depth:
-            raise ValueError(f"config {self.name}: backbone and expert depths differ (shared attention per layer)")
+            raise ValueError(
+                f"config {self.name}: backbone and expert depths differ (shared attention per layer)"
+            )
         for f in ("num_heads", "num_kv_heads", "head_dim"):
             if getattr(self.backbone, f) != getattr(self.expert, f):
                 raise ValueError(f"config {self.name}: backbone and expert {f} differ (shared attention)")
@@ -138,19 +140,25 @@ _REGISTRY: dict[str, Human0Config] = {
         name="small",
         vision=VisionSpec(width=384, depth=12, mlp_dim=1536, num_heads=6, image_size=224, patch_size=16),
         backbone=GemmaSpec(width=1024, depth=12, mlp_dim=4096, num_heads=8, num_kv_heads=1, head_dim=128),
-        expert=GemmaSpec(width=512, depth=12, mlp_dim=2048, num_heads=8, num_kv_heads=1, head_dim=128, vocab_size=0),
+        expert=GemmaSpec(
+            width=512, depth=12, mlp_dim=2048, num_heads=8, num_kv_heads=1, head_dim=128, vocab_size=0
+        ),
         action_horizon=50,
         discriminator=DiscriminatorConfig(dim=256, num_heads=4, mlp_dim=256),
     ),
     # CPU tests and the demo: a few million params
     "tiny": Human0Config(
         name="tiny",
-        vision=VisionSpec(width=64, depth=2, mlp_dim=128, num_heads=4, image_size=32, patch_size=8),
-        backbone=GemmaSpec(width=64, depth=2, mlp_dim=128, num_heads=4, num_kv_heads=1, head_dim=16, vocab_size=512),
-        expert=GemmaSpec(width=32, depth=2, mlp_dim=64, num_heads=4, num_kv_heads=1, head_dim=16, vocab_size=0),
+        vision=VisionSpec(width=128, depth=2, mlp_dim=256, num_heads=4, image_size=32, patch_size=8),
+        backbone=GemmaSpec(
+            width=256, depth=3, mlp_dim=512, num_heads=4, num_kv_heads=1, head_dim=32, vocab_size=512
+        ),
+        expert=GemmaSpec(
+            width=128, depth=3, mlp_dim=256, num_heads=4, num_kv_heads=1, head_dim=32, vocab_size=0
+        ),
         action_horizon=10,
         max_token_len=16,
-        discriminator=DiscriminatorConfig(dim=32, num_heads=4, mlp_dim=32),
+        discriminator=DiscriminatorConfig(dim=64, num_heads=4, mlp_dim=64),
     ),
 }
 
