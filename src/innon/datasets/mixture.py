@@ -1,0 +1,414 @@
+"""Weighted dataset mixtures: named recipes and a deterministic, resumable, distributed sampler.
+
+A recipe (:class:`MixtureRecipe`, frozen; also loadable from YAML) lists datasets with sampling
+weights and optional embodiment / task filters. :class:`MixtureSampler` turns the sizes of the
+(filtered) sources and their weights into a stream of global sample indices:
+
+- Per epoch of ``L`` samples, source ``s`` gets ``n_s`` samples (largest-remainder rounding of
+  ``w_s · L``), placed at keys ``(k + u_s) / n_s`` (``u_s`` a seeded offset) and merged by key.
+  Any prefix of the stream therefore holds ``w_s · P ± 1`` samples of each source: realised
+  fractions match the weights at every batch size, not just on average.
+- Inside a source, sample ``k`` is frame ``perm_c(k mod M_s)`` where ``perm_c`` is a seeded
+  Feistel permutation of ``[0, M_s)`` for cycle ``c = k // M_s``: no repeats until a source is
+  exhausted, fresh order per cycle and epoch, O(1) memory at any dataset size.
+- Rank ``r`` of ``W`` takes the global positions ``r, r + W, …`` (disjoint streams, equal length
+  ``L // W`` on every rank). ``state_dict()``/``load_state_dict()`` resume mid-epoch exactly: the
+  stream is a pure function of (seed, epoch, position), so resuming jumps there without replay.
+
+See docs/PIPELINE.md.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+class MixtureError(ValueError):
+    """Bad recipe, weights, sizes or sampler state."""
+
+
+# ---------------------------------------------------------------------- recipes
+@dataclass(frozen=True)
+class MixtureSource:
+    """One dataset in a mixture. ``path`` is relative to the recipe's root unless absolute."""
+
+    path: str
+    weight: float = 1.0
+    embodiments: tuple[str, ...] = ()  # keep only episodes of these embodiments (empty: all)
+    tasks: tuple[str, ...] = ()  # keep only episodes with one of these instructions (empty: all)
+    name: str = ""  # id reported by `innon dataset mix`; default: the path's last part
+
+    @property
+    def id(self) -> str:
+        return self.name or Path(self.path).name
+
+
+@dataclass(frozen=True)
+class MixtureRecipe:
+    """A named mixture of datasets with sampling weights (normalised to sum 1)."""
+
+    name: str
+    sources: tuple[MixtureSource, ...]
+    root: str = ""  # directory the source paths are relative to ("" = current directory)
+    description: str = ""
+
+    def __post_init__(self):
+        if not self.sources:
+            raise MixtureError(f"recipe {self.name!r}: no sources")
+        for s in self.sources:
+            if not (s.weight >= 0 and math.isfinite(s.weight)):
+                raise MixtureError(f"recipe {self.name!r}: source {s.id!r} has weight {s.weight}")
+        if sum(s.weight for s in self.sources) <= 0:
+            raise MixtureError(f"recipe {self.name!r}: weights sum to zero")
+        ids = [s.id for s in self.sources]
+        if len(set(ids)) != len(ids):
+            raise MixtureError(f"recipe {self.name!r}: duplicate source ids {ids}; give them names")
+
+    @property
+    def weights(self) -> np.ndarray:
+        w = np.array([s.weight for s in self.sources], np.float64)
+        return w / w.sum()
+
+    def resolve(self, source: MixtureSource) -> Path:
+        p = Path(source.path).expanduser()
+        return p if p.is_absolute() or not self.root else Path(self.root).expanduser() / p
+
+    def with_root(self, root: str | Path) -> MixtureRecipe:
+        return MixtureRecipe(self.name, self.sources, str(root), self.description)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], where: str = "recipe", root: str = "") -> MixtureRecipe:
+        try:
+            raw = d["sources"]
+            sources = tuple(
+                MixtureSource(
+                    path=str(s["path"]),
+                    weight=float(s.get("weight", 1.0)),
+                    embodiments=tuple(s.get("embodiments", ()) or ()),
+                    tasks=tuple(s.get("tasks", ()) or ()),
+                    name=str(s.get("name", "")),
+                )
+                for s in raw
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise MixtureError(
+                f"{where}: malformed recipe ({e!r}); want sources: [{{path, weight}}, ...]"
+            ) from e
+        return cls(
+            name=str(d.get("name", Path(where).stem)),
+            sources=sources,
+            root=str(d.get("root", root)),
+            description=str(d.get("description", "")),
+        )
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> MixtureRecipe:
+        """Load a YAML recipe; relative source paths (and a relative ``root``) are relative to the file."""
+        import yaml
+
+        path = Path(path)
+        try:
+            d = yaml.safe_load(path.read_text())
+        except FileNotFoundError:
+            raise MixtureError(f"{path}: recipe file not found") from None
+        except yaml.YAMLError as e:
+            raise MixtureError(f"{path}: not valid YAML: {e}") from e
+        if not isinstance(d, dict):
+            raise MixtureError(f"{path}: a recipe is a mapping with 'sources'")
+        root = Path(d.get("root", "")).expanduser()
+        d = {**d, "root": str(root if root.is_absolute() else (path.parent / root))}
+        return cls.from_dict(d, where=str(path))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "description": self.description,
+            "root": self.root,
+            "sources": [
+                {
+                    "path": s.path,
+                    "weight": s.weight,
+                    "embodiments": list(s.embodiments),
+                    "tasks": list(s.tasks),
+                    "name": s.name,
+                }
+                for s in self.sources
+            ],
+        }
+
+
+# The registry of named recipes (paths relative to the data root given at run time, e.g. --root).
+# Weights follow the paper: pre-training rebalances away from the overwhelming human data
+# (figure 4); post-training samples human data about 70 % of the time.
+RECIPES: dict[str, MixtureRecipe] = {
+    r.name: r
+    for r in (
+        MixtureRecipe(
+            "pretrain_phsd",
+            (
+                MixtureSource("egodex", 0.5),
+                MixtureSource("ph2d", 0.2, name="ph2d"),
+                MixtureSource("actionnet", 0.3),
+            ),
+            description="in-the-wild pre-training mix: EgoDex, PH2D (human + H1), Fourier ActionNet",
+        ),
+        MixtureRecipe(
+            "posttrain_ontask",
+            (
+                MixtureSource("ontask_human", 0.7, embodiments=("human",)),
+                MixtureSource("ontask_robot", 0.3),
+            ),
+            description="on-task post-training: human recordings ~70 %, robot teleoperation ~30 %",
+        ),
+    )
+}
+
+
+def get_recipe(name_or_path: str | Path, root: str | Path | None = None) -> MixtureRecipe:
+    """A registered recipe by name, or a YAML file; ``root`` overrides the source root."""
+    key = str(name_or_path)
+    if key in RECIPES:
+        recipe = RECIPES[key]
+    elif Path(key).suffix in (".yaml", ".yml") or Path(key).is_file():
+        recipe = MixtureRecipe.from_yaml(key)
+    else:
+        raise MixtureError(f"unknown recipe {key!r}: not a file and not one of {sorted(RECIPES)}")
+    return recipe.with_root(root) if root is not None else recipe
+
+
+# ---------------------------------------------------------------------- permutation
+_M64 = np.uint64(0xFFFFFFFFFFFFFFFF)
+
+
+def _mix64(x: np.ndarray) -> np.ndarray:
+    """splitmix64 finaliser (a bijective 64-bit mixer), vectorised; wraps modulo 2^64."""
+    with np.errstate(over="ignore"):
+        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        return x ^ (x >> np.uint64(31))
+
+
+def _key(*parts: int) -> int:
+    h = np.uint64(0x9E3779B97F4A7C15)
+    for p in parts:
+        h = _mix64(np.asarray([h ^ np.uint64(p & 0xFFFFFFFFFFFFFFFF)], np.uint64))[0]
+    return int(h)
+
+
+def feistel_permute(i: np.ndarray, n: int, key: int, rounds: int = 4) -> np.ndarray:
+    """A seeded permutation of ``[0, n)`` evaluated at ``i`` (balanced Feistel + cycle walking)."""
+    i = np.asarray(i, np.uint64)
+    if n <= 1:
+        return np.zeros_like(i)
+    half = max(1, math.ceil(math.log2(n) / 2))
+    lo_mask = np.uint64((1 << half) - 1)
+    keys = [np.uint64(_key(key, r)) for r in range(rounds)]
+
+    def enc(x):
+        left, right = x >> np.uint64(half), x & lo_mask
+        for k in keys:
+            left, right = right, left ^ (_mix64(right ^ k) & lo_mask)
+        return (left << np.uint64(half)) | right
+
+    out = enc(i)
+    bad = out >= np.uint64(n)
+    while bad.any():  # cycle walking: stays inside [0, n) and keeps it a bijection
+        out[bad] = enc(out[bad])
+        bad = out >= np.uint64(n)
+    return out
+
+
+# ---------------------------------------------------------------------- sampler
+@dataclass
+class _EpochPlan:
+    counts: np.ndarray  # samples per source this epoch
+    offsets: np.ndarray  # u_s in [0, 1)
+
+
+@dataclass
+class MixtureSampler:
+    """Deterministic weighted sampler over concatenated sources, yielding global indices.
+
+    ``sizes[s]`` frames in source ``s`` (global index = ``sum(sizes[:s]) + frame``); ``weights``
+    need not be normalised; ``samples_per_epoch`` defaults to the total size. Iterable and sized,
+    so it works as a ``torch.utils.data.DataLoader`` ``sampler``.
+    """
+
+    sizes: Sequence[int]
+    weights: Sequence[float]
+    seed: int = 0
+    samples_per_epoch: int | None = None
+    rank: int = 0
+    world_size: int = 1
+    epoch: int = field(default=0)
+    _position: int = field(default=0, repr=False)  # samples this rank yielded in this epoch
+
+    def __post_init__(self):
+        self.sizes = np.asarray(self.sizes, np.int64)
+        w = np.asarray(self.weights, np.float64)
+        if self.sizes.ndim != 1 or w.shape != self.sizes.shape:
+            raise MixtureError(f"sizes {self.sizes.shape} and weights {w.shape} must be equal-length 1-d")
+        if (self.sizes < 0).any():
+            raise MixtureError(f"negative source size in {self.sizes.tolist()}")
+        if (w < 0).any() or not np.isfinite(w).all():
+            raise MixtureError(f"weights must be finite and >= 0, got {w.tolist()}")
+        w = np.where(self.sizes > 0, w, 0.0)  # an empty source (e.g. filtered out) cannot be sampled
+        if w.sum() <= 0:
+            raise MixtureError(f"no source with positive weight has frames (sizes {self.sizes.tolist()})")
+        self.weights = w / w.sum()
+        if not 0 <= self.rank < self.world_size:
+            raise MixtureError(f"rank {self.rank} not in 0..{self.world_size - 1}")
+        total = int(self.samples_per_epoch or self.sizes.sum())
+        if total < self.world_size:
+            raise MixtureError(f"samples_per_epoch {total} < world_size {self.world_size}")
+        self.samples_per_epoch = total
+        self._starts = np.concatenate([[0], np.cumsum(self.sizes)[:-1]]).astype(np.int64)
+
+    # -- epoch plan
+    def _plan(self, epoch: int) -> _EpochPlan:
+        exact = self.weights * self.samples_per_epoch
+        counts = np.floor(exact).astype(np.int64)
+        short = self.samples_per_epoch - counts.sum()
+        if short:
+            # Largest remainder; ties broken by source order so the plan is deterministic.
+            order = np.lexsort((np.arange(len(exact)), -(exact - counts)))
+            counts[order[:short]] += 1
+        rng = np.random.default_rng([self.seed, epoch, 0x4D4958])
+        return _EpochPlan(counts, rng.random(len(counts)))
+
+    def _count_before(self, plan: _EpochPlan, t: float) -> np.ndarray:
+        """Samples of each source with key < t (key of sample k = (k + u) / n)."""
+        n = plan.counts
+        c = np.clip(np.ceil(t * n - plan.offsets).astype(np.int64), 0, n)
+        # Correct the closed form by one step either way so that it agrees exactly with the keys as
+        # computed in floating point (the window sort uses those), whatever the rounding.
+        safe_n = np.maximum(n, 1)
+        c = np.where((c > 0) & ((c - 1 + plan.offsets) / safe_n >= t), c - 1, c)
+        c = np.where((c < n) & ((c + plan.offsets) / safe_n < t), c + 1, c)
+        return c
+
+    def _global_window(self, plan: _EpochPlan, start: int, stop: int) -> np.ndarray:
+        """Global stream positions [start, stop) of the epoch as global sample indices."""
+        lo_t = self._key_at(plan, start)
+        hi_t = self._key_at(plan, stop)
+        src, ks, keys = [], [], []
+        k_lo, k_hi = self._count_before(plan, lo_t), self._count_before(plan, hi_t)
+        for s in np.nonzero(plan.counts)[0]:
+            k = np.arange(k_lo[s], k_hi[s] + 1)
+            k = k[k < plan.counts[s]]
+            src.append(np.full(len(k), s))
+            ks.append(k)
+            keys.append((k + plan.offsets[s]) / plan.counts[s])
+        src, ks, keys = np.concatenate(src), np.concatenate(ks), np.concatenate(keys)
+        order = np.lexsort((src, keys))
+        src, ks = src[order], ks[order]
+        first = int(k_lo.sum())  # items with key < lo_t: the window starts at this position
+        sel = slice(start - first, stop - first)
+        return self._frames(src[sel], ks[sel])
+
+    def _key_at(self, plan: _EpochPlan, position: int) -> float:
+        """Largest key threshold t with fewer than ``position`` +1 samples strictly before it."""
+        if position <= 0:
+            return 0.0
+        lo, hi = 0.0, 1.0 + 1e-9
+        for _ in range(64):  # bisection on the key: count_before is monotone in t
+            mid = (lo + hi) / 2
+            if self._count_before(plan, mid).sum() <= position:
+                lo = mid
+            else:
+                hi = mid
+        return lo
+
+    def _frames(self, src: np.ndarray, k: np.ndarray) -> np.ndarray:
+        out = np.empty(len(src), np.int64)
+        for s in np.unique(src):
+            sel = src == s
+            m = int(self.sizes[s])
+            cycle, pos = np.divmod(k[sel], m)
+            frames = np.empty(len(pos), np.int64)
+            for c in np.unique(cycle):
+                cs = cycle == c
+                key = _key(self.seed, self.epoch, int(s), int(c))
+                frames[cs] = feistel_permute(pos[cs], m, key).astype(np.int64)
+            out[sel] = self._starts[s] + frames
+        return out
+
+    # -- iteration
+    def __len__(self) -> int:
+        return self.samples_per_epoch // self.world_size
+
+    def __iter__(self) -> Iterator[int]:
+        plan = self._plan(self.epoch)
+        n = len(self)
+        block = 4096
+        while self._position < n:
+            # This rank's positions p_j = rank + j·W for j in [position, position + block).
+            j0, j1 = self._position, min(n, self._position + block)
+            g0, g1 = self.rank + j0 * self.world_size, self.rank + (j1 - 1) * self.world_size + 1
+            window = self._global_window(plan, g0, g1)[:: self.world_size]
+            for idx in window:
+                self._position += 1
+                yield int(idx)
+        self.epoch += 1
+        self._position = 0
+
+    def indices(self, count: int | None = None) -> np.ndarray:
+        """The next ``count`` indices of this rank (advancing the state), as an array."""
+        count = len(self) - self._position if count is None else count
+        out = np.empty(count, np.int64)
+        it = iter(self)
+        for i in range(count):
+            try:
+                out[i] = next(it)
+            except StopIteration:  # epoch ended: continue with the next one
+                it = iter(self)
+                out[i] = next(it)
+        return out
+
+    def set_epoch(self, epoch: int) -> None:
+        """Start ``epoch`` from its beginning (as DistributedSampler.set_epoch)."""
+        self.epoch = int(epoch)
+        self._position = 0
+
+    def source_of(self, index: np.ndarray | int) -> np.ndarray:
+        """Source number of global indices."""
+        return np.searchsorted(self._starts, np.asarray(index), side="right") - 1
+
+    # -- checkpointing
+    def _fingerprint(self) -> list:
+        return [self.sizes.tolist(), [round(float(w), 12) for w in self.weights], self.samples_per_epoch]
+
+    def state_dict(self, samples_consumed: int | None = None) -> dict[str, Any]:
+        """Resumable state. With a prefetching DataLoader pass ``samples_consumed`` (this rank's
+        samples actually trained on in this epoch), since the sampler itself runs ahead."""
+        pos = self._position if samples_consumed is None else int(samples_consumed)
+        return {
+            "seed": self.seed,
+            "epoch": self.epoch,
+            "position": pos,
+            "rank": self.rank,
+            "world_size": self.world_size,
+            "fingerprint": self._fingerprint(),
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        if list(state["fingerprint"]) != self._fingerprint():
+            raise MixtureError(
+                "sampler state is for a different mixture (source sizes, weights or epoch length changed): "
+                f"{state['fingerprint']} vs {self._fingerprint()}"
+            )
+        if state["world_size"] != self.world_size or state["seed"] != self.seed:
+            raise MixtureError(
+                f"sampler state has seed {state['seed']} / world_size {state['world_size']}, "
+                f"this sampler {self.seed} / {self.world_size}"
+            )
+        if not 0 <= state["position"] <= len(self):
+            raise MixtureError(f"sampler position {state['position']} outside 0..{len(self)}")
+        self.epoch = int(state["epoch"])
+        self._position = int(state["position"])

@@ -1,0 +1,148 @@
+"""Mixture recipes and the sampler: fractions, determinism, distributed disjointness, resume."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from innon.datasets.mixture import (
+    RECIPES,
+    MixtureError,
+    MixtureRecipe,
+    MixtureSampler,
+    MixtureSource,
+    feistel_permute,
+    get_recipe,
+)
+
+SIZES = [5000, 120, 900]
+WEIGHTS = [0.2, 0.5, 0.3]  # the small source is oversampled, the large one subsampled
+
+
+def test_realised_fractions_match_weights_at_every_prefix():
+    s = MixtureSampler(SIZES, WEIGHTS, seed=0, samples_per_epoch=3000)
+    idx = s.indices(3000)
+    src = s.source_of(idx)
+    for n in (10, 64, 256, 1000, 3000):
+        counts = np.bincount(src[:n], minlength=3)
+        # Deterministic interleaving: never more than one sample away from w * n.
+        assert np.all(np.abs(counts - np.asarray(WEIGHTS) * n) <= 1.0), (n, counts)
+    # Over several epochs too (epoch boundaries included).
+    many = s.source_of(s.indices(7000))
+    np.testing.assert_allclose(np.bincount(many) / 7000, WEIGHTS, atol=2e-3)
+
+
+def test_indices_stay_in_their_source_and_cover_without_repeats():
+    s = MixtureSampler(SIZES, WEIGHTS, seed=1, samples_per_epoch=3000)
+    idx = s.indices(3000)
+    starts = np.cumsum([0] + SIZES)
+    for k in range(3):
+        mine = idx[(idx >= starts[k]) & (idx < starts[k + 1])]
+        n_unique = len(np.unique(mine))
+        # No repeat within a source until it is exhausted: min(draws, size) distinct frames.
+        assert n_unique == min(len(mine), SIZES[k])
+    # The oversampled source (120 frames, 1500 draws) is fully covered.
+    assert len(np.unique(idx[(idx >= starts[1]) & (idx < starts[2])])) == 120
+
+
+def test_deterministic_for_a_seed_and_different_across_seeds_and_epochs():
+    a = MixtureSampler(SIZES, WEIGHTS, seed=7).indices(500)
+    b = MixtureSampler(SIZES, WEIGHTS, seed=7).indices(500)
+    c = MixtureSampler(SIZES, WEIGHTS, seed=8).indices(500)
+    np.testing.assert_array_equal(a, b)
+    assert (a != c).mean() > 0.5
+    s = MixtureSampler(SIZES, WEIGHTS, seed=7)
+    e0 = np.array(list(s))
+    e1 = np.array(list(s))  # next epoch
+    assert s.epoch == 2 and (e0 != e1).mean() > 0.5
+    s.set_epoch(0)
+    np.testing.assert_array_equal(np.array(list(s)), e0)
+
+
+def test_distributed_ranks_are_disjoint_and_partition_the_global_stream():
+    world = 4
+    total = 4002  # not divisible by the world size: every rank still gets the same length
+    single = MixtureSampler(SIZES, WEIGHTS, seed=3, samples_per_epoch=total).indices(total)
+    ranks = [
+        MixtureSampler(SIZES, WEIGHTS, seed=3, samples_per_epoch=total, rank=r, world_size=world)
+        for r in range(world)
+    ]
+    streams = [np.array(list(r)) for r in ranks]
+    assert {len(x) for x in streams} == {total // world}
+    for r, x in enumerate(streams):
+        np.testing.assert_array_equal(x, single[r::world][: total // world])
+    # With epochs no longer than the sources, no two ranks ever see the same sample.
+    sizes = [3000, 2000]
+    ranks = [MixtureSampler(sizes, [0.6, 0.4], seed=3, rank=r, world_size=world) for r in range(world)]
+    seen = np.concatenate([np.array(list(r)) for r in ranks])
+    assert len(np.unique(seen)) == len(seen) == 5000
+
+
+def test_resume_mid_epoch_exactly():
+    ref = MixtureSampler(SIZES, WEIGHTS, seed=5, samples_per_epoch=2000, rank=1, world_size=2)
+    full = np.array(list(ref) + list(ref))  # two epochs
+    s = MixtureSampler(SIZES, WEIGHTS, seed=5, samples_per_epoch=2000, rank=1, world_size=2)
+    it = iter(s)
+    head = [next(it) for _ in range(1234 % 1000 + 37)]
+    state = s.state_dict()
+    resumed = MixtureSampler(SIZES, WEIGHTS, seed=5, samples_per_epoch=2000, rank=1, world_size=2)
+    resumed.load_state_dict(state)
+    rest = list(resumed) + list(resumed)
+    np.testing.assert_array_equal(np.array(head + rest)[: len(full)], full)
+    # A DataLoader prefetches: the trainer can record what it actually consumed instead.
+    s2 = MixtureSampler(SIZES, WEIGHTS, seed=5, samples_per_epoch=2000, rank=1, world_size=2)
+    it2 = iter(s2)
+    for _ in range(100):
+        next(it2)
+    st = s2.state_dict(samples_consumed=60)
+    r2 = MixtureSampler(SIZES, WEIGHTS, seed=5, samples_per_epoch=2000, rank=1, world_size=2)
+    r2.load_state_dict(st)
+    np.testing.assert_array_equal(r2.indices(10), full[60:70])
+
+
+def test_resume_rejects_a_different_mixture():
+    s = MixtureSampler(SIZES, WEIGHTS, seed=5)
+    state = s.state_dict()
+    with pytest.raises(MixtureError, match="different mixture"):
+        MixtureSampler([5000, 121, 900], WEIGHTS, seed=5).load_state_dict(state)
+    with pytest.raises(MixtureError, match="seed"):
+        MixtureSampler(SIZES, WEIGHTS, seed=6).load_state_dict(state)
+
+
+def test_empty_or_zero_weight_sources_are_never_sampled():
+    s = MixtureSampler([100, 0, 50], [1.0, 5.0, 0.0], seed=0)
+    assert set(np.unique(s.source_of(s.indices(300)))) == {0}
+    with pytest.raises(MixtureError, match="no source"):
+        MixtureSampler([0, 10], [1.0, 0.0])
+
+
+def test_feistel_is_a_permutation():
+    for n in (1, 2, 3, 17, 1000, 4097):
+        p = feistel_permute(np.arange(n), n, key=12345)
+        assert sorted(p.tolist()) == list(range(n))
+    big = feistel_permute(np.arange(10), 10**9, key=1)
+    assert (big < 10**9).all() and len(set(big.tolist())) == 10
+
+
+def test_recipe_yaml_and_registry(tmp_path):
+    (tmp_path / "mix.yaml").write_text(
+        "name: mine\nroot: data\nsources:\n"
+        "  - {path: egodex, weight: 3}\n"
+        "  - {path: /abs/g1, weight: 1, embodiments: [g1_inspire], tasks: [pick the cup], name: g1}\n"
+    )
+    r = get_recipe(tmp_path / "mix.yaml")
+    assert r.name == "mine"
+    np.testing.assert_allclose(r.weights, [0.75, 0.25])
+    assert r.resolve(r.sources[0]) == tmp_path / "data" / "egodex"
+    assert str(r.resolve(r.sources[1])) == "/abs/g1"
+    assert r.sources[1].embodiments == ("g1_inspire",) and r.sources[1].id == "g1"
+    assert MixtureRecipe.from_dict(r.to_dict()) == r
+    assert get_recipe("posttrain_ontask").weights[0] == pytest.approx(0.7)
+    assert set(RECIPES) >= {"pretrain_phsd", "posttrain_ontask"}
+    with pytest.raises(MixtureError, match="unknown recipe"):
+        get_recipe("nope")
+    with pytest.raises(MixtureError, match="duplicate"):
+        MixtureRecipe("x", (MixtureSource("a/d"), MixtureSource("b/d")))
+    (tmp_path / "bad.yaml").write_text("sources: [{weight: 1}]\n")
+    with pytest.raises(MixtureError, match="bad.yaml"):
+        get_recipe(tmp_path / "bad.yaml")
