@@ -1,0 +1,74 @@
+"""Finding a robot's description file without copying official files into the project.
+
+Search order: the ``assets=`` argument (``--assets DIR``), ``$INNON_ROBOT_ASSETS`` (one or
+more directories separated by ``os.pathsep``), the cache ``~/.cache/innon/robots`` (or
+``$INNON_CACHE/robots``), then a download of the description file from the official URL in
+the config into the cache. Built-in descriptions (written for innon) ship in the package.
+"""
+
+from __future__ import annotations
+
+import os
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+from .config import PACKAGE_ASSETS, RobotConfig
+
+
+class AssetNotFoundError(FileNotFoundError):
+    pass
+
+
+def cache_dir() -> Path:
+    root = os.environ.get("INNON_CACHE")
+    return (Path(root) if root else Path.home() / ".cache" / "innon") / "robots"
+
+
+def search_roots(assets: str | Path | None = None) -> list[Path]:
+    roots: list[Path] = []
+    if assets is not None:
+        roots.append(Path(assets).expanduser())
+    env = os.environ.get("INNON_ROBOT_ASSETS", "")
+    roots += [Path(p).expanduser() for p in env.split(os.pathsep) if p]
+    roots.append(cache_dir())
+    return roots
+
+
+def download(url: str, dest: Path, timeout: float = 20.0) -> Path:
+    """Fetch one file atomically (temp name, then rename)."""
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dest.with_name(dest.name + ".part")
+    with urllib.request.urlopen(url, timeout=timeout) as r:  # noqa: S310 (URL from a config)
+        tmp.write_bytes(r.read())
+    tmp.replace(dest)
+    return dest
+
+
+def resolve_description(config: RobotConfig, assets: str | Path | None = None, allow_download: bool = True) -> Path:
+    d = config.description
+    if d.builtin:
+        p = PACKAGE_ASSETS / d.path
+        if not p.is_file():
+            raise AssetNotFoundError(f"{config.source}: built-in description {p} is missing from the package")
+        return p
+    roots = search_roots(assets)
+    for r in roots:
+        p = r / d.path
+        if p.is_file():
+            return p
+    tried = [str(r / d.path) for r in roots]
+    reason = "no download URL in the config (description.url)"
+    if allow_download and d.url:
+        dest = cache_dir() / d.path
+        try:
+            # Kinematics needs only the description file; meshes are optional (display warns).
+            return download(d.url, dest)
+        except (urllib.error.URLError, OSError, TimeoutError) as e:
+            reason = f"download from {d.url} failed: {e}"
+    raise AssetNotFoundError(
+        f"robot '{config.name}' ({config.source}): description '{d.path}' not found. Searched: "
+        + "; ".join(tried)
+        + f". {reason}. Official source: {d.repository} {d.repository_path}. "
+        "Give --assets DIR (assets=...) or set INNON_ROBOT_ASSETS to a folder holding it."
+    )

@@ -1,0 +1,390 @@
+"""Batched inverse kinematics and hand retargeting (numpy, all frames at once).
+
+Arms: damped least squares on the 6-D wrist error (position, rotation), all frames solved in
+parallel; a null-space term pulls toward the nominal posture blended with the neighbouring
+frames' solutions (posture regularisation and temporal smoothness without biasing the task);
+every step is clamped to the joint limits. Frames that do not converge are re-solved from
+their neighbours' solutions (warm start along the sequence) and from a few random seeds,
+keeping the best. Hands: Levenberg-Marquardt over the independent hand joints (mimic
+joints folded into the Jacobian), vector objective (wrist->tips) or DexPilot-style (adds
+thumb->finger vectors, weighted up when the pair pinches), per-finger scaling for human
+sources. NaN or masked targets hold the initial posture; unreachable targets end at the
+nearest posture found; both are flagged. Joints are never NaN and never outside the limits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from innon.space import FINGERS, SIDES, HumanCentricState, layout, so3_log
+
+from .kinematics import Plan
+
+
+@dataclass(frozen=True)
+class IKOptions:
+    iterations: int = 60
+    hand_iterations: int = 40
+    rotation_weight: float = 0.3  # metres per radian in the wrist error
+    damping: float = 1e-4
+    posture_gain: float = 0.05  # null-space pull toward the reference posture
+    smooth: float = 0.5  # share of the neighbours' mean in that reference (0 = nominal only)
+    max_step: float = 0.4  # rad per iteration per joint
+    tol_position: float = 2e-4
+    tol_rotation: float = np.deg2rad(0.1)
+    reach_position: float = 0.01  # "reached" flags
+    reach_rotation: float = np.deg2rad(5.0)
+    reach_fingertip: float = 0.01
+    restarts: int = 6
+    pair_weight: float = 1.0
+    pinch_distance: float = 0.03
+    hand_regularization: float = 1e-4
+
+
+@dataclass(frozen=True)
+class RetargetResult:
+    q: np.ndarray  # (T, nq)
+    reached: np.ndarray  # (T,) every valid target reached within the reach tolerances
+    wrist_reached: np.ndarray  # (T, 2)
+    hand_reached: np.ndarray  # (T, 2)
+    target_valid: np.ndarray  # (T, 2, 2): [side, (wrist, hand)] the target was given and finite
+    wrist_position_error: np.ndarray  # (T, 2) m
+    wrist_rotation_error: np.ndarray  # (T, 2) rad
+    fingertip_error: np.ndarray  # (T, 2, 5) m, against the (scaled) targets; NaN where invalid
+
+    @property
+    def unreachable(self) -> np.ndarray:
+        return ~self.reached
+
+
+def _rodrigues_axes(js, axes):
+    """World axes and origins of joints: js list of (T, 4, 4), axes (K, 3) -> (T, K, 3), (T, K, 3)."""
+    M = np.stack(js, 1)
+    a = np.einsum("tkij,kj->tki", M[..., :3, :3], axes)
+    return a, M[..., :3, 3]
+
+
+class Retargeter:
+    def __init__(self, robot, options: IKOptions | None = None):
+        self.robot = robot
+        self.opt = options or IKOptions()
+        tree = robot.tree
+        self.qjoint = {int(tree.q_index[j]): j for j in range(1, len(tree.names))}
+        mimic_set = set(robot.mimic_joint.tolist())
+        cfg = robot.config
+        fr, _ = robot._fk.run(robot.nominal_q[None])
+        self.head_root = fr[0, 0]  # the head at the nominal posture (non-arm joints are held)
+        self.arm = {}
+        self.hand = {}
+        for s in SIDES:
+            h = robot.hands[s]
+            arm_q = robot.groups[f"{s}_arm"]
+            for k in arm_q:
+                if k in mimic_set:
+                    raise ValueError(f"{cfg.source}: arm joint '{robot.joint_names[k]}' is a mimic joint")
+                try:
+                    tree.ancestors(self.qjoint[k] if False else h.wrist_joint, 0)
+                    path = tree.ancestors(h.wrist_joint, 0)
+                except ValueError:  # pragma: no cover
+                    path = []
+                if self.qjoint[k] not in path:
+                    raise ValueError(
+                        f"{cfg.source}: groups.{s}_arm: joint '{robot.joint_names[k]}' does not move the wrist"
+                    )
+            jj = [self.qjoint[k] for k in arm_q]
+            plan = Plan(tree, [(h.wrist_joint, h.wrist_in_joint)], 0, jj)
+            self.arm[s] = {
+                "q": arm_q,
+                "plan": plan,
+                "axes": tree.axis[jj],
+                "prism": tree.prismatic[jj],
+            }
+            if not h.tip_frames:
+                continue
+            hand_q = robot.groups[f"{s}_hand"]
+            indep = h.independent
+            S = np.zeros((len(hand_q), len(indep)))
+            col = {int(k): i for i, k in enumerate(indep)}
+            for r, k in enumerate(hand_q):
+                if int(k) in col:
+                    S[r, col[int(k)]] = 1.0
+                else:
+                    m = np.nonzero(robot.mimic_joint == k)[0]
+                    src = int(robot.mimic_source[m[0]])
+                    if src not in col:
+                        raise ValueError(
+                            f"{cfg.source}: mimic joint '{robot.joint_names[k]}' follows "
+                            f"'{robot.joint_names[src]}', which is not in groups.{s}_hand"
+                        )
+                    S[r, col[src]] = robot.mimic_mult[m[0]]
+            jj = [self.qjoint[int(k)] for k in hand_q]
+            plan = Plan(tree, h.tip_frames, h.wrist_joint, jj)
+            # ancestry: does hand joint r move tip f?
+            anc = np.zeros((5, len(hand_q)))
+            for f, (tj, _) in enumerate(h.tip_frames):
+                path = set(tree.ancestors(tj, h.wrist_joint))
+                anc[f] = [j in path for j in jj]
+            Wc = np.linalg.inv(h.wrist_in_joint)
+            scale = np.array([cfg.hands[s].scale[f] for f in FINGERS])
+            self.hand[s] = {
+                "q": hand_q,
+                "indep": indep,
+                "S": S,
+                "plan": plan,
+                "axes": tree.axis[jj],
+                "prism": tree.prismatic[jj],
+                "anc": anc,
+                "Wc": Wc,
+                "scale": scale,
+            }
+
+    # -- arms -----------------------------------------------------------------------------------
+    def _arm_error(self, s, qf, target):
+        A = self.arm[s]
+        fr, js = A["plan"].run(qf)
+        P = fr[:, 0]
+        ep = target[:, :3, 3] - P[:, :3, 3]
+        er = so3_log(target[:, :3, :3] @ np.swapaxes(P[:, :3, :3], -1, -2))
+        return P, js, ep, er
+
+    def _arm_iterate(self, s, qf, target, iters, ref_fn=None):
+        """qf (N, nq) full configurations (only arm columns change) -> updated qf, ep, er."""
+        o = self.opt
+        A = self.arm[s]
+        idx = A["q"]
+        lo, hi = self.robot.lower[idx], self.robot.upper[idx]
+        nom = self.robot.nominal_q[idx]
+        wr = o.rotation_weight
+        n = len(idx)
+        eye6 = np.eye(6)
+        eyen = np.eye(n)
+        for _ in range(iters):
+            P, js, ep, er = self._arm_error(s, qf, target)
+            done = (np.linalg.norm(ep, axis=-1) < o.tol_position) & (np.linalg.norm(er, axis=-1) < o.tol_rotation)
+            if done.all():
+                break
+            a, org = _rodrigues_axes(js, A["axes"])
+            p = P[:, None, :3, 3]
+            Jp = np.where(A["prism"][None, :, None], a, np.cross(a, p - org))
+            Jr = np.where(A["prism"][None, :, None], 0.0, a)
+            J = np.concatenate([Jp, wr * Jr], -1).transpose(0, 2, 1)  # (N, 6, n)
+            e = np.concatenate([ep, wr * er], -1)
+            err2 = (e * e).sum(-1)
+            lam = o.damping + 0.01 * err2
+            JJt = J @ J.transpose(0, 2, 1) + lam[:, None, None] * eye6
+            Jpinv = J.transpose(0, 2, 1) @ np.linalg.inv(JJt)  # (N, n, 6)
+            qa = qf[:, idx]
+            ref = nom if ref_fn is None else ref_fn(qa)
+            N = eyen - Jpinv @ J
+            dq = (Jpinv @ e[..., None])[..., 0] + o.posture_gain * (N @ (ref - qa)[..., None])[..., 0]
+            dq = np.where(done[:, None], 0.0, dq)
+            m = np.abs(dq).max(-1, keepdims=True)
+            dq = dq * np.minimum(1.0, o.max_step / np.maximum(m, 1e-12))
+            qf[:, idx] = np.clip(qa + dq, lo, hi)
+        P, js, ep, er = self._arm_error(s, qf, target)
+        return qf, np.linalg.norm(ep, axis=-1), np.linalg.norm(er, axis=-1)
+
+    def _solve_arm(self, s, q, target, valid, q0):
+        o = self.opt
+        idx = self.arm[s]["q"]
+        T = q.shape[0]
+        lo, hi = self.robot.lower[idx], self.robot.upper[idx]
+        nom = self.robot.nominal_q[idx]
+        # invalid frames: aim at where the initial posture already is (zero error, held)
+        held = q0.copy()
+        fr, _ = self.arm[s]["plan"].run(held)
+        target = np.where(valid[:, None, None], target, fr[:, 0])
+
+        def ref_fn(qa):
+            if o.smooth <= 0 or qa.shape[0] != T or T < 3:
+                return nom
+            nb = qa.copy()
+            nb[1:-1] = 0.5 * (qa[:-2] + qa[2:])
+            nb[0], nb[-1] = qa[1], qa[-2]
+            return (1 - o.smooth) * nom + o.smooth * nb
+
+        q, ep, er = self._arm_iterate(s, q, target, o.iterations, ref_fn)
+        bad = (ep > o.tol_position * 5) | (er > o.tol_rotation * 5)
+        if bad.any() and o.restarts > 0:
+            bi = np.nonzero(bad)[0]
+            rng = np.random.default_rng(0)
+            seeds = []
+            # warm starts from the neighbouring frames' solutions, then random in-limit seeds
+            seeds.append(q[np.clip(bi - 1, 0, T - 1)][:, idx])
+            seeds.append(q[np.clip(bi + 1, 0, T - 1)][:, idx])
+            for _ in range(o.restarts):
+                seeds.append(lo + (hi - lo) * rng.random((len(bi), len(idx))))
+            K = len(seeds)
+            qs = np.tile(q[bi], (K, 1))
+            qs[:, idx] = np.concatenate(seeds, 0)
+            tg = np.tile(target[bi], (K, 1, 1))
+            qs, ep2, er2 = self._arm_iterate(s, qs, tg, o.iterations)
+            cost = (ep2 + o.rotation_weight * er2).reshape(K, len(bi))
+            best = cost.argmin(0)
+            cur = ep[bi] + o.rotation_weight * er[bi]
+            better = cost[best, np.arange(len(bi))] < cur - 1e-9
+            pick = qs.reshape(K, len(bi), -1)[best, np.arange(len(bi))]
+            q[bi[better]] = pick[better]
+            _, _, ep_b, er_b = self._arm_error(s, q[bi], target[bi])
+            ep[bi], er[bi] = np.linalg.norm(ep_b, axis=-1), np.linalg.norm(er_b, axis=-1)
+        q[~valid] = np.where(np.isfinite(held[~valid]), held[~valid], q[~valid])
+        return q, ep, er
+
+    # -- hands ----------------------------------------------------------------------------------
+    def _hand_fk(self, s, qf):
+        H = self.hand[s]
+        fr, js = H["plan"].run(qf)
+        Wc = H["Wc"]
+        tips = fr[:, :, :3, 3] @ Wc[:3, :3].T + Wc[:3, 3]
+        return tips, js
+
+    def _solve_hand(self, s, q, target, tip_valid, objective):
+        o = self.opt
+        H = self.hand[s]
+        hand_q, indep, S = H["q"], H["indep"], H["S"]
+        lo, hi = self.robot.lower[indep], self.robot.upper[indep]
+        N = q.shape[0]
+        any_valid = tip_valid.any(-1)
+        w_tip = tip_valid.astype(np.float64)
+        pairs = objective == "dexpilot"
+        Rc = H["Wc"][:3, :3]
+        ref = q[:, indep].copy()
+        k = len(indep)
+        eyek = np.eye(k)
+        for _ in range(o.hand_iterations):
+            tips, js = self._hand_fk(s, q)
+            r = (tips - target) * w_tip[..., None]  # (N, 5, 3)
+            a, org = _rodrigues_axes(js, H["axes"])  # in the wrist joint frame
+            # d tip_f / d q_r in the wrist joint frame, then in the canonical frame
+            pj = tips @ np.linalg.inv(Rc).T  # canonical -> joint frame rotation only (for cross)
+            tips_j = (tips - H["Wc"][:3, 3]) @ np.linalg.inv(Rc).T
+            del pj
+            lin = np.cross(a[:, None], tips_j[:, :, None] - org[:, None])  # (N, 5, n, 3)
+            lin = np.where(H["prism"][None, None, :, None], a[:, None], lin) * H["anc"][None, :, :, None]
+            Jt = np.einsum("ij,tfnj->tfin", Rc, lin) @ S  # (N, 5, 3, k)
+            res = [r.reshape(N, 15)]
+            Js = [(Jt * w_tip[..., None, None]).reshape(N, 15, k)]
+            if pairs:
+                d_t = target[:, 1:] - target[:, :1]
+                dist = np.linalg.norm(d_t, axis=-1)
+                w = o.pair_weight * (1.0 + 3.0 * (dist < o.pinch_distance)) * (w_tip[:, 1:] * w_tip[:, :1])
+                rp = ((tips[:, 1:] - tips[:, :1]) - d_t) * w[..., None]
+                Jp = (Jt[:, 1:] - Jt[:, :1]) * w[..., None, None]
+                res.append(rp.reshape(N, 12))
+                Js.append(Jp.reshape(N, 12, k))
+            rr = np.concatenate(res, 1)
+            JJ = np.concatenate(Js, 1)
+            cost = (rr * rr).sum(-1)
+            if (cost < 1e-12).all():
+                break
+            qi = q[:, indep]
+            A = JJ.transpose(0, 2, 1) @ JJ + (o.damping + o.hand_regularization) * eyek
+            b = -(JJ.transpose(0, 2, 1) @ rr[..., None])[..., 0] + o.hand_regularization * (ref - qi)
+            dq = np.linalg.solve(A, b[..., None])[..., 0]
+            dq = np.where(any_valid[:, None], dq, 0.0)
+            m = np.abs(dq).max(-1, keepdims=True)
+            dq = dq * np.minimum(1.0, o.max_step / np.maximum(m, 1e-12))
+            qi = np.clip(qi + dq, lo, hi)
+            q[:, indep] = qi
+            q[:, hand_q] = qi @ S.T + _mimic_offsets(self.robot, hand_q)
+        tips, _ = self._hand_fk(s, q)
+        err = np.linalg.norm(tips - target, axis=-1)
+        return q, np.where(tip_valid, err, np.nan)
+
+    # -- everything -------------------------------------------------------------------------------
+    def solve(self, hc, mask=None, q_init=None, source: str = "human", objective: str | None = None):
+        """hc (T, 59) (+ mask (T, 59)) -> RetargetResult. ``source`` 'human' applies the per-finger
+        scaling to fingertip targets; 'robot' uses them as they are (robot-space vectors)."""
+        rb = self.robot
+        o = self.opt
+        hc = np.asarray(hc, dtype=np.float64)
+        if hc.ndim == 1:
+            hc = hc[None]
+        if hc.ndim != 2 or hc.shape[1] != layout.DIM:
+            raise ValueError(f"{rb.name}: hc must be (T, {layout.DIM}), got {hc.shape}")
+        T = hc.shape[0]
+        mask = np.ones(hc.shape, dtype=bool) if mask is None else np.asarray(mask, dtype=bool).reshape(hc.shape)
+        mask = mask & np.isfinite(hc)
+        vec = np.where(mask, hc, 0.0)
+        # rotations with a near-zero 6D column cannot be decoded: treat as invalid
+        for s in SIDES:
+            d6 = vec[:, layout.WRIST_ROTATION[s]]
+            ok = (np.linalg.norm(d6[:, :3], axis=-1) > 1e-6) & (np.linalg.norm(d6[:, 3:], axis=-1) > 1e-6)
+            mask[:, layout.WRIST[s]] &= ok[:, None]
+        vec = np.where(mask, vec, 0.0)
+        st = HumanCentricState.from_flat(vec, mask)
+        objective = objective or rb.config.hand_objective
+        if objective not in ("vector", "dexpilot"):
+            raise ValueError(f"objective must be 'vector' or 'dexpilot', got {objective!r}")
+        if source not in ("human", "robot"):
+            raise ValueError(f"source must be 'human' or 'robot', got {source!r}")
+        # initial postures
+        if q_init is None:
+            q0 = np.tile(rb.nominal_q, (T, 1))
+        else:
+            q0 = np.asarray(q_init, dtype=np.float64)
+            q0 = np.tile(q0, (T, 1)) if q0.ndim == 1 else q0.copy()
+            if q0.shape != (T, rb.nq):
+                raise ValueError(f"{rb.name}: q_init must be ({rb.nq},) or ({T}, {rb.nq}), got {q0.shape}")
+            q0 = np.where(np.isfinite(q0), q0, rb.nominal_q)
+        other = np.ones(rb.nq, dtype=bool)
+        for g in ("left_arm", "right_arm", "left_hand", "right_hand"):
+            other[rb.groups[g]] = False
+        q0[:, other] = rb.nominal_q[other]
+        q0 = rb.apply_mimic(rb.clip(q0))
+        q = q0.copy()
+        wv = st.wrist_valid()
+        tv = st.tip_valid()
+        wrist_pe = np.zeros((T, 2))
+        wrist_re = np.zeros((T, 2))
+        tip_err = np.full((T, 2, 5), np.nan)
+        hand_valid = np.zeros((T, 2), dtype=bool)
+        hand_reached = np.ones((T, 2), dtype=bool)
+        for i, s in enumerate(SIDES):
+            target = self.head_root @ st.wrists[:, i]
+            q, pe, re = self._solve_arm(s, q, target, wv[:, i], q0)
+            wrist_pe[:, i], wrist_re[:, i] = np.where(wv[:, i], pe, 0), np.where(wv[:, i], re, 0)
+            g = rb.config.hands[s].gripper
+            if g is not None:
+                gi = layout.GRIPPER[s]
+                ok = mask[:, gi]
+                k = rb.hands[s].gripper_q
+                val = np.clip(g.to_position(vec[:, gi]), rb.lower[k], rb.upper[k])
+                q[:, k] = np.where(ok, val, q0[:, k])
+                hand_valid[:, i] = ok
+                got = g.to_distance(q[:, k])
+                hand_reached[:, i] = ~ok | (np.abs(got - vec[:, gi]) < o.reach_fingertip)
+                continue
+            tgt = st.fingertips[:, i]
+            if source == "human":
+                tgt = tgt * self.hand[s]["scale"][:, None]
+            q, err = self._solve_hand(s, q, tgt, tv[:, i], objective)
+            tip_err[:, i] = err
+            hand_valid[:, i] = tv[:, i].any(-1)
+            hand_reached[:, i] = ~hand_valid[:, i] | (np.nanmean(np.where(tv[:, i], err, 0), -1) < o.reach_fingertip)
+        q = rb.apply_mimic(rb.clip(q))
+        q = np.where(np.isfinite(q), q, rb.nominal_q)
+        q = np.clip(q, rb.lower, rb.upper)
+        wrist_reached = ~wv | ((wrist_pe < o.reach_position) & (wrist_re < o.reach_rotation))
+        reached = wrist_reached.all(-1) & hand_reached.all(-1)
+        return RetargetResult(
+            q=q,
+            reached=reached,
+            wrist_reached=wrist_reached,
+            hand_reached=hand_reached,
+            target_valid=np.stack([wv, hand_valid], -1),
+            wrist_position_error=wrist_pe,
+            wrist_rotation_error=wrist_re,
+            fingertip_error=tip_err,
+        )
+
+
+def _mimic_offsets(robot, hand_q) -> np.ndarray:
+    off = np.zeros(len(hand_q))
+    for r, k in enumerate(hand_q):
+        m = np.nonzero(robot.mimic_joint == k)[0]
+        if len(m):
+            off[r] = robot.mimic_off[m[0]]
+    return off

@@ -1,0 +1,182 @@
+"""Batched kinematic-tree forward kinematics, numpy and (differentiable) torch.
+
+The tree comes from a Pinocchio model (joint placements, axes, parents). Every joint is a
+1-DoF revolute or prismatic joint; its motion is written as constants times elementwise
+functions of q,
+
+    J(q) = I + sin(q) K + (1 - cos(q)) K^2 + q D,
+
+with K the axis' cross-product matrix (revolute) and D the axis in the translation column
+(prismatic), so one code path serves numpy and torch. Joints are evaluated level by level
+(depth in the tree), vectorised over frames and over the joints of a level: the Python loop
+runs over the tree's depth, never over frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+try:
+    import torch
+except ImportError:  # pragma: no cover
+    torch = None
+
+REVOLUTE = {"JointModelRX": (1, 0, 0), "JointModelRY": (0, 1, 0), "JointModelRZ": (0, 0, 1)}
+PRISMATIC = {"JointModelPX": (1, 0, 0), "JointModelPY": (0, 1, 0), "JointModelPZ": (0, 0, 1)}
+
+
+def _skew(a: np.ndarray) -> np.ndarray:
+    K = np.zeros((3, 3))
+    K[0, 1], K[0, 2], K[1, 2] = -a[2], a[1], -a[0]
+    K[1, 0], K[2, 0], K[2, 1] = a[2], -a[1], a[0]
+    return K
+
+
+@dataclass(frozen=True)
+class Tree:
+    """Joint j (1..nj; 0 is the universe): parent[j], placement[j] (4,4), axis[j], prismatic[j], q index."""
+
+    names: tuple[str, ...]
+    parent: np.ndarray
+    placement: np.ndarray
+    axis: np.ndarray
+    prismatic: np.ndarray
+    q_index: np.ndarray
+    nq: int
+
+    @classmethod
+    def from_pinocchio(cls, model, source: str = "") -> Tree:
+        nj = model.njoints
+        parent = np.zeros(nj, dtype=np.int64)
+        placement = np.tile(np.eye(4), (nj, 1, 1))
+        axis = np.zeros((nj, 3))
+        prism = np.zeros(nj, dtype=bool)
+        qidx = np.full(nj, -1, dtype=np.int64)
+        for j in range(1, nj):
+            jm = model.joints[j]
+            kind = jm.shortname()
+            if kind in REVOLUTE:
+                a = REVOLUTE[kind]
+            elif kind in PRISMATIC:
+                a, prism[j] = PRISMATIC[kind], True
+            elif kind in ("JointModelRevoluteUnaligned", "JointModelPrismaticUnaligned"):
+                a = jm.extract().axis
+                prism[j] = kind == "JointModelPrismaticUnaligned"
+            else:
+                raise ValueError(
+                    f"{source}: joint '{model.names[j]}' is a {kind}; only 1-DoF revolute/prismatic joints "
+                    "are supported (continuous joints and floating bases are not)"
+                )
+            axis[j] = np.asarray(a, dtype=np.float64)
+            parent[j] = model.parents[j]
+            placement[j] = model.jointPlacements[j].homogeneous
+            qidx[j] = jm.idx_q
+        return cls(tuple(model.names), parent, placement, axis, prism, qidx, model.nq)
+
+    def ancestors(self, joint: int, root: int = 0) -> list[int]:
+        """Joints from just below ``root`` down to ``joint`` (inclusive); error if root is not above it."""
+        path = []
+        j = joint
+        while j != root:
+            if j == 0:
+                raise ValueError(f"joint '{self.names[root]}' is not an ancestor of '{self.names[joint]}'")
+            path.append(j)
+            j = int(self.parent[j])
+        return path[::-1]
+
+
+class Plan:
+    """FK of selected frames relative to a root joint's frame, for q (T, nq) numpy or torch.
+
+    frames: list of (parent joint, placement (4, 4)) — a placement may carry a tip offset or a
+    canonical-frame correction. ``jac_joints`` lists joints whose world poses are returned too
+    (for Jacobians).
+    """
+
+    def __init__(self, tree: Tree, frames: list[tuple[int, np.ndarray]], root: int = 0, jac_joints=()):
+        need: set[int] = set()
+        for j, _ in frames:
+            need.update(tree.ancestors(j, root))
+        for j in jac_joints:
+            need.update(tree.ancestors(j, root))
+        depth = {root: -1}
+
+        def d(j):
+            if j not in depth:
+                depth[j] = d(int(tree.parent[j])) + 1
+            return depth[j]
+
+        for j in need:
+            d(j)
+        nlev = max((depth[j] for j in need), default=-1) + 1
+        self.levels = []
+        self.where: dict[int, tuple[int, int]] = {root: (-1, 0)}
+        for lev in range(nlev):
+            js = sorted(j for j in need if depth[j] == lev)
+            for i, j in enumerate(js):
+                self.where[j] = (lev, i)
+            par = np.array([self.where[int(tree.parent[j])][1] for j in js], dtype=np.int64)
+            ax = tree.axis[js]
+            prism = tree.prismatic[js]
+            K4 = np.zeros((len(js), 4, 4))
+            D4 = np.zeros((len(js), 4, 4))
+            for i in range(len(js)):
+                if prism[i]:
+                    D4[i, :3, 3] = ax[i]
+                else:
+                    K4[i, :3, :3] = _skew(ax[i])
+            self.levels.append(
+                {
+                    "joints": js,
+                    "q": tree.q_index[js],
+                    "parent": par,
+                    "P": tree.placement[js],
+                    "K": K4,
+                    "K2": K4 @ K4,
+                    "D": D4,
+                }
+            )
+        self.frames = [(self.where[j], np.asarray(P, dtype=np.float64)) for j, P in frames]
+        self.jac_joints = list(jac_joints)
+        self._torch_cache: dict = {}
+
+    def _consts(self, like):
+        if torch is not None and isinstance(like, torch.Tensor):
+            key = (like.dtype, like.device)
+            if key not in self._torch_cache:
+
+                def cv(a):
+                    return torch.as_tensor(a, dtype=like.dtype, device=like.device)
+
+                levels = [{k: (cv(v) if k in ("P", "K", "K2", "D") else v) for k, v in L.items()} for L in self.levels]
+                frames = [(w, cv(P)) for w, P in self.frames]
+                self._torch_cache[key] = (levels, frames, cv(np.eye(4)))
+            return self._torch_cache[key]
+        return self.levels, self.frames, np.eye(4)
+
+    def run(self, q):
+        """-> (frame poses (T, F, 4, 4), [joint poses (T, 4, 4) for jac_joints])."""
+        is_t = torch is not None and isinstance(q, torch.Tensor)
+        levels, frames, eye = self._consts(q)
+        T = q.shape[0]
+        root = eye.expand(T, 1, 4, 4) if is_t else np.broadcast_to(eye, (T, 1, 4, 4))
+        world = [root]
+        prev = root
+        for L in levels:
+            th = q[:, L["q"]][..., None, None]
+            if is_t:
+                s, c = torch.sin(th), torch.cos(th)
+            else:
+                s, c = np.sin(th), np.cos(th)
+            J = eye + s * L["K"] + (1 - c) * L["K2"] + th * L["D"]
+            prev = prev[:, L["parent"]] @ (L["P"] @ J)
+            world.append(prev)
+        out = [world[lev + 1][:, i] @ P for (lev, i), P in frames]
+        fr = torch.stack(out, 1) if is_t else np.stack(out, 1)
+        js = []
+        for j in self.jac_joints:
+            lev, i = self.where[j]
+            js.append(world[lev + 1][:, i])
+        return fr, js
