@@ -120,6 +120,9 @@ def load_description(path: str | Path, geoms: Geoms = "visual") -> mujoco.MjSpec
             spec = mujoco.MjSpec.from_file(str(path))
     except ValueError as e:
         raise DescriptionError(f"{path}: MuJoCo cannot load it ({e})") from e
+    # links without <inertial> (common for visual-only links) would not compile as moving bodies
+    spec.compiler.boundmass = max(spec.compiler.boundmass, 1e-4)
+    spec.compiler.boundinertia = max(spec.compiler.boundinertia, 1e-7)
     if spec.worldbody.first_body() is None:
         raise DescriptionError(f"{path}: the description has no bodies")
     return spec

@@ -203,7 +203,7 @@ def geom_extent(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) -
 
 
 def look_at_quat(
-    pos: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])
+    pos: np.ndarray, target: np.ndarray, up: tuple[float, float, float] = (0.0, 0.0, 1.0)
 ) -> np.ndarray:
     """Quaternion (w, x, y, z) of a MuJoCo camera at ``pos`` looking at ``target`` (camera -z)."""
     z = np.asarray(pos, float) - np.asarray(target, float)

@@ -1,0 +1,122 @@
+"""`innon retarget ...` and `innon sim ...` commands (heavy imports happen inside `run`)."""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from innon.cli import arg, command
+
+
+def _robots(names: str, assets: Path | None):
+    from innon.robots import load_robot
+
+    out = []
+    for n in (s.strip() for s in names.split(",")):
+        if n:
+            out.append(load_robot(n, assets=assets))
+    if not out:
+        raise SystemExit("innon retarget: --robots names no robot")
+    return out
+
+
+@command("retarget")
+@dataclass(frozen=True)
+class Retarget:
+    """Retarget a human-centric sequence to several robots and render them side by side.
+
+    SRC is `example` (the built-in human sequence), a .npz with `state` (T, 59) and `mask`
+    (T, 59), or a unified dataset folder (with --episode). Rendering is offscreen
+    (MUJOCO_GL=egl by default).
+    """
+
+    src: str = arg(help="`example`, a .npz (state, mask) or a unified dataset folder", positional=True)
+    robots: str = arg("g1_inspire,h1_inspire,gr1t1_fourier", help="comma-separated robot names or configs")
+    render: Path | None = arg(None, help="write a side-by-side mp4 here")
+    out: Path | None = arg(None, help="save the joint trajectories (.npz, per robot) here")
+    assets: Path | None = arg(None, help="folder with the official robot descriptions")
+    episode: int = arg(0, help="episode index when SRC is a unified dataset")
+    frames: int | None = arg(None, help="use only the first N frames")
+    width: int = arg(960, help="video width")
+    height: int = arg(540, help="video height")
+    fps: float = arg(30.0, help="video frame rate")
+
+    def run(self) -> int:
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        from .retarget import (
+            RetargetInputError,
+            load_source,
+            render_side_by_side,
+            retarget,
+            save_trajectories,
+        )
+
+        try:
+            state, mask = load_source(self.src, self.episode, self.frames)
+        except RetargetInputError as e:
+            print(f"innon retarget: {e}", file=sys.stderr)
+            return 2
+        robots = _robots(self.robots, self.assets)
+        qs = retarget(robots, state, mask)
+        print(f"retargeted {state.shape[0]} frames to {', '.join(r.name for r in robots)}")
+        if self.out is not None:
+            save_trajectories(self.out, robots, qs, self.fps)
+            print(f"joint trajectories: {self.out}")
+        if self.render is not None:
+            t = render_side_by_side(robots, qs, self.render, self.width, self.height, self.fps)
+            print(
+                f"video: {self.render} ({t['frames']} frames {self.width}x{self.height}, "
+                f"scene {t['build_s']:.1f} s, {t['render_s_per_frame']:.3f} s/frame, encode {t['encode_s']:.1f} s)"
+            )
+        return 0
+
+
+@command("sim example")
+@dataclass(frozen=True)
+class SimExample:
+    """Write the built-in human example sequence as a .npz (state, mask, fps) for `innon retarget`."""
+
+    out: Path = arg(help="output .npz", positional=True)
+    frames: int = arg(90, help="number of frames (30 Hz)")
+
+    def run(self) -> int:
+        from .retarget import example_source, save_source
+
+        state, mask = example_source(self.frames)
+        save_source(self.out, state, mask)
+        print(f"{self.out}: state {state.shape}, mask {mask.shape}")
+        return 0
+
+
+@command("sim render")
+@dataclass(frozen=True)
+class SimRender:
+    """Render saved joint trajectories (from `innon retarget --out`) side by side into an mp4."""
+
+    trajectories: Path = arg(help="a .npz written by `innon retarget --out`", positional=True)
+    render: Path = arg(help="output mp4")
+    assets: Path | None = arg(None, help="folder with the official robot descriptions")
+    width: int = arg(960, help="video width")
+    height: int = arg(540, help="video height")
+    fps: float = arg(30.0, help="video frame rate")
+
+    def run(self) -> int:
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        from .retarget import load_trajectories, render_side_by_side
+
+        trajs = load_trajectories(self.trajectories)
+        robots = _robots(",".join(trajs), self.assets)
+        for r in robots:
+            if tuple(r.joint_names) != trajs[r.name][1]:
+                print(
+                    f"innon sim render: {self.trajectories}: robot {r.name}: joint order differs",
+                    file=sys.stderr,
+                )
+                return 2
+        t = render_side_by_side(
+            robots, {k: v[0] for k, v in trajs.items()}, self.render, self.width, self.height, self.fps
+        )
+        print(f"video: {self.render} ({t['frames']} frames, {t['render_s_per_frame']:.3f} s/frame)")
+        return 0

@@ -1,0 +1,95 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from innon.sim.interface import MujocoRobot, MujocoRobotConfig, RobotInterface
+
+
+@pytest.fixture(scope="module")
+def sim(builtin_robot):
+    r = MujocoRobot(builtin_robot)
+    yield r
+    r.close()
+
+
+def test_is_a_robot_interface(sim):
+    assert isinstance(sim, RobotInterface)
+    assert sim.control_rate == 30.0
+    assert sim.model.opt.timestep == pytest.approx(1 / 30 / sim.cfg.physics_substeps)
+    assert sim.read_joint_positions().shape == (sim.nq,) == sim.read_joint_velocities().shape
+
+
+def test_tracks_a_joint_target_and_never_reports_nan(sim):
+    sim.reset()
+    q0 = sim.read_joint_positions()
+    rng = np.random.default_rng(0)
+    target = np.clip(q0 + rng.uniform(-0.4, 0.4, sim.nq), sim.lower, sim.upper)
+    sim.send_joint_targets(target)
+    t0 = sim.time
+    for _ in range(45):  # 1.5 s at 30 Hz
+        t = sim.step()
+        q, dq = sim.read_joint_positions(), sim.read_joint_velocities()
+        assert np.isfinite(q).all() and np.isfinite(dq).all()
+    assert t - t0 == pytest.approx(1.5, abs=1e-6)
+    act = [sim.joint_names.index(j) for j in sim.actuated]
+    err = np.abs(sim.read_joint_positions() - target)[act]
+    assert err.max() < 0.02, (sim.joint_names[act[int(err.argmax())]], err.max())
+    assert np.abs(sim.read_joint_velocities()).max() < 0.5
+
+
+def test_bad_targets_are_clipped_or_ignored(sim):
+    sim.reset()
+    before = sim.target
+    wild = np.full(sim.nq, 100.0)
+    wild[0] = np.nan
+    sim.send_joint_targets(wild)
+    tgt = sim.target
+    assert np.isfinite(tgt).all() and tgt[0] == before[0]
+    assert np.all(tgt <= sim.upper + 1e-12)
+    for _ in range(10):
+        sim.step()
+    q = sim.read_joint_positions()
+    assert np.isfinite(q).all()
+    with pytest.raises(ValueError, match="shape"):
+        sim.send_joint_targets(np.zeros(sim.nq + 1))
+    sim.reset(before)
+
+
+def test_head_camera_image_sees_the_table_and_the_arm_moves_in_it(sim):
+    sim.reset()
+    img0 = sim.get_images()["head"]
+    assert img0.shape == (240, 320, 3) and img0.dtype == np.uint8
+    assert img0.reshape(-1, 3).std(0).max() > 10
+    # the table's wood colour covers a good part of the lower image
+    table = np.asarray(sim.cfg.tabletop.table_rgba[:3]) * 255
+    close = (np.abs(img0.astype(float) - table).max(-1) < 45).mean()
+    assert close > 0.05, close
+    # move an arm forward: the image changes
+    q = sim.read_joint_positions()
+    k = sim.joint_names.index(next(j for j in sim.joint_names if "shoulder_pitch" in j))
+    q2 = q.copy()
+    q2[k] = np.clip(q[k] - 1.2, sim.lower[k], sim.upper[k])
+    sim.reset(q2)
+    img1 = sim.get_images()["head"]
+    assert (np.abs(img1.astype(int) - img0.astype(int)).max(-1) > 30).mean() > 0.005
+    sim.reset(q)
+
+
+def test_head_pose_is_the_head_frame_convention(sim):
+    T = sim.head_pose()
+    R = T[:3, :3]
+    assert np.allclose(R.T @ R, np.eye(3), atol=1e-9)
+    assert R[2, 0] < -0.2  # the head camera looks down at the table (x forward pitched down)
+    assert abs(R[2, 1]) < 1e-6  # no roll: y (left) stays horizontal
+
+
+def test_config_without_tabletop_and_explicit_head(gr1_source):
+    r = MujocoRobot(gr1_source, MujocoRobotConfig(tabletop=None, head_link="head_pitch_link"))
+    try:
+        r.step()
+        assert np.isfinite(r.read_joint_positions()).all()
+        with pytest.raises(ValueError, match="head link"):
+            MujocoRobot(gr1_source, MujocoRobotConfig(tabletop=None, head_link="nope"))
+    finally:
+        r.close()
