@@ -1,0 +1,75 @@
+"""Small helpers shared by the source readers (HDF5 access with clear errors, video loading)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..common import EpisodeError
+from ..video import VideoError, VideoReader, crop_resize
+
+
+def h5_array(f, key: str, file, shape_tail: tuple | None = None, n: int | None = None) -> np.ndarray:
+    """Dataset `key` of an open h5py file as float64, with missing-key / shape / length checks."""
+    if key not in f:
+        raise EpisodeError(file, f"missing key '{key}'")
+    try:
+        a = np.asarray(f[key][()])
+    except (OSError, ValueError, KeyError) as e:
+        raise EpisodeError(file, f"cannot read '{key}': {e}") from e
+    if shape_tail is not None and tuple(a.shape[1:]) != tuple(shape_tail):
+        raise EpisodeError(file, f"'{key}': shape {a.shape}, expected (N, {', '.join(map(str, shape_tail))})")
+    if n is not None and a.shape[0] != n:
+        raise EpisodeError(file, f"length mismatch: '{key}' has {a.shape[0]} rows, expected {n}")
+    return a
+
+
+def attr_str(attrs, key: str, default: str = "") -> str:
+    v = attrs.get(key, default)
+    if isinstance(v, bytes):
+        v = v.decode("utf-8", "replace")
+    if isinstance(v, np.ndarray) and v.shape == ():
+        v = v.item()
+        if isinstance(v, bytes):
+            v = v.decode("utf-8", "replace")
+    return str(v).strip()
+
+
+def video_frame_count(path, file) -> tuple[int, int, int, float]:
+    """(frames, height, width, fps) of a video, checking it opens and has frames."""
+    try:
+        with VideoReader(path) as r:
+            return r.info.num_frames, r.info.height, r.info.width, r.info.fps
+    except VideoError as e:
+        raise EpisodeError(file, f"video {Path(path).name}: {e.problem}") from e
+
+
+def video_loader(path, file, crop=None):
+    """load(indices) -> crop-resized (n,240,320,3) frames; `crop(frames)` pre-crops (e.g. stereo left half)."""
+
+    def load(indices: np.ndarray) -> np.ndarray:
+        keep = np.asarray(indices, np.int64)
+        out = []
+        try:
+            with VideoReader(path) as r:
+                pos, k = 0, 0
+                for b in r.iter_blocks(32):
+                    stop = np.searchsorted(keep, pos + len(b))
+                    sel = keep[k:stop] - pos
+                    pos += len(b)
+                    k = stop
+                    if sel.size:
+                        x = b[sel]
+                        out.append(crop_resize(crop(x) if crop else x))
+                    if k >= keep.size:
+                        break
+        except VideoError as e:
+            raise EpisodeError(file, f"video {Path(path).name}: {e.problem}") from e
+        if k < keep.size:
+            raise EpisodeError(
+                file, f"video {Path(path).name}: has {pos} frames, frame {int(keep[k])} needed"
+            )
+        return np.concatenate(out) if out else np.zeros((0, 240, 320, 3), np.uint8)
+
+    return load
