@@ -329,6 +329,9 @@ def write_part(
         os.replace(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        if not final.exists():  # no complete part: its videos must not survive either
+            for key in image_keys:
+                (root / video_path(key, chunk, file)).unlink(missing_ok=True)
         raise
     return final
 
@@ -486,6 +489,11 @@ def finalize(
     # Remove data files of slots that no longer have a part (stale output of an older run).
     for old in sorted((root / "data").glob("chunk-*/file-*.parquet")):
         if str(old.relative_to(root)) not in written_data:
+            old.unlink()
+    # Videos of slots without a complete part (a run killed between video and part) are removed.
+    kept = {video_path(k, *chunk_file(s, chunks_size)) for s in slots for k in image_keys}
+    for old in sorted((root / "videos").glob("*/chunk-*/file-*.mp4")):
+        if str(old.relative_to(root)) not in kept:
             old.unlink()
     # Episode table: one file per `chunks_size` episodes.
     for old in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
