@@ -29,7 +29,7 @@ adversarial = st.one_of(
     q0=st.lists(st.one_of(st.floats(-5, 5), st.just(np.nan)), min_size=4, max_size=4),
 )
 def test_commands_never_leave_limits_or_exceed_velocity(targets, replans, q0):
-    cfg = SafetyConfig(max_replan_jump=0.02, default_velocity=1.5)
+    cfg = SafetyConfig(velocity_scale=1.0, max_replan_jump=0.02, limit_margin=0.0, default_velocity=1.5)
     f = SafetyFilter(LOWER, UPPER, VEL, DT, cfg)
     prev = f.reset(q0)
     assert np.all(prev >= LOWER) and np.all(prev <= UPPER)
@@ -44,7 +44,7 @@ def test_commands_never_leave_limits_or_exceed_velocity(targets, replans, q0):
 
 
 def test_safety_tracks_reachable_targets_exactly_and_holds_on_nan():
-    f = SafetyFilter(LOWER, UPPER, VEL, DT)
+    f = SafetyFilter(LOWER, UPPER, VEL, DT, SafetyConfig(velocity_scale=1.0, limit_margin=0.0))
     f.reset(np.zeros(4))
     target = np.array([0.01, -0.01, 0.02, 0.0])
     np.testing.assert_allclose(f(target), target)

@@ -267,3 +267,34 @@ def test_concurrent_clients_are_all_served_correctly(server, serve_policy):
         assert len(results[i]) == n_requests
         for a in results[i]:
             np.testing.assert_allclose(a, want[i], rtol=1e-5, atol=1e-5)
+
+
+def test_joint_positions_are_converted_and_joint_targets_come_back(server, serve_policy):
+    from innon.robots import load_robot
+
+    from .conftest import ROBOT
+
+    robot = load_robot(ROBOT)
+    client = WebsocketClientPolicy("127.0.0.1", server.port)
+    assert ROBOT in client.get_server_metadata()["embodiments"]
+    q = robot.random_q(1, np.random.default_rng(0), margin=0.1)[0]
+    obs = {
+        "observation/images/head": observation()["observation/images/head"],
+        "observation/joint_positions": q,
+        "embodiment": ROBOT,
+        "prompt": "wave",
+    }
+    reply = client.infer(obs)
+    hc, mask = robot.forward(q[None])
+    np.testing.assert_allclose(reply["state"], hc[0], atol=1e-5)  # forward kinematics on the server
+    np.testing.assert_array_equal(reply["state_mask"], mask[0])
+    H = serve_policy.action_horizon
+    joints = reply["joint_actions"]
+    assert joints.shape == (H, robot.nq) and np.all(np.isfinite(joints))
+    assert np.all(joints >= robot.lower - 1e-6) and np.all(joints <= robot.upper + 1e-6)
+    assert reply["joint_names"] == list(robot.joint_names)
+    # the joint chunk is the robot's own retargeting of the returned human-centric chunk
+    want = robot.inverse(reply["actions"].astype(np.float64), np.broadcast_to(mask[0], (H, 59)), q_init=q)
+    np.testing.assert_allclose(joints, want, atol=1e-4)
+    with pytest.raises(RuntimeError, match="joints"):
+        client.infer({**obs, "observation/joint_positions": q[:-1]})

@@ -1,0 +1,213 @@
+"""Loading a Human0 checkpoint for serving: ``load_policy(checkpoint_dir)``.
+
+A checkpoint directory holds ``config.json`` + ``model.safetensors`` (``Human0.save_pretrained``
+or a training checkpoint ``RUN/checkpoints/step_XXXXXXXX``, whose ``ema.safetensors`` is preferred
+when present), ``normalizer.json`` (``innon.datasets.normalize.Normalizer``; looked up in the
+directory, then its parent) and optionally ``tokenizer.json``. A training run directory
+(``RUN`` with ``checkpoints/``) resolves to its newest complete checkpoint. An optional
+``serve.json`` may set ``cameras`` (the model's camera slots, default ``["head"]``).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .policy import Policy, RobotCache
+
+NORMALIZER_FILE = "normalizer.json"
+SERVE_FILE = "serve.json"
+STATE_FEATURE = "observation.state"
+ACTION_FEATURE = "action"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint directory that cannot be served; names the file and the problem."""
+
+
+class Human0Predictor:
+    """Observation -> de-normalised (H, 59) action chunk with a Human0 model.
+
+    Images are resized with padding to the model's resolution (openpi's resize_with_pad) and scaled
+    to [-1, 1]; cameras the model has slots for but the client did not send are masked out. The
+    state is normalised with the embodiment's statistics (falling back to ``fallback_embodiment``
+    for embodiments the checkpoint has no statistics for) and the actions are unnormalised with the
+    same. ``seed`` fixes the flow-matching noise of every request (reproducible replies).
+    """
+
+    def __init__(
+        self,
+        model,
+        normalizer,
+        *,
+        cameras: Sequence[str] = ("head",),
+        num_steps: int | None = None,
+        seed: int | None = None,
+        fallback_embodiment: str = "human",
+    ):
+        import torch
+
+        self.torch = torch
+        self.model = model.eval()
+        self.normalizer = normalizer
+        self.cameras = tuple(cameras)
+        self.num_steps = num_steps
+        self.seed = seed
+        self.fallback = fallback_embodiment
+        cfg = model.cfg
+        self.horizon, self.action_dim = cfg.action_horizon, cfg.action_dim
+        self.image_size = cfg.vision.image_size
+        if self.action_dim != 59 or cfg.state_dim != 59:
+            raise CheckpointError(
+                f"config {cfg.name}: serving needs the 59-d human-centric space, not {self.action_dim}"
+            )
+
+    def stats_embodiment(self, embodiment: str) -> str:
+        have = self.normalizer.embodiments
+        if embodiment in have:
+            return embodiment
+        return self.fallback if self.fallback in have else have[0]
+
+    def batch(
+        self, images: dict[str, np.ndarray], prompt: str, state: np.ndarray, mask: np.ndarray, embodiment: str
+    ):
+        from innon.model.human0 import resize_with_pad
+
+        torch = self.torch
+        s = self.image_size
+        dev, dt = self.model.device, self.model.dtype
+        frames, present = [], []
+        for cam in self.cameras:
+            img = images.get(cam)
+            if img is None:
+                frames.append(torch.full((1, 3, s, s), -1.0, device=dev))
+                present.append(False)
+                continue
+            x = (
+                torch.from_numpy(np.array(img, copy=not img.flags.writeable))
+                .to(dev)
+                .permute(2, 0, 1)[None]
+                .float()
+            )
+            frames.append(resize_with_pad(x * (2.0 / 255.0) - 1.0, s, s))
+            present.append(True)
+        key = self.stats_embodiment(embodiment)
+        norm_state = self.normalizer.normalize(state[None].astype(np.float32), key, STATE_FEATURE, mask[None])
+        tokens, token_mask = self.model.tokenize([prompt])
+        return {
+            "images": torch.cat(frames)[None].to(dt),
+            "image_masks": torch.tensor([present], device=dev),
+            "tokens": tokens.to(dev),
+            "token_mask": token_mask.to(dev),
+            "state": torch.from_numpy(np.where(mask, norm_state[0], 0.0).astype(np.float32))[None].to(
+                dev, dt
+            ),
+            "state_mask": torch.from_numpy(mask.copy())[None].to(dev),
+        }
+
+    def __call__(self, images, prompt, state, mask, embodiment) -> np.ndarray:
+        torch = self.torch
+        with torch.inference_mode():
+            batch = self.batch(images, prompt, state, mask, embodiment)
+            noise = None
+            if self.seed is not None:
+                g = torch.Generator().manual_seed(self.seed)
+                noise = torch.randn(1, self.horizon, self.action_dim, generator=g).to(self.model.device)
+            out = self.model.sample_actions(batch, noise=noise, num_steps=self.num_steps)
+        actions = out[0].float().cpu().numpy()
+        return self.normalizer.unnormalize(actions, self.stats_embodiment(embodiment), ACTION_FEATURE)
+
+
+def resolve_checkpoint(path) -> Path:
+    path = Path(path)
+    if not path.is_dir():
+        raise CheckpointError(f"{path}: checkpoint directory not found")
+    if not (path / "config.json").is_file() and (path / "checkpoints").is_dir():
+        from innon.train.checkpoint import latest_checkpoint
+
+        latest = latest_checkpoint(path / "checkpoints")
+        if latest is None:
+            raise CheckpointError(f"{path}/checkpoints: no complete checkpoint")
+        path = latest
+    for f in ("config.json", "model.safetensors"):
+        if not (path / f).is_file():
+            raise CheckpointError(
+                f"{path}: no {f} (expected Human0.save_pretrained or a training checkpoint)"
+            )
+    return path
+
+
+def load_model(path: Path, device: str = "cpu", weights: str = "auto"):
+    """Human0 from ``save_pretrained`` output or a training checkpoint (EMA weights when present)."""
+    from innon.model import Human0, Human0Config
+
+    meta = json.loads((path / "config.json").read_text())
+    ema = path / "ema.safetensors"
+    use_ema = weights == "ema" or (weights == "auto" and ema.is_file())
+    if "format" in meta and not use_ema:
+        return Human0.from_pretrained(path, map_location=device)
+    from safetensors.torch import load_file
+
+    cfg = Human0Config.from_dict(meta.get("config", meta))
+    tokenizer = None
+    if (path / "tokenizer.json").is_file():
+        from innon.model import PromptTokenizer
+
+        tokenizer = PromptTokenizer.from_dir(path, cfg.max_token_len)
+    model = Human0(cfg, tokenizer=tokenizer)
+    file = ema if use_ema else path / "model.safetensors"
+    if not file.is_file():
+        raise CheckpointError(f"{file}: weights file missing")
+    missing, unexpected = model.load_state_dict(load_file(str(file), device=device), strict=False)
+    if missing or unexpected:
+        raise CheckpointError(f"{file}: missing keys {missing[:5]}, unexpected keys {unexpected[:5]}")
+    return model.to(device)
+
+
+def load_normalizer(path: Path):
+    from innon.datasets.normalize import Normalizer
+
+    for cand in (path / NORMALIZER_FILE, path.parent / NORMALIZER_FILE):
+        if cand.is_file():
+            norm = Normalizer.load(cand)
+            for feat in (STATE_FEATURE, ACTION_FEATURE):
+                if feat not in norm.features:
+                    raise CheckpointError(f"{cand}: no statistics for {feat!r} (have {list(norm.features)})")
+            return norm
+    raise CheckpointError(f"{path}: no {NORMALIZER_FILE} in the checkpoint or beside it")
+
+
+def load_policy(
+    checkpoint_dir,
+    *,
+    device: str = "cpu",
+    seed: int | None = None,
+    num_steps: int | None = None,
+    embodiments: Sequence[str] | None = None,
+    assets=None,
+    weights: str = "auto",
+) -> Policy:
+    """A servable :class:`Policy` from a checkpoint directory (see the module docstring)."""
+    path = resolve_checkpoint(checkpoint_dir)
+    model = load_model(path, device, weights)
+    normalizer = load_normalizer(path)
+    cameras = ("head",)
+    if (path / SERVE_FILE).is_file():
+        cameras = tuple(json.loads((path / SERVE_FILE).read_text()).get("cameras", cameras))
+    predictor = Human0Predictor(model, normalizer, cameras=cameras, num_steps=num_steps, seed=seed)
+    return Policy(
+        predictor,
+        action_horizon=model.cfg.action_horizon,
+        cameras=cameras,
+        robots=RobotCache(embodiments, assets=assets),
+        name=f"human0:{model.cfg.name}",
+        extra_metadata={
+            "checkpoint": str(path),
+            "image_size": model.cfg.vision.image_size,
+            "num_steps": num_steps or model.cfg.num_steps,
+            "normalizer_embodiments": list(normalizer.embodiments),
+        },
+    )
