@@ -45,7 +45,9 @@ def download(url: str, dest: Path, timeout: float = 20.0) -> Path:
     return dest
 
 
-def resolve_description(config: RobotConfig, assets: str | Path | None = None, allow_download: bool = True) -> Path:
+def resolve_description(
+    config: RobotConfig, assets: str | Path | None = None, allow_download: bool = True
+) -> Path:
     d = config.description
     if d.builtin:
         p = PACKAGE_ASSETS / d.path

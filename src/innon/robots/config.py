@@ -161,7 +161,8 @@ def _offset(d: Any, src: str, where: str) -> Offset:
     if not isinstance(d, dict) or set(d) - {"xyz", "rpy"}:
         raise RobotConfigError(src, where, f"expected {{xyz: [..], rpy: [..]}}, got {d!r}")
     return Offset(
-        _vec3(d.get("xyz", (0, 0, 0)), src, f"{where}.xyz"), _vec3(d.get("rpy", (0, 0, 0)), src, f"{where}.rpy")
+        _vec3(d.get("xyz", (0, 0, 0)), src, f"{where}.xyz"),
+        _vec3(d.get("rpy", (0, 0, 0)), src, f"{where}.rpy"),
     )
 
 

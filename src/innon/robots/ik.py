@@ -41,6 +41,7 @@ class IKOptions:
     pair_weight: float = 1.0
     pinch_distance: float = 0.03
     hand_regularization: float = 1e-4
+    coarse_stride: int = 8  # warm start: solve every n-th frame first (sequences of >= 2n frames)
 
 
 @dataclass(frozen=True)
@@ -150,7 +151,10 @@ class Retargeter:
         return P, js, ep, er
 
     def _arm_iterate(self, s, qf, target, iters, ref_fn=None):
-        """qf (N, nq) full configurations (only arm columns change) -> updated qf, ep, er."""
+        """qf (N, nq) full configurations (only arm columns change) -> updated qf, |ep|, |er|.
+
+        Frames leave the active set once converged, so the cost falls as they do.
+        """
         o = self.opt
         A = self.arm[s]
         idx = A["q"]
@@ -160,31 +164,53 @@ class Retargeter:
         n = len(idx)
         eye6 = np.eye(6)
         eyen = np.eye(n)
+        prism = A["prism"][None, :, None]
+        act = np.arange(qf.shape[0])
+        prev_cost = np.full(qf.shape[0], np.inf)
         for _ in range(iters):
-            P, js, ep, er = self._arm_error(s, qf, target)
-            done = (np.linalg.norm(ep, axis=-1) < o.tol_position) & (np.linalg.norm(er, axis=-1) < o.tol_rotation)
-            if done.all():
+            if len(act) == 0:
+                break
+            qa_full = qf[act]
+            P, js, ep, er = self._arm_error(s, qa_full, target[act])
+            cost = _norm(ep) + wr * _norm(er)
+            done = (_norm(ep) < o.tol_position) & (_norm(er) < o.tol_rotation)
+            # no progress (a local minimum against the limits, or oscillation): leave it to the restarts
+            done |= cost > 0.999 * prev_cost[act]
+            prev_cost[act] = cost
+            if done.any():
+                keep = ~done
+                act, P, ep, er, qa_full = act[keep], P[keep], ep[keep], er[keep], qa_full[keep]
+                js = [j[keep] for j in js]
+            if len(act) == 0:
                 break
             a, org = _rodrigues_axes(js, A["axes"])
             p = P[:, None, :3, 3]
-            Jp = np.where(A["prism"][None, :, None], a, np.cross(a, p - org))
-            Jr = np.where(A["prism"][None, :, None], 0.0, a)
+            Jp = np.where(prism, a, _cross(a, p - org))
+            Jr = np.where(prism, 0.0, a)
             J = np.concatenate([Jp, wr * Jr], -1).transpose(0, 2, 1)  # (N, 6, n)
             e = np.concatenate([ep, wr * er], -1)
-            err2 = (e * e).sum(-1)
-            lam = o.damping + 0.01 * err2
-            JJt = J @ J.transpose(0, 2, 1) + lam[:, None, None] * eye6
-            Jpinv = J.transpose(0, 2, 1) @ np.linalg.inv(JJt)  # (N, n, 6)
-            qa = qf[:, idx]
-            ref = nom if ref_fn is None else ref_fn(qa)
-            N = eyen - Jpinv @ J
-            dq = (Jpinv @ e[..., None])[..., 0] + o.posture_gain * (N @ (ref - qa)[..., None])[..., 0]
-            dq = np.where(done[:, None], 0.0, dq)
+            lam = o.damping + 0.01 * (e * e).sum(-1)
+            qa = qa_full[:, idx]
+            ref = nom if ref_fn is None else ref_fn(qf[:, idx])[act]
+            at_lo, at_hi = qa <= lo + 1e-9, qa >= hi - 1e-9
+            for _pass in range(2):
+                Jt = J.transpose(0, 2, 1)
+                Jpinv = Jt @ np.linalg.inv(J @ Jt + lam[:, None, None] * eye6)  # (N, n, 6)
+                N = eyen - Jpinv @ J
+                dq = (Jpinv @ e[..., None])[..., 0] + o.posture_gain * (N @ (ref - qa)[..., None])[..., 0]
+                # joints pressed against a limit leave the Jacobian (active-set step), once
+                blocked = (at_lo & (dq < 0)) | (at_hi & (dq > 0))
+                if _pass or not blocked.any():
+                    break
+                J = J * ~blocked[:, None, :]
             m = np.abs(dq).max(-1, keepdims=True)
             dq = dq * np.minimum(1.0, o.max_step / np.maximum(m, 1e-12))
-            qf[:, idx] = np.clip(qa + dq, lo, hi)
+            qn = np.clip(qa + dq, lo, hi)
+            qf[np.ix_(act, idx)] = qn
+            # stalled (against the limits or at the nearest reachable pose): stop iterating it
+            act = act[np.abs(qn - qa).max(-1) > 1e-7]
         P, js, ep, er = self._arm_error(s, qf, target)
-        return qf, np.linalg.norm(ep, axis=-1), np.linalg.norm(er, axis=-1)
+        return qf, _norm(ep), _norm(er)
 
     def _solve_arm(self, s, q, target, valid, q0):
         o = self.opt
@@ -199,7 +225,7 @@ class Retargeter:
 
         def ref_fn(qa):
             if o.smooth <= 0 or qa.shape[0] != T or T < 3:
-                return nom
+                return np.broadcast_to(nom, qa.shape)
             nb = qa.copy()
             nb[1:-1] = 0.5 * (qa[:-2] + qa[2:])
             nb[0], nb[-1] = qa[1], qa[-2]
@@ -245,56 +271,74 @@ class Retargeter:
         H = self.hand[s]
         hand_q, indep, S = H["q"], H["indep"], H["S"]
         lo, hi = self.robot.lower[indep], self.robot.upper[indep]
-        N = q.shape[0]
-        any_valid = tip_valid.any(-1)
-        w_tip = tip_valid.astype(np.float64)
+        w_all = tip_valid.astype(np.float64)
         pairs = objective == "dexpilot"
         Rc = H["Wc"][:3, :3]
-        ref = q[:, indep].copy()
+        RcT_inv = np.linalg.inv(Rc).T
+        moff = _mimic_offsets(self.robot, hand_q)
+        prism = H["prism"][None, None, :, None]
         k = len(indep)
         eyek = np.eye(k)
+        if pairs:
+            d_all = target[:, 1:] - target[:, :1]
+            w_pair_all = (
+                o.pair_weight
+                * (1.0 + 3.0 * (_norm(d_all) < o.pinch_distance))
+                * (w_all[:, 1:] * w_all[:, :1])
+            )
+        act = np.nonzero(tip_valid.any(-1))[0]
+        ref = q[:, indep].copy()
         for _ in range(o.hand_iterations):
-            tips, js = self._hand_fk(s, q)
-            r = (tips - target) * w_tip[..., None]  # (N, 5, 3)
+            if len(act) == 0:
+                break
+            qa = q[act]
+            N = len(act)
+            tips, js = self._hand_fk(s, qa)
+            w_tip = w_all[act]
+            r = (tips - target[act]) * w_tip[..., None]  # (N, 5, 3)
             a, org = _rodrigues_axes(js, H["axes"])  # in the wrist joint frame
-            # d tip_f / d q_r in the wrist joint frame, then in the canonical frame
-            pj = tips @ np.linalg.inv(Rc).T  # canonical -> joint frame rotation only (for cross)
-            tips_j = (tips - H["Wc"][:3, 3]) @ np.linalg.inv(Rc).T
-            del pj
-            lin = np.cross(a[:, None], tips_j[:, :, None] - org[:, None])  # (N, 5, n, 3)
-            lin = np.where(H["prism"][None, None, :, None], a[:, None], lin) * H["anc"][None, :, :, None]
-            Jt = np.einsum("ij,tfnj->tfin", Rc, lin) @ S  # (N, 5, 3, k)
+            tips_j = (tips - H["Wc"][:3, 3]) @ RcT_inv  # canonical -> wrist joint frame
+            lin = _cross(a[:, None], tips_j[:, :, None] - org[:, None])  # (N, 5, n, 3)
+            lin = np.where(prism, a[:, None], lin) * H["anc"][None, :, :, None]
+            # to the canonical frame, then fold the mimic joints into the independent ones
+            Jt = (lin @ Rc.T).transpose(0, 1, 3, 2) @ S  # (N, 5, 3, k)
             res = [r.reshape(N, 15)]
             Js = [(Jt * w_tip[..., None, None]).reshape(N, 15, k)]
             if pairs:
-                d_t = target[:, 1:] - target[:, :1]
-                dist = np.linalg.norm(d_t, axis=-1)
-                w = o.pair_weight * (1.0 + 3.0 * (dist < o.pinch_distance)) * (w_tip[:, 1:] * w_tip[:, :1])
-                rp = ((tips[:, 1:] - tips[:, :1]) - d_t) * w[..., None]
+                w = w_pair_all[act]
+                rp = ((tips[:, 1:] - tips[:, :1]) - d_all[act]) * w[..., None]
                 Jp = (Jt[:, 1:] - Jt[:, :1]) * w[..., None, None]
                 res.append(rp.reshape(N, 12))
                 Js.append(Jp.reshape(N, 12, k))
             rr = np.concatenate(res, 1)
             JJ = np.concatenate(Js, 1)
-            cost = (rr * rr).sum(-1)
-            if (cost < 1e-12).all():
-                break
-            qi = q[:, indep]
-            A = JJ.transpose(0, 2, 1) @ JJ + (o.damping + o.hand_regularization) * eyek
-            b = -(JJ.transpose(0, 2, 1) @ rr[..., None])[..., 0] + o.hand_regularization * (ref - qi)
+            qi = qa[:, indep]
+            JT = JJ.transpose(0, 2, 1)
+            A = JT @ JJ + (o.damping + o.hand_regularization) * eyek
+            b = -(JT @ rr[..., None])[..., 0] + o.hand_regularization * (ref[act] - qi)
             dq = np.linalg.solve(A, b[..., None])[..., 0]
-            dq = np.where(any_valid[:, None], dq, 0.0)
             m = np.abs(dq).max(-1, keepdims=True)
             dq = dq * np.minimum(1.0, o.max_step / np.maximum(m, 1e-12))
-            qi = np.clip(qi + dq, lo, hi)
-            q[:, indep] = qi
-            q[:, hand_q] = qi @ S.T + _mimic_offsets(self.robot, hand_q)
+            qn = np.clip(qi + dq, lo, hi)
+            q[np.ix_(act, indep)] = qn
+            q[np.ix_(act, hand_q)] = qn @ S.T + moff
+            # converged: the (clamped) step no longer moves any joint noticeably
+            moved = np.abs(qn - qi).max(-1) > 1e-6
+            act = act[moved]
         tips, _ = self._hand_fk(s, q)
-        err = np.linalg.norm(tips - target, axis=-1)
+        err = _norm(tips - target)
         return q, np.where(tip_valid, err, np.nan)
 
     # -- everything -------------------------------------------------------------------------------
-    def solve(self, hc, mask=None, q_init=None, source: str = "human", objective: str | None = None):
+    def solve(
+        self,
+        hc,
+        mask=None,
+        q_init=None,
+        source: str = "human",
+        objective: str | None = None,
+        warm_start: bool = True,
+    ):
         """hc (T, 59) (+ mask (T, 59)) -> RetargetResult. ``source`` 'human' applies the per-finger
         scaling to fingertip targets; 'robot' uses them as they are (robot-space vectors)."""
         rb = self.robot
@@ -305,7 +349,9 @@ class Retargeter:
         if hc.ndim != 2 or hc.shape[1] != layout.DIM:
             raise ValueError(f"{rb.name}: hc must be (T, {layout.DIM}), got {hc.shape}")
         T = hc.shape[0]
-        mask = np.ones(hc.shape, dtype=bool) if mask is None else np.asarray(mask, dtype=bool).reshape(hc.shape)
+        mask = (
+            np.ones(hc.shape, dtype=bool) if mask is None else np.asarray(mask, dtype=bool).reshape(hc.shape)
+        )
         mask = mask & np.isfinite(hc)
         vec = np.where(mask, hc, 0.0)
         # rotations with a near-zero 6D column cannot be decoded: treat as invalid
@@ -334,40 +380,34 @@ class Retargeter:
             other[rb.groups[g]] = False
         q0[:, other] = rb.nominal_q[other]
         q0 = rb.apply_mimic(rb.clip(q0))
-        q = q0.copy()
         wv = st.wrist_valid()
         tv = st.tip_valid()
-        wrist_pe = np.zeros((T, 2))
-        wrist_re = np.zeros((T, 2))
-        tip_err = np.full((T, 2, 5), np.nan)
-        hand_valid = np.zeros((T, 2), dtype=bool)
-        hand_reached = np.ones((T, 2), dtype=bool)
-        for i, s in enumerate(SIDES):
-            target = self.head_root @ st.wrists[:, i]
-            q, pe, re = self._solve_arm(s, q, target, wv[:, i], q0)
-            wrist_pe[:, i], wrist_re[:, i] = np.where(wv[:, i], pe, 0), np.where(wv[:, i], re, 0)
-            g = rb.config.hands[s].gripper
-            if g is not None:
-                gi = layout.GRIPPER[s]
-                ok = mask[:, gi]
-                k = rb.hands[s].gripper_q
-                val = np.clip(g.to_position(vec[:, gi]), rb.lower[k], rb.upper[k])
-                q[:, k] = np.where(ok, val, q0[:, k])
-                hand_valid[:, i] = ok
-                got = g.to_distance(q[:, k])
-                hand_reached[:, i] = ~ok | (np.abs(got - vec[:, gi]) < o.reach_fingertip)
-                continue
-            tgt = st.fingertips[:, i]
-            if source == "human":
-                tgt = tgt * self.hand[s]["scale"][:, None]
-            q, err = self._solve_hand(s, q, tgt, tv[:, i], objective)
-            tip_err[:, i] = err
-            hand_valid[:, i] = tv[:, i].any(-1)
-            hand_reached[:, i] = ~hand_valid[:, i] | (np.nanmean(np.where(tv[:, i], err, 0), -1) < o.reach_fingertip)
+        tips = st.fingertips
+        if source == "human":
+            tips = np.stack([tips[:, i] * self._scale(s)[:, None] for i, s in enumerate(SIDES)], 1)
+        tg = {
+            "wrist": np.stack([self.head_root @ st.wrists[:, i] for i in range(2)], 1),
+            "wv": wv,
+            "tips": tips,
+            "tv": tv,
+            "grip": vec[:, [layout.GRIPPER[s] for s in SIDES]],
+            "gv": mask[:, [layout.GRIPPER[s] for s in SIDES]],
+        }
+        q_start = q0
+        stride = o.coarse_stride
+        if warm_start and stride > 1 and T >= 2 * stride:
+            # warm start along the sequence: solve every stride-th frame, interpolate their
+            # solutions in joint space as the start (and the hold posture) of every frame
+            ci = np.unique(np.r_[np.arange(0, T, stride), T - 1])
+            qc = self._run({k: v[ci] for k, v in tg.items()}, q0[ci], q0[ci], objective)[0]
+            t = np.arange(T)
+            q_start = np.stack([np.interp(t, ci, qc[:, j]) for j in range(rb.nq)], 1)
+            q_start = rb.apply_mimic(rb.clip(q_start))
+        q, pe, re, tip_err, hand_valid, hand_reached = self._run(tg, q_start, q_start, objective)
         q = rb.apply_mimic(rb.clip(q))
         q = np.where(np.isfinite(q), q, rb.nominal_q)
         q = np.clip(q, rb.lower, rb.upper)
-        wrist_reached = ~wv | ((wrist_pe < o.reach_position) & (wrist_re < o.reach_rotation))
+        wrist_reached = ~wv | ((pe < o.reach_position) & (re < o.reach_rotation))
         reached = wrist_reached.all(-1) & hand_reached.all(-1)
         return RetargetResult(
             q=q,
@@ -375,10 +415,54 @@ class Retargeter:
             wrist_reached=wrist_reached,
             hand_reached=hand_reached,
             target_valid=np.stack([wv, hand_valid], -1),
-            wrist_position_error=wrist_pe,
-            wrist_rotation_error=wrist_re,
+            wrist_position_error=pe,
+            wrist_rotation_error=re,
             fingertip_error=tip_err,
         )
+
+    def _scale(self, s):
+        return self.hand[s]["scale"] if s in self.hand else np.ones(5)
+
+    def _run(self, tg, q_start, q_hold, objective):
+        rb, o = self.robot, self.opt
+        T = q_start.shape[0]
+        q = q_start.copy()
+        wrist_pe = np.zeros((T, 2))
+        wrist_re = np.zeros((T, 2))
+        tip_err = np.full((T, 2, 5), np.nan)
+        hand_valid = np.zeros((T, 2), dtype=bool)
+        hand_reached = np.ones((T, 2), dtype=bool)
+        for i, s in enumerate(SIDES):
+            wv = tg["wv"][:, i]
+            q, pe, re = self._solve_arm(s, q, tg["wrist"][:, i], wv, q_hold)
+            wrist_pe[:, i], wrist_re[:, i] = np.where(wv, pe, 0), np.where(wv, re, 0)
+            g = rb.config.hands[s].gripper
+            if g is not None:
+                ok = tg["gv"][:, i]
+                k = rb.hands[s].gripper_q
+                val = np.clip(g.to_position(tg["grip"][:, i]), rb.lower[k], rb.upper[k])
+                q[:, k] = np.where(ok, val, q_hold[:, k])
+                hand_valid[:, i] = ok
+                got = g.to_distance(q[:, k])
+                hand_reached[:, i] = ~ok | (np.abs(got - tg["grip"][:, i]) < o.reach_fingertip)
+                continue
+            tv = tg["tv"][:, i]
+            q, err = self._solve_hand(s, q, tg["tips"][:, i], tv, objective)
+            tip_err[:, i] = err
+            hand_valid[:, i] = tv.any(-1)
+            mean_err = np.where(tv, err, 0).sum(-1) / np.maximum(tv.sum(-1), 1)
+            hand_reached[:, i] = ~hand_valid[:, i] | (mean_err < o.reach_fingertip)
+        return q, wrist_pe, wrist_re, tip_err, hand_valid, hand_reached
+
+
+def _norm(x):
+    return np.sqrt((x * x).sum(-1))
+
+
+def _cross(a, b):
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
 
 
 def _mimic_offsets(robot, hand_q) -> np.ndarray:

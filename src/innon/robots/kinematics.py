@@ -127,15 +127,17 @@ class Plan:
                     D4[i, :3, 3] = ax[i]
                 else:
                     K4[i, :3, :3] = _skew(ax[i])
+            P = tree.placement[js]
+            # P @ J(q) = P + sin(q) PK + (1 - cos(q)) PK^2 + q PD: three constant products
             self.levels.append(
                 {
                     "joints": js,
                     "q": tree.q_index[js],
                     "parent": par,
-                    "P": tree.placement[js],
-                    "K": K4,
-                    "K2": K4 @ K4,
-                    "D": D4,
+                    "P": P,
+                    "K": P @ K4,
+                    "K2": P @ K4 @ K4,
+                    "D": P @ D4,
                 }
             )
         self.frames = [(self.where[j], np.asarray(P, dtype=np.float64)) for j, P in frames]
@@ -150,7 +152,10 @@ class Plan:
                 def cv(a):
                     return torch.as_tensor(a, dtype=like.dtype, device=like.device)
 
-                levels = [{k: (cv(v) if k in ("P", "K", "K2", "D") else v) for k, v in L.items()} for L in self.levels]
+                levels = [
+                    {k: (cv(v) if k in ("P", "K", "K2", "D") else v) for k, v in L.items()}
+                    for L in self.levels
+                ]
                 frames = [(w, cv(P)) for w, P in self.frames]
                 self._torch_cache[key] = (levels, frames, cv(np.eye(4)))
             return self._torch_cache[key]
@@ -164,14 +169,15 @@ class Plan:
         root = eye.expand(T, 1, 4, 4) if is_t else np.broadcast_to(eye, (T, 1, 4, 4))
         world = [root]
         prev = root
-        for L in levels:
+        for lev, L in enumerate(levels):
             th = q[:, L["q"]][..., None, None]
             if is_t:
                 s, c = torch.sin(th), torch.cos(th)
             else:
                 s, c = np.sin(th), np.cos(th)
-            J = eye + s * L["K"] + (1 - c) * L["K2"] + th * L["D"]
-            prev = prev[:, L["parent"]] @ (L["P"] @ J)
+            local = L["P"] + s * L["K"] + (1 - c) * L["K2"] + th * L["D"]
+            # the first level hangs on the root (identity): no product needed
+            prev = local if lev == 0 else prev[:, L["parent"]] @ local
             world.append(prev)
         out = [world[lev + 1][:, i] @ P for (lev, i), P in frames]
         fr = torch.stack(out, 1) if is_t else np.stack(out, 1)

@@ -79,16 +79,22 @@ class Robot:
 
         def joint_q(name: str, field_name: str) -> int:
             if name not in self._jidx:
-                raise RobotConfigError(src, field_name, f"joint '{name}' not found in {self.description_path.name}")
+                raise RobotConfigError(
+                    src, field_name, f"joint '{name}' not found in {self.description_path.name}"
+                )
             return self._jidx[name]
 
         def frame(name: str, field_name: str):
             if not model.existFrame(name):
-                raise RobotConfigError(src, field_name, f"link '{name}' not found in {self.description_path.name}")
+                raise RobotConfigError(
+                    src, field_name, f"link '{name}' not found in {self.description_path.name}"
+                )
             f = model.frames[model.getFrameId(name)]
             return int(f.parentJoint), f.placement.homogeneous.copy()
 
-        self.groups = {g: np.array([joint_q(n, f"groups.{g}") for n in config.groups[g]], dtype=np.int64) for g in GROUPS}
+        self.groups = {
+            g: np.array([joint_q(n, f"groups.{g}") for n in config.groups[g]], dtype=np.int64) for g in GROUPS
+        }
         # -- mimic joints: the description's tags, then the config's (which win) ----------------
         mimic = {m.joint: m for m in parse_mimic(self.description_path)}
         mimic.update({m.joint: m for m in config.mimic})
@@ -139,10 +145,16 @@ class Robot:
                 try:
                     path = self.tree.ancestors(j, wj)
                 except ValueError:
-                    raise RobotConfigError(src, f"{w}.mcp.{k}", f"link '{h.mcp[k]}' is not below the wrist link") from None
+                    raise RobotConfigError(
+                        src, f"{w}.mcp.{k}", f"link '{h.mcp[k]}' is not below the wrist link"
+                    ) from None
                 # only the landmark's own joint may lie between: it rotates the link about its own origin
                 if len(path) > 1 or (path and np.linalg.norm(P[:3, 3]) > 1e-9):
-                    raise RobotConfigError(src, f"{w}.mcp.{k}", "landmark moves with the hand joints (pick a link rigid to the palm)")
+                    raise RobotConfigError(
+                        src,
+                        f"{w}.mcp.{k}",
+                        "landmark moves with the hand joints (pick a link rigid to the palm)",
+                    )
                 Pj = self.tree.placement[path[0]] @ P if path else P
                 lm[k] = Pj[:3, 3]
             wpos = wP[:3, 3]
@@ -155,7 +167,9 @@ class Robot:
                     try:
                         self.tree.ancestors(tj, wj)
                     except ValueError:
-                        raise RobotConfigError(src, f"{w}.fingertips.{f}", "tip link is not below the wrist link") from None
+                        raise RobotConfigError(
+                            src, f"{w}.fingertips.{f}", "tip link is not below the wrist link"
+                        ) from None
                     off = np.eye(4)
                     off[:3, 3] = h.fingertips[f].offset
                     tips.append((tj, tP @ off))
@@ -217,8 +231,14 @@ class Robot:
         ents = self._vector(vector_name)
         x = np.asarray(x, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != len(ents):
-            raise ValueError(f"{self.name}: '{vector_name}' vectors have {len(ents)} entries, got shape {x.shape}")
-        q = np.tile(self.nominal_q if q_base is None else q_base, (x.shape[0], 1)) if q_base is None or np.ndim(q_base) == 1 else np.array(q_base, dtype=np.float64)
+            raise ValueError(
+                f"{self.name}: '{vector_name}' vectors have {len(ents)} entries, got shape {x.shape}"
+            )
+        q = (
+            np.tile(self.nominal_q if q_base is None else q_base, (x.shape[0], 1))
+            if q_base is None or np.ndim(q_base) == 1
+            else np.array(q_base, dtype=np.float64)
+        )
         idx = self.joint_index([e.joint for e in ents])
         q[:, idx] = x * np.array([e.scale for e in ents]) + np.array([e.offset for e in ents])
         return self.apply_mimic(q)
@@ -226,11 +246,15 @@ class Robot:
     def q_to_vector(self, vector_name: str, q) -> np.ndarray:
         ents = self._vector(vector_name)
         idx = self.joint_index([e.joint for e in ents])
-        return (np.asarray(q)[:, idx] - np.array([e.offset for e in ents])) / np.array([e.scale for e in ents])
+        return (np.asarray(q)[:, idx] - np.array([e.offset for e in ents])) / np.array(
+            [e.scale for e in ents]
+        )
 
     def _vector(self, vector_name: str):
         if vector_name not in self.config.joint_vectors:
-            raise KeyError(f"{self.name}: no joint vector '{vector_name}'; known: {sorted(self.config.joint_vectors)}")
+            raise KeyError(
+                f"{self.name}: no joint vector '{vector_name}'; known: {sorted(self.config.joint_vectors)}"
+            )
         return self.config.joint_vectors[vector_name]
 
     # -- forward kinematics ---------------------------------------------------------------------
