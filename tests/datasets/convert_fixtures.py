@@ -104,3 +104,124 @@ def write_egodex(
 
 def write_json(path: Path, obj) -> None:
     path.write_text(json.dumps(obj))
+
+
+# ---------------------------------------------------------------------------------------------- PH2D
+INSPIRE_TO_CANONICAL = np.array([[0, 0, 1], [0, -1, 0], [1, 0, 0]], dtype=np.float64)
+
+
+def canonical_world(tr):
+    """Ground-truth canonical wrist poses (T,2,4,4) in the source world, from the landmarks."""
+    from innon.space import wrist_frame_from_landmarks
+
+    lm = tr.landmarks
+    return np.stack(
+        [
+            wrist_frame_from_landmarks(lm[:, s, 0], lm[:, s, 1], lm[:, s, 2], lm[:, s, 3], side)
+            for s, side in enumerate(("left", "right"))
+        ],
+        axis=1,
+    )
+
+
+def ph2d_vectors(tr) -> np.ndarray:
+    """The 128-d processed PH2D vectors of a tracking (source world z-up), HAT conventions."""
+    from innon.space import matrix_to_rot6d_rows
+
+    n = tr.head.shape[0]
+    v = np.zeros((n, 128), np.float32)
+    R_head = tr.head[:, :3, :3]
+    v[:, 3:9] = matrix_to_rot6d_rows(R_head)  # head xyz stays zero
+    Wc = canonical_world(tr)
+    for s, side in enumerate(("left", "right")):
+        R_stored = (
+            Wc[:, s, :3, :3] @ INSPIRE_TO_CANONICAL.T
+        )  # wrist frame in Inspire base axes, world orientation
+        p_rel = Wc[:, s, :3, 3] - tr.head[:, :3, 3]  # head-relative translation, world axes
+        tips = tr.landmarks[:, s, 4:9] - Wc[:, s, None, :3, 3]
+        tips_insp = np.einsum("tji,tkj->tki", R_stored, tips)  # R_stored^T (p - p_wrist)
+        pos, rot, pts = {"left": (80, 83, 10), "right": (30, 33, 40)}[side]
+        v[:, pos : pos + 3] = p_rel
+        v[:, rot : rot + 6] = matrix_to_rot6d_rows(R_stored)
+        v[:, pts + 3 : pts + 18] = tips_insp.reshape(n, 15)  # point 0 (wrist) stays zero
+    return v
+
+
+def jpeg_rows(frames: np.ndarray) -> np.ndarray:
+    """JPEG (quality 50) bytes per frame as zero-padded uint8 rows, as PH2D stores images."""
+    import io
+
+    from PIL import Image
+
+    blobs = []
+    for f in frames:
+        b = io.BytesIO()
+        Image.fromarray(f).save(b, format="JPEG", quality=50)
+        blobs.append(np.frombuffer(b.getvalue(), np.uint8))
+    rows = np.zeros((len(blobs), max(len(b) for b in blobs) + 7), np.uint8)
+    for i, b in enumerate(blobs):
+        rows[i, : len(b)] = b
+    return rows
+
+
+def level_frames(n: int, height: int = 240, width: int = 320) -> np.ndarray:
+    g = np.linspace(0, 10, width)[None, :, None]
+    return np.stack(
+        [np.clip(frame_level(k) + g + np.zeros((height, 1, 3)), 0, 255) for k in range(n)]
+    ).astype(np.uint8)
+
+
+def write_ph2d_processed(
+    path: Path, n: int = 10, seed: int = 0, embodiment: str = "human_zed", q=None
+) -> dict:
+    """A processed PH2D file; human: obs.state[t] = X[t], action[t] = X[t+1] (state[t] = action[t-1])."""
+    tr = example_tracking(n + 1, seed=seed)
+    X = ph2d_vectors(tr)
+    obs, act = X[:-1].copy(), X[1:].copy()
+    if q is not None:  # robot: joint logs (measured, commanded)
+        obs[:, 100:126], act[:, 100:126] = q
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with h5py.File(path, "w") as f:
+        f["observation.state"] = obs
+        f["action"] = act
+        rows = jpeg_rows(level_frames(n))
+        f["observation.image.left"] = rows
+        f["observation.image.right"] = rows
+        f.attrs["sim"] = False
+        f.attrs["description"] = "pour water into the bowl"
+        f.attrs["embodiment"] = embodiment
+    return {"path": path, "tracking": tr}
+
+
+def write_ph2d_raw_human(
+    folder: Path, name: str = "rec0", n30: int = 10, seed: int = 0, gap_at: int | None = None
+) -> dict:
+    """A raw PH2D human recording: tracking at 60 Hz, stereo video at 30 fps with jittered stamps."""
+    n60 = 2 * n30 - 1
+    tr = example_tracking(n60, rate=60.0, seed=seed)
+    t = np.arange(n60) / 60.0 + 100.0
+    if gap_at is not None:
+        t[gap_at:] += 0.5
+    Wc = canonical_world(tr)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{name}.hdf5"
+    rng = np.random.default_rng(seed)
+    with h5py.File(path, "w") as f:
+        f["obs/timestamp"] = t
+        f["action/cmd/head_mat"] = tr.head
+        for s, side in enumerate(("left", "right")):
+            W = np.tile(np.eye(4), (n60, 1, 1))
+            W[:, :3, :3] = Wc[:, s, :3, :3] @ INSPIRE_TO_CANONICAL.T
+            W[:, :3, 3] = Wc[:, s, :3, 3] - tr.head[:, :3, 3]
+            pts = np.repeat(tr.landmarks[:, s, :1], 25, axis=1) + rng.normal(0, 0.02, (n60, 25, 3))
+            for k, j in enumerate((0, 6, 11, 21, 4, 9, 14, 19, 24)):
+                pts[:, j] = tr.landmarks[:, s, k]
+            kp = np.einsum("tji,tkj->tki", W[:, :3, :3], pts - Wc[:, s, None, :3, 3])
+            f[f"action/cmd/rel_{side}_wrist_mat"] = W
+            f[f"action/cmd/rel_{side}_hand_keypoints"] = kp
+    frames = level_frames(n30, 36, 96)  # side by side: left half is the head image
+    vt = 100.0 + np.arange(n30) / 30.0 + np.r_[0.0, rng.uniform(-0.004, 0.004, n30 - 2), 0.0]
+    encode_video(folder / f"{name}_stereo.mp4", frames)
+    write_json(folder / f"{name}_vid_timestamps.json", vt.tolist())
+    write_json(folder / f"{name}_meta.json", {"description": "fold the towel", "embodiment": "human"})
+    return {"path": path, "tracking30": example_tracking(n30, seed=seed)}

@@ -705,9 +705,9 @@ class LeRobotDataset:
             if pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type):
                 n = col.type.list_size if pa.types.is_fixed_size_list(col.type) else None
                 vals = col.flatten().to_numpy(zero_copy_only=False)
-                out[name] = vals.reshape(len(col), n if n else -1)
+                out[name] = np.array(vals.reshape(len(col), n if n else -1))
             else:
-                out[name] = col.to_numpy(zero_copy_only=False)
+                out[name] = np.array(col.to_numpy(zero_copy_only=False))
         return out
 
     def video_path(self, k: int, key: str = HEAD_IMAGE) -> Path:
