@@ -5,43 +5,38 @@ videos, a tabletop scene with human-hand and robot head-camera views, and the ro
 Set ``MUJOCO_GL=egl`` (or ``osmesa``) before importing for offscreen rendering.
 """
 
-from .camera import HEAD_CAMERA, HEAD_TO_CAMERA, CameraSpec, head_to_camera_pose
-from .description import DescriptionError, MissingMeshWarning, load_description, prepare_urdf
-from .render import read_mp4, render_trajectories, renderer, write_mp4
-from .scene import RobotSource, Scene, SceneConfig, build_scene, robot_source
-from .tabletop import (
-    TableObject,
-    TabletopConfig,
-    add_tabletop,
-    build_human_scene,
-    hand_primitives,
-    render_human,
-    room_from_world,
-)
+from __future__ import annotations
 
-__all__ = [
-    "HEAD_CAMERA",
-    "HEAD_TO_CAMERA",
-    "CameraSpec",
-    "DescriptionError",
-    "MissingMeshWarning",
-    "RobotSource",
-    "Scene",
-    "SceneConfig",
-    "TableObject",
-    "TabletopConfig",
-    "add_tabletop",
-    "build_human_scene",
-    "build_scene",
-    "hand_primitives",
-    "head_to_camera_pose",
-    "load_description",
-    "prepare_urdf",
-    "read_mp4",
-    "render_human",
-    "render_trajectories",
-    "renderer",
-    "robot_source",
-    "room_from_world",
-    "write_mp4",
-]
+import importlib
+import os
+
+# MuJoCo picks its GL backend at import: default to headless EGL unless a display is available
+# or the user chose one (MUJOCO_GL=egl|osmesa|glfw).
+if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+_EXPORTS = {
+    "camera": ("HEAD_CAMERA", "HEAD_TO_CAMERA", "CameraSpec", "head_to_camera_pose"),
+    "description": ("DescriptionError", "MissingMeshWarning", "load_description", "prepare_urdf"),
+    "render": ("read_mp4", "render_trajectories", "renderer", "write_mp4"),
+    "scene": ("RobotSource", "Scene", "SceneConfig", "build_scene", "robot_source"),
+    "tabletop": (
+        "TableObject",
+        "TabletopConfig",
+        "add_tabletop",
+        "build_human_scene",
+        "hand_primitives",
+        "render_human",
+        "room_from_world",
+    ),
+    "interface": ("MujocoRobot", "MujocoRobotConfig", "RobotInterface"),
+}
+_WHERE = {name: mod for mod, names in _EXPORTS.items() for name in names}
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    # lazy, so that `innon` command discovery does not import mujoco
+    if name in _WHERE:
+        return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

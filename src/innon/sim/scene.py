@@ -67,6 +67,8 @@ class SceneConfig:
     offscreen: tuple[int, int] = (1920, 1080)  # largest (width, height) rendered offscreen
     geoms: Geoms = "visual"
     skybox: bool = True
+    camera_azimuth: float = 20.0  # degrees: the figure camera's view, turned from straight ahead (+x)
+    camera_elevation: float = 12.0  # degrees above the robots' centre
 
 
 @dataclass
@@ -290,9 +292,10 @@ def arrange(scene: Scene, cfg: SceneConfig = SceneConfig()) -> None:
         fovy = np.deg2rad(m.cam_fovy[cam.id])
         aspect = cfg.offscreen[0] / cfg.offscreen[1] if cfg.offscreen[1] else 16 / 9
         # distance that fits the height and the (aspect-scaled) width, plus a margin
-        dist = 1.15 * max(size[2] / 2, size[1] / 2 / min(aspect, 16 / 9)) / np.tan(fovy / 2) + size[0] / 2
+        dist = 1.3 * max(size[2] / 2, size[1] / 2 / min(aspect, 16 / 9)) / np.tan(fovy / 2) + size[0] / 2
         target = centre
-        pos = centre + np.array([dist, 0.0, 0.15 * dist])
+        az, el = np.deg2rad(cfg.camera_azimuth), np.deg2rad(cfg.camera_elevation)
+        pos = centre + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         m.cam_pos[cam.id] = pos
         m.cam_quat[cam.id] = look_at_quat(pos, target)
         mujoco.mj_camlight(m, d)

@@ -47,9 +47,9 @@ DEFAULT_OBJECTS = (
 class TabletopConfig:
     table_distance: float = 0.55  # table centre ahead of the agent (m, along +x)
     table_size: tuple[float, float] = (0.5, 1.0)  # (depth x, width y)
-    table_below_head: float = 0.7  # table top this far below the head (fits each agent's height)
+    table_below_head: float = 0.82  # table top this far below the head (fits each agent's height)
     objects: tuple[TableObject, ...] = DEFAULT_OBJECTS
-    table_rgba: tuple[float, float, float, float] = (0.55, 0.4, 0.28, 1.0)
+    table_rgba: tuple[float, float, float, float] = (0.62, 0.66, 0.7, 1.0)
     camera: CameraSpec = field(default_factory=lambda: HEAD_CAMERA)
 
 
