@@ -16,7 +16,7 @@ from .conftest import make_batch
 
 # LeRobot 0.6.1 PI0Policy layout, written out independently of the loader's own table
 _LEROBOT = {
-    "vision_tower.": "model.paligemma_with_expert.paligemma.model.vision_tower.",
+    "vision_tower.": "model.paligemma_with_expert.paligemma.model.vision_tower.vision_model.",
     "vision_proj.": "model.paligemma_with_expert.paligemma.model.multi_modal_projector.linear.",
     "language_model.": "model.paligemma_with_expert.paligemma.model.language_model.",
     "action_expert.": "model.paligemma_with_expert.gemma_expert.model.",
@@ -46,7 +46,9 @@ def write_lerobot_checkpoint(model: Human0, directory, tokenizer: PromptTokenize
             k2 = "model." + k  # state_proj, action_in_proj, action_out_proj, action_time_mlp_*
         out[k2] = v.clone()
     emb = out.pop("model.paligemma_with_expert.paligemma.model.language_model.embed_tokens.weight")
-    out["model.paligemma_with_expert.paligemma.lm_head.weight"] = emb
+    out["model.paligemma_with_expert.paligemma.lm_head.weight"] = (
+        emb  # openpi's conversion keeps only the tied head
+    )
     out["model.paligemma_with_expert.gemma_expert.lm_head.weight"] = torch.randn(7, model.cfg.expert.width)
     directory.mkdir(parents=True, exist_ok=True)
     save_file(out, str(directory / "model.safetensors"))

@@ -3,7 +3,8 @@
 LeRobot 0.6.1's ``PI0Policy`` state dict (read from lerobot/policies/pi0/modeling_pi0.py and
 pi_gemma.py of that release), keys with or without the leading ``model.``:
 
-- ``model.paligemma_with_expert.paligemma.model.vision_tower.vision_model.*``  -> ``vision_tower.vision_model.*``
+- ``model.paligemma_with_expert.paligemma.model.vision_tower.vision_model.*``  -> ``vision_tower.*`` (SigLIP is
+  flattened in transformers 5.27; LeRobot 0.6.1 runs transformers 5.5 where it is nested)
 - ``model.paligemma_with_expert.paligemma.model.multi_modal_projector.linear.*`` -> ``vision_proj.*``
 - ``model.paligemma_with_expert.paligemma.model.language_model.*``  -> ``language_model.*``
 - ``model.paligemma_with_expert.paligemma.lm_head.weight``  -> tied embedding (used when embed_tokens is absent)
@@ -48,6 +49,7 @@ _LM_HEAD = (
     "paligemma_with_expert.paligemma.language_model.lm_head.weight",
 )
 _EMBED = "language_model.embed_tokens.weight"
+_VISION_WRAPPED = "vision_tower.vision_model."
 # our parameters that may legitimately be absent or differently sized: re-initialised
 _REINIT_PREFIXES = (
     "state_proj.",
@@ -150,6 +152,9 @@ def load_pi0_checkpoint(directory: str | Path, cfg: Human0Config):
             lm_head_key, lm_head = key, value
             continue
         target = map_key(key)
+        if target is not None and target not in ours and target.startswith(_VISION_WRAPPED):
+            # transformers < 5.x nests SigLIP under .vision_model; newer releases flatten it
+            target = "vision_tower." + target[len(_VISION_WRAPPED) :]
         if target is None or target not in ours:
             report.unexpected.append(key)
             continue
