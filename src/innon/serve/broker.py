@@ -60,8 +60,8 @@ class ChunkBroker:
 
     def action(self, step: int) -> tuple[np.ndarray, bool]:
         """The action for ``step`` and whether it comes from a chunk not used before (a replan)."""
-        while self._chunks and step - self._chunks[0][0] >= len(self._chunks[0][1]):
-            self._chunks.popleft()  # expired
+        # drop expired chunks (chunks may differ in length, so not only from the left)
+        self._chunks = deque((s, c) for s, c in self._chunks if step - s < len(c))
         if not self._chunks or step < self._chunks[-1][0]:
             raise RuntimeError(f"no action chunk covers step {step}: call add() first")
         newest = self._chunks[-1][0]

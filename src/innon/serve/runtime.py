@@ -133,7 +133,10 @@ class Runtime:
         except Exception as e:  # the robot must keep running safely whatever the policy does
             log.warning("step %d: policy failed (%s: %s); holding", step, type(e).__name__, e)
             self.recording.policy_errors.append((step, f"{type(e).__name__}: {e}"))
-            chunk = np.asarray(self.safety.last, np.float64)[None]
+            # hold the current command until the next planned replan
+            chunk = np.repeat(
+                np.asarray(self.safety.last, np.float64)[None], self.config.broker.replan_every, 0
+            )
         self.recording.latency_ms.append((time.perf_counter() - t0) * 1000)
         self.broker.add(step, chunk)
 

@@ -10,7 +10,9 @@ posture, itself clipped into the limits), with v the command's velocity (change 
    ``|v| * dt <= max_replan_jump``, and towards a limit ``|v| <= sqrt(2 * max_accel * distance)``
    (the joint can still brake before the limit). Where the windows disagree the safety window
    wins;
-3. the result is clipped into ``[lower + margin, upper - margin]`` (margin <= range / 4).
+3. the result is clipped into ``[lower + margin, upper - margin]`` (margin <= range / 4); a joint
+   that starts inside the margin is never snapped into the box (that would be a jump), it just may
+   not move further towards its limit.
 Step 3 cannot undo step 2's speed bound: clipping into a box that holds the previous command
 never moves a point further from it. So every command is within the joint limits and within the
 velocity limit of the one before, whatever the policy sends.
@@ -57,6 +59,7 @@ class SafetyFilter:
         margin = np.minimum(
             config.limit_margin, 0.25 * np.where(np.isfinite(upper - lower), upper - lower, np.inf)
         )
+        self.hard_lower, self.hard_upper = lower, upper
         self.lower, self.upper = lower + margin, upper - margin
         vel = np.asarray(velocity_limit, np.float64)
         vel = np.where(np.isfinite(vel) & (vel > 0), vel, config.default_velocity)
@@ -71,7 +74,8 @@ class SafetyFilter:
     def reset(self, q_measured) -> np.ndarray:
         q = np.asarray(q_measured, np.float64)
         q = np.where(np.isfinite(q), q, (self.lower + self.upper) / 2)
-        self.last = np.clip(q, self.lower, self.upper)
+        # the hard limits, not the margined ones: snapping into the margin would be a jump
+        self.last = np.clip(q, self.hard_lower, self.hard_upper)
         self.velocity = np.zeros_like(self.last)
         return self.last.copy()
 
@@ -90,10 +94,12 @@ class SafetyFilter:
         vmax = self.max_step / dt
         if replanned:
             vmax = np.minimum(vmax, cfg.max_replan_jump / dt)
-        up = np.sqrt(2 * cfg.max_accel * np.maximum(self.upper - self.last, 0))
-        down = np.sqrt(2 * cfg.max_accel * np.maximum(self.last - self.lower, 0))
+        # a joint inside the margin (only possible from the start posture) may not go further out
+        lo, hi = np.minimum(self.lower, self.last), np.maximum(self.upper, self.last)
+        up = np.sqrt(2 * cfg.max_accel * (hi - self.last))
+        down = np.sqrt(2 * cfg.max_accel * (self.last - lo))
         v = np.clip(v, -np.minimum(vmax, down), np.minimum(vmax, up))
-        q = np.clip(self.last + v * dt, self.lower, self.upper)
+        q = np.clip(self.last + v * dt, lo, hi)
         c = self.counts
         c.steps += 1
         c.nonfinite += int((~finite).sum())
