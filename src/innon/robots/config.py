@@ -128,6 +128,8 @@ class RobotConfig:
     default_velocity: float = 3.0
     joint_vectors: dict[str, tuple[VectorEntry, ...]] = field(default_factory=dict)
     hand_objective: str = "dexpilot"
+    # human sources only: wrist positions relative to the head are scaled by this (robot / human arm size)
+    arm_scale: float = 1.0
     source: str = ""  # the YAML file it came from
 
     @property
@@ -232,6 +234,7 @@ _TOP = {
     "default_velocity",
     "joint_vectors",
     "hand_objective",
+    "arm_scale",
 }
 
 
@@ -307,6 +310,7 @@ def config_from_dict(d: dict, source: str = "<dict>") -> RobotConfig:
         default_velocity=float(d.get("default_velocity", 3.0)),
         joint_vectors=vectors,
         hand_objective=objective,
+        arm_scale=float(d.get("arm_scale", 1.0)),
         source=src,
     )
 

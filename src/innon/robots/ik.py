@@ -41,7 +41,7 @@ class IKOptions:
     pair_weight: float = 1.0
     pinch_distance: float = 0.03
     hand_regularization: float = 1e-4
-    coarse_stride: int = 8  # warm start: solve every n-th frame first (sequences of >= 2n frames)
+    coarse_stride: int = 4  # warm start: levels of every 4^k-th frame, coarse to fine
 
 
 @dataclass(frozen=True)
@@ -212,7 +212,7 @@ class Retargeter:
         P, js, ep, er = self._arm_error(s, qf, target)
         return qf, _norm(ep), _norm(er)
 
-    def _solve_arm(self, s, q, target, valid, q0):
+    def _solve_arm(self, s, q, target, valid, q0, random_restarts=True):
         o = self.opt
         idx = self.arm[s]["q"]
         T = q.shape[0]
@@ -240,7 +240,7 @@ class Retargeter:
             # warm starts from the neighbouring frames' solutions, then random in-limit seeds
             seeds.append(q[np.clip(bi - 1, 0, T - 1)][:, idx])
             seeds.append(q[np.clip(bi + 1, 0, T - 1)][:, idx])
-            for _ in range(o.restarts):
+            for _ in range(o.restarts if random_restarts else 0):
                 seeds.append(lo + (hi - lo) * rng.random((len(bi), len(idx))))
             K = len(seeds)
             qs = np.tile(q[bi], (K, 1))
@@ -250,7 +250,8 @@ class Retargeter:
             cost = (ep2 + o.rotation_weight * er2).reshape(K, len(bi))
             best = cost.argmin(0)
             cur = ep[bi] + o.rotation_weight * er[bi]
-            better = cost[best, np.arange(len(bi))] < cur - 1e-9
+            # switch only for a clear gain: a marginal one is not worth leaving the neighbours' branch
+            better = cost[best, np.arange(len(bi))] < cur - 1e-3
             pick = qs.reshape(K, len(bi), -1)[best, np.arange(len(bi))]
             q[bi[better]] = pick[better]
             _, _, ep_b, er_b = self._arm_error(s, q[bi], target[bi])
@@ -385,25 +386,46 @@ class Retargeter:
         tips = st.fingertips
         if source == "human":
             tips = np.stack([tips[:, i] * self._scale(s)[:, None] for i, s in enumerate(SIDES)], 1)
+        wrists = st.wrists
+        if source == "human" and rb.config.arm_scale != 1.0:
+            wrists = wrists.copy()
+            wrists[..., :3, 3] *= rb.config.arm_scale
         tg = {
-            "wrist": np.stack([self.head_root @ st.wrists[:, i] for i in range(2)], 1),
+            "wrist": np.stack([self.head_root @ wrists[:, i] for i in range(2)], 1),
             "wv": wv,
             "tips": tips,
             "tv": tv,
             "grip": vec[:, [layout.GRIPPER[s] for s in SIDES]],
             "gv": mask[:, [layout.GRIPPER[s] for s in SIDES]],
         }
-        q_start = q0
-        stride = o.coarse_stride
-        if warm_start and stride > 1 and T >= 2 * stride:
-            # warm start along the sequence: solve every stride-th frame, interpolate their
-            # solutions in joint space as the start (and the hold posture) of every frame
+        # warm start along the sequence, coarse to fine: solve every 64th, 16th, 4th frame, each
+        # level started (and held, where a target is missing) from the joint-space interpolation of
+        # the level above, so that neighbouring frames stay on the same IK branch
+        strides, st_ = [], 1
+        while warm_start and o.coarse_stride > 1 and T / (st_ * o.coarse_stride) >= 8:
+            st_ *= o.coarse_stride
+            strides.append(st_)
+        q_start, q_hold = q0, q0
+        prev_idx, prev_q = None, None
+        t = np.arange(T)
+        for k, stride in enumerate(strides[::-1]):
             ci = np.unique(np.r_[np.arange(0, T, stride), T - 1])
-            qc = self._run({k: v[ci] for k, v in tg.items()}, q0[ci], q0[ci], objective)[0]
-            t = np.arange(T)
-            q_start = np.stack([np.interp(t, ci, qc[:, j]) for j in range(rb.nq)], 1)
-            q_start = rb.apply_mimic(rb.clip(q_start))
-        q, pe, re, tip_err, hand_valid, hand_reached = self._run(tg, q_start, q_start, objective)
+            if prev_idx is None:
+                qs = q0[ci]
+            else:
+                qs = rb.apply_mimic(
+                    rb.clip(np.stack([np.interp(ci, prev_idx, prev_q[:, j]) for j in range(rb.nq)], 1))
+                )
+            prev_q = self._run(
+                {kk: v[ci] for kk, v in tg.items()}, qs, qs if k else q0[ci], objective, k == 0
+            )[0]
+            prev_idx = ci
+        if prev_idx is not None:
+            q_start = rb.apply_mimic(
+                rb.clip(np.stack([np.interp(t, prev_idx, prev_q[:, j]) for j in range(rb.nq)], 1))
+            )
+            q_hold = q_start
+        q, pe, re, tip_err, hand_valid, hand_reached = self._run(tg, q_start, q_hold, objective, not strides)
         q = rb.apply_mimic(rb.clip(q))
         q = np.where(np.isfinite(q), q, rb.nominal_q)
         q = np.clip(q, rb.lower, rb.upper)
@@ -423,7 +445,7 @@ class Retargeter:
     def _scale(self, s):
         return self.hand[s]["scale"] if s in self.hand else np.ones(5)
 
-    def _run(self, tg, q_start, q_hold, objective):
+    def _run(self, tg, q_start, q_hold, objective, random_restarts=True):
         rb, o = self.robot, self.opt
         T = q_start.shape[0]
         q = q_start.copy()
@@ -434,7 +456,7 @@ class Retargeter:
         hand_reached = np.ones((T, 2), dtype=bool)
         for i, s in enumerate(SIDES):
             wv = tg["wv"][:, i]
-            q, pe, re = self._solve_arm(s, q, tg["wrist"][:, i], wv, q_hold)
+            q, pe, re = self._solve_arm(s, q, tg["wrist"][:, i], wv, q_hold, random_restarts)
             wrist_pe[:, i], wrist_re[:, i] = np.where(wv, pe, 0), np.where(wv, re, 0)
             g = rb.config.hands[s].gripper
             if g is not None:

@@ -5,6 +5,8 @@ description:
   repository: https://github.com/unitreerobotics/unitree_ros
   repository_path: robots/g1_description/g1_29dof_rev_1_0_with_inspire_hand_DFQ.urdf
   url: https://raw.githubusercontent.com/unitreerobotics/unitree_ros/master/robots/g1_description/g1_29dof_rev_1_0_with_inspire_hand_DFQ.urdf
+# human wrist positions (relative to the head) are scaled by this when retargeting human data
+arm_scale: 0.65
 base_link: pelvis
 # the head camera (RealSense D435) frame: x along the optical axis, pitched down ~48 deg
 head:
@@ -21,7 +23,7 @@ hands:
       middle: {link: L_middle_intermediate, offset: [-0.005, -0.045, -0.004]}
       ring: {link: L_ring_intermediate, offset: [-0.002, -0.04, -0.004]}
       little: {link: L_pinky_intermediate, offset: [-0.002, -0.032, -0.004]}
-    scale: {thumb: 1.0, index: 1.0, middle: 1.0, ring: 1.0, little: 1.0}
+    scale: {thumb: 1.85, index: 1.55, middle: 1.49, ring: 1.55, little: 1.7}
   right:
     wrist_link: right_wrist_yaw_link
     mcp: {index: R_index_proximal, middle: R_middle_proximal, little: R_pinky_proximal}
@@ -31,7 +33,7 @@ hands:
       middle: {link: R_middle_intermediate, offset: [-0.005, 0.045, -0.004]}
       ring: {link: R_ring_intermediate, offset: [-0.002, 0.04, -0.004]}
       little: {link: R_pinky_intermediate, offset: [-0.002, 0.032, -0.004]}
-    scale: {thumb: 1.0, index: 1.0, middle: 1.0, ring: 1.0, little: 1.0}
+    scale: {thumb: 1.85, index: 1.55, middle: 1.49, ring: 1.55, little: 1.7}
 groups:
   left_arm: [left_shoulder_pitch_joint, left_shoulder_roll_joint, left_shoulder_yaw_joint, left_elbow_joint,
              left_wrist_roll_joint, left_wrist_pitch_joint, left_wrist_yaw_joint]

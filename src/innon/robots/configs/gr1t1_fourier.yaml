@@ -5,6 +5,8 @@ description:
   repository: https://github.com/FFTAI/Wiki-GRx-Models
   repository_path: GRX/GR1/gr1t1/urdf/gr1t1_fourier_hand_6dof.urdf
   url: https://raw.githubusercontent.com/FFTAI/Wiki-GRx-Models/master/GRX/GR1/gr1t1/urdf/gr1t1_fourier_hand_6dof.urdf
+# human wrist positions (relative to the head) are scaled by this when retargeting human data
+arm_scale: 0.85
 base_link: base_link
 # the head camera: a virtual frame in front of the head's pitch link (head joints are held at the nominal pitch)
 head:
@@ -16,13 +18,13 @@ hands:
     mcp: {index: L_index_proximal_link, middle: L_middle_proximal_link, little: L_pinky_proximal_link}
     fingertips: {thumb: L_thumb_tip_link, index: L_index_tip_link, middle: L_middle_tip_link, ring: L_ring_tip_link,
                  little: L_pinky_tip_link}
-    scale: {thumb: 1.0, index: 1.0, middle: 1.0, ring: 1.0, little: 1.0}
+    scale: {thumb: 1.38, index: 1.18, middle: 1.16, ring: 1.18, little: 1.31}
   right:
     wrist_link: right_hand_pitch_link
     mcp: {index: R_index_proximal_link, middle: R_middle_proximal_link, little: R_pinky_proximal_link}
     fingertips: {thumb: R_thumb_tip_link, index: R_index_tip_link, middle: R_middle_tip_link, ring: R_ring_tip_link,
                  little: R_pinky_tip_link}
-    scale: {thumb: 1.0, index: 1.0, middle: 1.0, ring: 1.0, little: 1.0}
+    scale: {thumb: 1.38, index: 1.18, middle: 1.16, ring: 1.18, little: 1.31}
 groups:
   left_arm: [left_shoulder_pitch_joint, left_shoulder_roll_joint, left_shoulder_yaw_joint, left_elbow_pitch_joint,
              left_wrist_yaw_joint, left_wrist_roll_joint, left_wrist_pitch_joint]

@@ -5,6 +5,8 @@ description:
   repository: https://github.com/RogerQi/human-policy
   repository_path: assets/h1_inspire_sim/urdf/h1_inspire.urdf
   url: https://raw.githubusercontent.com/RogerQi/human-policy/main/assets/h1_inspire_sim/urdf/h1_inspire.urdf
+# human wrist positions (relative to the head) are scaled by this when retargeting human data
+arm_scale: 0.95
 base_link: pelvis
 # H1 has no head link: a virtual head camera above the torso, pitched down 0.5 rad (assumed mount)
 head:
@@ -15,12 +17,12 @@ hands:
     wrist_link: left_wrist_yaw_link
     mcp: {index: L_index_proximal, middle: L_middle_proximal, little: L_pinky_proximal}
     fingertips: {thumb: L_thumb_tip, index: L_index_tip, middle: L_middle_tip, ring: L_ring_tip, little: L_pinky_tip}
-    scale: {thumb: 1.0, index: 1.0, middle: 1.0, ring: 1.0, little: 1.0}
+    scale: {thumb: 1.85, index: 1.55, middle: 1.49, ring: 1.55, little: 1.7}
   right:
     wrist_link: right_wrist_yaw_link
     mcp: {index: R_index_proximal, middle: R_middle_proximal, little: R_pinky_proximal}
     fingertips: {thumb: R_thumb_tip, index: R_index_tip, middle: R_middle_tip, ring: R_ring_tip, little: R_pinky_tip}
-    scale: {thumb: 1.0, index: 1.0, middle: 1.0, ring: 1.0, little: 1.0}
+    scale: {thumb: 1.85, index: 1.55, middle: 1.49, ring: 1.55, little: 1.7}
 groups:
   left_arm: [left_shoulder_pitch_joint, left_shoulder_roll_joint, left_shoulder_yaw_joint, left_elbow_pitch_joint,
              left_elbow_roll_joint, left_wrist_pitch_joint, left_wrist_yaw_joint]

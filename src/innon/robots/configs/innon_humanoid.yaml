@@ -16,7 +16,7 @@ hands:
       middle: left_middle_tip
       ring: left_ring_tip
       little: left_little_tip
-    scale: {thumb: 1.0, index: 1.0, middle: 1.0, ring: 1.0, little: 1.0}
+    scale: {thumb: 1.37, index: 1.08, middle: 1.05, ring: 1.05, little: 1.1}
   right:
     wrist_link: right_wrist_link
     mcp: {index: right_index_proximal, middle: right_middle_proximal, little: right_little_proximal}
@@ -26,7 +26,7 @@ hands:
       middle: right_middle_tip
       ring: right_ring_tip
       little: right_little_tip
-    scale: {thumb: 1.0, index: 1.0, middle: 1.0, ring: 1.0, little: 1.0}
+    scale: {thumb: 1.37, index: 1.08, middle: 1.05, ring: 1.05, little: 1.1}
 groups:
   left_arm: [left_shoulder_pitch_joint, left_shoulder_roll_joint, left_shoulder_yaw_joint, left_elbow_joint,
              left_wrist_yaw_joint, left_wrist_pitch_joint, left_wrist_roll_joint]

@@ -67,7 +67,7 @@
   <joint name="head_camera_joint" type="fixed">
     <parent link="head"/>
     <child link="head_camera"/>
-    <origin xyz="0.08 0 0.12" rpy="0 0.610865 0"/>
+    <origin xyz="0.04 0 0.12" rpy="0 0.610865 0"/>
   </joint>
   <link name="head_camera">
     <visual>
@@ -131,16 +131,16 @@
   </joint>
   <link name="left_upper_arm_link">
     <visual>
-      <origin xyz="0 0 -0.15" rpy="3.14159 0 3.14159"/>
-      <geometry><cylinder radius="0.04" length="0.24"/></geometry>
+      <origin xyz="0 0 -0.16" rpy="3.14159 0 3.14159"/>
+      <geometry><cylinder radius="0.04" length="0.26"/></geometry>
       <material name="grey"/>
     </visual>
     <collision>
-      <origin xyz="0 0 -0.15" rpy="3.14159 0 3.14159"/>
-      <geometry><cylinder radius="0.04" length="0.24"/></geometry>
+      <origin xyz="0 0 -0.16" rpy="3.14159 0 3.14159"/>
+      <geometry><cylinder radius="0.04" length="0.26"/></geometry>
     </collision>
     <inertial>
-      <origin xyz="0 0 -0.15" rpy="0 0 0"/>
+      <origin xyz="0 0 -0.16" rpy="0 0 0"/>
       <mass value="1.5"/>
       <inertia ixx="0.0015" ixy="0" ixz="0" iyy="0.0015" iyz="0" izz="0.0015"/>
     </inertial>
@@ -148,22 +148,22 @@
   <joint name="left_elbow_joint" type="revolute">
     <parent link="left_upper_arm_link"/>
     <child link="left_forearm_link"/>
-    <origin xyz="0 0 -0.3" rpy="0 0 0"/>
+    <origin xyz="0 0 -0.32" rpy="0 0 0"/>
     <axis xyz="0 -1 0"/>
     <limit lower="0" upper="2.5" effort="50" velocity="3.0"/>
   </joint>
   <link name="left_forearm_link">
     <visual>
-      <origin xyz="0 0 -0.125" rpy="3.14159 0 3.14159"/>
-      <geometry><cylinder radius="0.035" length="0.25"/></geometry>
+      <origin xyz="0 0 -0.135" rpy="3.14159 0 3.14159"/>
+      <geometry><cylinder radius="0.035" length="0.27"/></geometry>
       <material name="grey"/>
     </visual>
     <collision>
-      <origin xyz="0 0 -0.125" rpy="3.14159 0 3.14159"/>
-      <geometry><cylinder radius="0.035" length="0.25"/></geometry>
+      <origin xyz="0 0 -0.135" rpy="3.14159 0 3.14159"/>
+      <geometry><cylinder radius="0.035" length="0.27"/></geometry>
     </collision>
     <inertial>
-      <origin xyz="0 0 -0.125" rpy="0 0 0"/>
+      <origin xyz="0 0 -0.135" rpy="0 0 0"/>
       <mass value="1.0"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
@@ -171,7 +171,7 @@
   <joint name="left_wrist_yaw_joint" type="revolute">
     <parent link="left_forearm_link"/>
     <child link="left_wrist_yaw_link"/>
-    <origin xyz="0 0 -0.28" rpy="0 0 0"/>
+    <origin xyz="0 0 -0.3" rpy="0 0 0"/>
     <axis xyz="0 0 -1"/>
     <limit lower="-1.8" upper="1.8" effort="50" velocity="3.0"/>
   </joint>
@@ -649,16 +649,16 @@
   </joint>
   <link name="right_upper_arm_link">
     <visual>
-      <origin xyz="0 0 -0.15" rpy="3.14159 0 3.14159"/>
-      <geometry><cylinder radius="0.04" length="0.24"/></geometry>
+      <origin xyz="0 0 -0.16" rpy="3.14159 0 3.14159"/>
+      <geometry><cylinder radius="0.04" length="0.26"/></geometry>
       <material name="grey"/>
     </visual>
     <collision>
-      <origin xyz="0 0 -0.15" rpy="3.14159 0 3.14159"/>
-      <geometry><cylinder radius="0.04" length="0.24"/></geometry>
+      <origin xyz="0 0 -0.16" rpy="3.14159 0 3.14159"/>
+      <geometry><cylinder radius="0.04" length="0.26"/></geometry>
     </collision>
     <inertial>
-      <origin xyz="0 0 -0.15" rpy="0 0 0"/>
+      <origin xyz="0 0 -0.16" rpy="0 0 0"/>
       <mass value="1.5"/>
       <inertia ixx="0.0015" ixy="0" ixz="0" iyy="0.0015" iyz="0" izz="0.0015"/>
     </inertial>
@@ -666,22 +666,22 @@
   <joint name="right_elbow_joint" type="revolute">
     <parent link="right_upper_arm_link"/>
     <child link="right_forearm_link"/>
-    <origin xyz="0 0 -0.3" rpy="0 0 0"/>
+    <origin xyz="0 0 -0.32" rpy="0 0 0"/>
     <axis xyz="0 -1 0"/>
     <limit lower="0" upper="2.5" effort="50" velocity="3.0"/>
   </joint>
   <link name="right_forearm_link">
     <visual>
-      <origin xyz="0 0 -0.125" rpy="3.14159 0 3.14159"/>
-      <geometry><cylinder radius="0.035" length="0.25"/></geometry>
+      <origin xyz="0 0 -0.135" rpy="3.14159 0 3.14159"/>
+      <geometry><cylinder radius="0.035" length="0.27"/></geometry>
       <material name="grey"/>
     </visual>
     <collision>
-      <origin xyz="0 0 -0.125" rpy="3.14159 0 3.14159"/>
-      <geometry><cylinder radius="0.035" length="0.25"/></geometry>
+      <origin xyz="0 0 -0.135" rpy="3.14159 0 3.14159"/>
+      <geometry><cylinder radius="0.035" length="0.27"/></geometry>
     </collision>
     <inertial>
-      <origin xyz="0 0 -0.125" rpy="0 0 0"/>
+      <origin xyz="0 0 -0.135" rpy="0 0 0"/>
       <mass value="1.0"/>
       <inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>
     </inertial>
@@ -689,7 +689,7 @@
   <joint name="right_wrist_yaw_joint" type="revolute">
     <parent link="right_forearm_link"/>
     <child link="right_wrist_yaw_link"/>
-    <origin xyz="0 0 -0.28" rpy="0 0 0"/>
+    <origin xyz="0 0 -0.3" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
     <limit lower="-1.8" upper="1.8" effort="50" velocity="3.0"/>
   </joint>
