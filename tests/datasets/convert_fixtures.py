@@ -9,6 +9,7 @@ brightness, so the tests can check that the converter picked the right image for
 from __future__ import annotations
 
 import json
+from datetime import UTC
 from pathlib import Path
 
 import h5py
@@ -225,3 +226,65 @@ def write_ph2d_raw_human(
     write_json(folder / f"{name}_vid_timestamps.json", vt.tolist())
     write_json(folder / f"{name}_meta.json", {"description": "fold the towel", "embodiment": "human"})
     return {"path": path, "tracking30": example_tracking(n30, seed=seed)}
+
+
+# ---------------------------------------------------------------------------------------------- robots
+def smooth_q(robot, n: int, seed: int) -> np.ndarray:
+    """A smooth in-limit joint trajectory (T, nq): cosine blend between random configurations."""
+    rng = np.random.default_rng(seed)
+    a, b = robot.random_q(2, rng, margin=0.1)
+    w = 0.5 - 0.5 * np.cos(np.linspace(0, np.pi, n))[:, None]
+    return robot.apply_mimic((1 - w) * a + w * b)
+
+
+def write_actionnet(
+    folder: Path, robot, ep_id: str = "ep_000", n: int = 10, seed: int = 0, prompt: str = "hand over the box"
+) -> dict:
+    """An ActionNet episode: `<id>.hdf5` (/state,/action robot+hand, /timestamp in ns) + top camera mp4."""
+    from datetime import datetime
+
+    folder.mkdir(parents=True, exist_ok=True)
+    q = smooth_q(robot, n + 1, seed)
+    qs, qa = q[:-1], q[1:]  # commanded = next measured, as a tracking controller would
+    t0 = 1.75e9 + seed
+    t = t0 + np.arange(n) / 30.0
+    path = folder / f"{ep_id}.hdf5"
+    with h5py.File(path, "w") as f:
+        for grp, qq in (("state", qs), ("action", qa)):
+            f[f"{grp}/robot"] = robot.q_to_vector("actionnet_robot", qq)
+            f[f"{grp}/hand"] = robot.q_to_vector("actionnet_hand", qq)
+            f[f"{grp}/pose"] = np.zeros((n, 27 if grp == "state" else 24))
+        f["timestamp"] = np.round(t * 1e9).astype(np.int64)
+    top = folder / ep_id / "top"
+    top.mkdir(parents=True, exist_ok=True)
+    level_video(top / "rgb.mp4", n, 80, 128)
+    rng = np.random.default_rng(seed)
+    vt = t + np.r_[0.0, rng.uniform(-0.003, 0.003, n - 2), 0.0]
+    stamps = [datetime.fromtimestamp(x, UTC).strftime("%Y-%m-%dT%H-%M-%S_%f") for x in vt]
+    write_json(top / "timestamps.json", stamps)
+    meta = folder / "metadata.json"
+    entries = json.loads(meta.read_text()) if meta.is_file() else []
+    entries.append({"id": ep_id, "prompt": prompt})
+    write_json(meta, entries)
+    return {"path": path, "q_state": qs, "q_action": qa}
+
+
+def robot_truth(robot, vector_names, vectors_s, vectors_a):
+    """Expected (state, action) (T,59) of joint vectors: FK in the state's episode world."""
+    import dataclasses
+
+    from innon.space import episode_world_frame
+
+    def q_of(vs):
+        q = None
+        for name, v in zip(vector_names, vs):
+            q = robot.vector_to_q(name, v, q_base=q)
+        return q
+
+    ss, sa = robot.forward_state(q_of(vectors_s)), robot.forward_state(q_of(vectors_a))
+    T = episode_world_frame(np.asarray(ss.head))
+    out = []
+    for st in (ss, sa):
+        vec, _ = dataclasses.replace(st, head=T @ np.asarray(st.head)).to_flat()
+        out.append(np.asarray(vec))
+    return out

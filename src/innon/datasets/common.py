@@ -100,7 +100,7 @@ def synchronise(track_times, image_times, file, cfg: SyncConfig = SyncConfig()) 
             file,
             f"tracking ({tt[0]:.3f}..{tt[-1]:.3f} s) and images ({it[0]:.3f}..{it[-1]:.3f} s) do not overlap",
         )
-    n = int(np.floor((t1 - t0) * cfg.rate + 1e-6)) + 1
+    n = int(np.floor((t1 - t0) * cfg.rate + 1e-3)) + 1  # 1e-3 frame: float64 epoch-time rounding
     grid = t0 + np.arange(n) / cfg.rate
     idx, ok = nearest_indices(it, grid, cfg.image_tolerance)
     if not ok.any():

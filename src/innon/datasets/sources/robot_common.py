@@ -7,7 +7,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from innon.space import HumanCentricState, episode_world_frame, transform_points
+from innon.space import HumanCentricState, episode_world_frame
 
 from ..common import KEYPOINT_DIM, Camera, EpisodeError, Sync, assemble
 
@@ -34,7 +34,8 @@ def project_state(st: HumanCentricState, cam: Camera | None) -> np.ndarray:
     if cam is None:
         return np.full((T, KEYPOINT_DIM), np.nan, np.float32)
     wrists = np.asarray(st.wrists, np.float64)  # (T,2,4,4) in H
-    tips_H = transform_points(wrists[:, :, None], np.asarray(st.fingertips, np.float64))  # (T,2,5,3)
+    tips = np.asarray(st.fingertips, np.float64)
+    tips_H = np.einsum("tsij,tskj->tski", wrists[..., :3, :3], tips) + wrists[:, :, None, :3, 3]  # (T,2,5,3)
     pts = np.concatenate([wrists[:, :, None, :3, 3], tips_H], axis=2)  # (T,2,6,3)
     mask = np.asarray(st.mask)
     from innon.space import layout
