@@ -65,6 +65,8 @@ def _add_field(parser: argparse.ArgumentParser, f: dataclasses.Field, hints: dic
     elif get_origin(tp) is tuple:
         inner = get_args(tp)[0]
         kwargs["nargs"] = "*" if has_default else "+"
+        if meta.get("remainder"):  # everything after the positionals, flags included (overrides)
+            kwargs["nargs"] = argparse.REMAINDER
         kwargs["type"] = inner
     elif tp is bool:
         if meta.get("positional"):
@@ -82,7 +84,7 @@ def _add_field(parser: argparse.ArgumentParser, f: dataclasses.Field, hints: dic
         if kwargs["help"] is not None and f.default not in (None, ""):
             kwargs["help"] += f" (default: {f.default})"
     if meta.get("positional"):
-        if has_default:
+        if has_default and not meta.get("remainder"):
             kwargs["nargs"] = "?"
         parser.add_argument(f.name, **kwargs)
     else:

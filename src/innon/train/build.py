@@ -1,0 +1,229 @@
+"""Build the model and the data of a recipe from innon.model and innon.datasets."""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from pathlib import Path
+from typing import Any
+
+from torch import nn
+
+from .recipes import DataSpec, ModelSpec, RecipeError, TrainRecipe
+
+
+def model_config(spec: ModelSpec):
+    from innon.model import get_config
+
+    cfg = get_config(spec.config)
+    disc = dataclasses.replace(
+        cfg.discriminator,
+        enabled=spec.discriminator and cfg.projections != "pi0",
+        loss_weight=spec.disc_weight,
+        grl_coef=spec.grl_coef,
+        grl_schedule=spec.grl_schedule,
+    )
+    kw: dict[str, Any] = {"discriminator": disc}
+    if spec.action_horizon:
+        kw["action_horizon"] = spec.action_horizon
+    return cfg.replace(**kw)
+
+
+def build_model(spec: ModelSpec) -> nn.Module:
+    """A Human0 for ``spec``: random, from pi0 weights (``pi0:DIR``) or from a checkpoint directory."""
+    from innon.model import Human0
+
+    cfg = model_config(spec)
+    if not spec.init:
+        return Human0(cfg)
+    if spec.init.startswith("pi0:"):
+        d = Path(spec.init[4:])
+        if not d.is_dir():
+            raise RecipeError(
+                f"model.init {spec.init!r}: no pi0 checkpoint directory at {d} "
+                "(download LeRobot's pi0_base there, or override --model.init)"
+            )
+        model, report = Human0.from_pi0_checkpoint(d, cfg)
+        print(report.summary() if hasattr(report, "summary") else report)
+        return model
+    d = Path(spec.init)
+    if (d / "checkpoints").is_dir():  # a run directory: its newest checkpoint
+        from .checkpoint import latest_checkpoint
+
+        d = latest_checkpoint(d / "checkpoints") or d
+    if not (d / "config.json").is_file():
+        raise RecipeError(f"model.init {spec.init!r}: {d} holds no Human0 checkpoint (config.json)")
+    src = Human0.from_pretrained(d)
+    if src.cfg == cfg:
+        return src
+    # same backbone, other heads (e.g. the discriminator switched off): copy what fits
+    model = Human0(cfg, tokenizer=src.tokenizer)
+    missing, unexpected = model.load_state_dict(src.state_dict(), strict=False)
+    print(f"init from {d}: {len(missing)} re-initialised, {len(unexpected)} dropped keys")
+    return model
+
+
+def prepare_model(model: nn.Module, spec: ModelSpec) -> nn.Module:
+    """Gradient checkpointing, vision-tower freezing and LoRA, as the spec asks."""
+    if spec.gradient_checkpointing:
+        if hasattr(model, "gradient_checkpointing"):
+            model.gradient_checkpointing = True
+        else:
+            warnings.warn(f"{type(model).__name__} does not support gradient checkpointing", stacklevel=2)
+    if spec.freeze_vision:
+        tower = getattr(model, "vision_tower", None)
+        if tower is None:
+            raise RecipeError("model.freeze_vision: the model has no vision_tower")
+        for p in tower.parameters():
+            p.requires_grad_(False)
+    if spec.lora_rank > 0:
+        model = add_lora(model, spec.lora_rank, spec.lora_alpha)
+    return model
+
+
+# LoRA on the Gemma stacks' attention and MLP projections; the new heads stay fully trainable.
+_LORA_TARGETS = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
+_FULL_TRAIN = ("state_mlp", "state_proj", "action_in_proj", "action_out", "action_time_mlp", "discriminator")
+
+
+def add_lora(model: nn.Module, rank: int, alpha: int) -> nn.Module:
+    try:
+        from peft import LoraConfig, inject_adapter_in_model
+    except ImportError as e:
+        raise RecipeError("model.lora_rank > 0 needs peft: pip install 'innon[lora]' (peft)") from e
+    cfg = LoraConfig(r=rank, lora_alpha=alpha, target_modules=list(_LORA_TARGETS), lora_dropout=0.0)
+    model = inject_adapter_in_model(cfg, model)
+    for n, p in model.named_parameters():
+        p.requires_grad_("lora_" in n or any(n.startswith(h) for h in _FULL_TRAIN))
+    return model
+
+
+# ---------------------------------------------------------------------------------------------- data
+
+
+class SamplerStream:
+    """The trainer's global index stream over innon.datasets' MixtureSampler (rank 0 of 1: every
+    rank follows the same global order and takes its own slice of each batch)."""
+
+    def __init__(self, sampler):
+        self.sampler = sampler
+
+    def take(self, n: int) -> list[int]:
+        return [int(i) for i in self.sampler.indices(n)]
+
+    def state_dict(self) -> dict:
+        return self.sampler.state_dict()
+
+    def load_state_dict(self, state) -> None:
+        self.sampler.load_state_dict(state)
+
+
+def mixture_for(spec: DataSpec):
+    """The data spec's mixture recipe (``innon.datasets.mixture``), with ``path`` and
+    ``human_fraction`` applied: each dataset is split into its human and its robot episodes, and
+    the weights rebalanced so that human samples are drawn with probability ``human_fraction``."""
+    from innon.datasets.lerobot import LeRobotDataset
+    from innon.datasets.mixture import MixtureRecipe, MixtureSource, get_recipe
+
+    if spec.path:
+        paths = [p for p in spec.path.split(",") if p]
+        base = MixtureRecipe("path", tuple(MixtureSource(p, 1.0, name=f"d{i}") for i, p in enumerate(paths)))
+    elif spec.mixture:
+        base = get_recipe(spec.mixture, spec.root or None)
+    else:
+        raise RecipeError("data: give data.mixture (a mixture recipe name or YAML) or data.path")
+    if spec.human_fraction < 0:
+        return base
+    if not 0 <= spec.human_fraction <= 1:
+        raise RecipeError(f"data.human_fraction {spec.human_fraction} outside [0, 1]")
+    human, robot = [], []
+    for s in base.sources:
+        path = base.resolve(s)
+        ds = LeRobotDataset(path)
+        embs = sorted({str(e.get("embodiment", "")) for e in ds.episodes()})
+        want = set(s.embodiments) if s.embodiments else set(embs)
+        h = [e for e in embs if e == "human" and e in want]
+        r = [e for e in embs if e != "human" and e in want]
+        if h:
+            human.append(dataclasses.replace(s, path=str(path), embodiments=tuple(h), name=f"{s.id}:human"))
+        if r:
+            robot.append(dataclasses.replace(s, path=str(path), embodiments=tuple(r), name=f"{s.id}:robot"))
+    if spec.human_fraction > 0 and not human:
+        raise RecipeError(f"data.human_fraction {spec.human_fraction}: the mixture has no human episodes")
+    if spec.human_fraction < 1 and not robot:
+        raise RecipeError(f"data.human_fraction {spec.human_fraction}: the mixture has no robot episodes")
+
+    def scaled(group, total):
+        w = sum(s.weight for s in group) or 1.0
+        return [dataclasses.replace(s, weight=total * s.weight / w) for s in group if total > 0]
+
+    sources = scaled(human, spec.human_fraction) + scaled(robot, 1 - spec.human_fraction)
+    return MixtureRecipe(f"{base.name}@human{spec.human_fraction:g}", tuple(sources), "", base.description)
+
+
+class ModelCollate:
+    """Loader samples (LeRobot keys) -> the model's batch: images (B, ncam, 3, H, W), image_masks,
+    tokens/token_mask (the model's tokenizer hook), state/state_mask, actions/action_mask, is_human.
+    A picklable callable, so DataLoader workers can run it."""
+
+    def __init__(self, image_keys, tokenize=None):
+        self.image_keys = tuple(image_keys)
+        self.tokenize = tokenize
+
+    def __call__(self, samples: list[dict]) -> dict:
+        import torch
+
+        from innon.datasets.lerobot import ACTION, ACTION_MASK, STATE, STATE_MASK
+
+        b: dict[str, Any] = {
+            "images": torch.stack([torch.stack([s[k] for k in self.image_keys]) for s in samples]),
+            "image_masks": torch.ones(len(samples), len(self.image_keys), dtype=torch.bool),
+            "state": torch.stack([s[STATE] for s in samples]),
+            "state_mask": torch.stack([s[STATE_MASK] for s in samples]),
+            "actions": torch.stack([s[ACTION] for s in samples]),
+            "action_mask": torch.stack([s[ACTION_MASK] for s in samples]),
+            "is_human": torch.tensor([bool(s["is_human"]) for s in samples]),
+            "embodiment_id": torch.tensor([int(s["embodiment_id"]) for s in samples]),
+            "index": torch.tensor([int(s["index"]) for s in samples]),
+            "task": [s["task"] for s in samples],
+            "embodiment": [s["embodiment"] for s in samples],
+        }
+        if self.tokenize is not None:
+            b["tokens"], b["token_mask"] = self.tokenize(b["task"])
+        return b
+
+
+def open_dataset(recipe: TrainRecipe, model_cfg, *, train: bool = True, mixture=None):
+    """The pipeline's MixtureDataset for a recipe's data spec at the model's sizes."""
+    from innon.datasets.loader import LoaderConfig, MixtureDataset
+
+    mix = mixture if mixture is not None else mixture_for(recipe.data)
+    cfg = LoaderConfig(
+        action_horizon=model_cfg.action_horizon,
+        image_height=model_cfg.vision.image_size,
+        image_width=model_cfg.vision.image_size,
+        train=recipe.data.augment and train,
+        normalization=recipe.data.norm_mode,
+        seed=recipe.seed,
+    )
+    return MixtureDataset(mix, cfg)
+
+
+def build_data(
+    recipe: TrainRecipe, model: nn.Module, *, rank: int = 0, world_size: int = 1, train: bool = True
+):
+    """The recipe's TrainData: the pipeline's mixture dataset, its weighted sampler as the run's
+    global index stream (every rank follows it and takes its slice), the collate function (with
+    the model's tokenizer hook) and the normaliser (copied into checkpoints)."""
+    from .loop import TrainData
+
+    mix = mixture_for(recipe.data)
+    ds = open_dataset(recipe, model.cfg, train=train, mixture=mix)
+    sampler = ds.sampler(seed=recipe.seed, rank=0, world_size=1)
+    return TrainData(
+        dataset=ds,
+        stream=SamplerStream(sampler),
+        collate=ModelCollate(ds.image_keys, getattr(model, "tokenizer", None)),
+        normalizer=ds.normalizer,
+        description=f"{mix.name}: {ds.describe()}",
+    )

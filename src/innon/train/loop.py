@@ -1,0 +1,499 @@
+"""The training loop: one process or many (torchrun), DDP or FSDP2, resumable exactly.
+
+Determinism across world sizes and restarts: every step draws its GLOBAL batch of sample indices
+from one index stream (identical on all ranks); rank r takes its contiguous slice and splits it
+into gradient-accumulation micro-batches. The flow-matching noise and time of each sample are
+drawn from a generator seeded by (seed, step, position in the global batch) and handed to the
+model, so a 2-process run sees exactly the samples, noise and times of a 1-process run with the
+same global batch, and a resumed run those of an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import json
+import math
+import time
+import warnings
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from torch import nn
+
+from . import checkpoint as ckpt
+from .dist import DistInfo, all_reduce_mean, barrier, init_distributed, no_sync, unwrap, wrap_model
+from .optim import EMA, build_optimizer, lr_at, set_lr
+from .recipes import TrainRecipe
+
+
+class IndexStream(Protocol):
+    """A resumable stream of dataset indices (the global sample order of a run)."""
+
+    def take(self, n: int) -> list[int]: ...
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None: ...
+
+
+@dataclass
+class TrainData:
+    """What the loop needs from the data pipeline."""
+
+    dataset: Any  # map-style: dataset[i] -> dict sample
+    stream: IndexStream
+    collate: Callable[[list[dict]], dict[str, Any]]
+    normalizer: Any = None  # has .save(path); copied into every checkpoint
+    description: str = ""
+
+
+@dataclass
+class TrainResult:
+    out_dir: Path
+    step: int
+    metrics: dict[str, float]
+    history: list[dict[str, float]] = field(default_factory=list)
+    checkpoint: Path | None = None
+    steps_per_s: float = 0.0
+    samples_per_s: float = 0.0
+    peak_memory_gb: float | None = None
+
+
+def sample_noise_time(
+    seed: int, step: int, positions: Sequence[int], horizon: int, dim: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-sample flow-matching noise (N,H,D) and time (N,) from (seed, step, position): pi0's
+    t = Beta(1.5, 1) * 0.999 + 0.001."""
+    noise = np.empty((len(positions), horizon, dim), np.float32)
+    t = np.empty(len(positions), np.float32)
+    for k, j in enumerate(positions):
+        rng = np.random.default_rng([seed, step, j, 0x1E5])
+        noise[k] = rng.standard_normal((horizon, dim), dtype=np.float32)
+        t[k] = rng.beta(1.5, 1.0) * 0.999 + 0.001
+    return torch.from_numpy(noise), torch.from_numpy(t)
+
+
+def _to_device(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]:
+    return {
+        k: (v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()
+    }
+
+
+class _StepBatches:
+    """Yields each step's micro-batches (lists of indices) for one rank; records the stream's state
+    after every step so that a checkpoint stores exactly where the next step starts, even while a
+    DataLoader prefetches ahead."""
+
+    def __init__(
+        self, stream: IndexStream, start: int, steps: int, global_batch: int, info: DistInfo, accum: int
+    ):
+        self.stream, self.start, self.steps = stream, start, steps
+        self.B, self.info, self.accum = global_batch, info, accum
+        self.state_after: dict[int, dict] = {}
+        self.positions: list[tuple[int, list[int]]] = []
+
+    def plan(self, step: int, idx: list[int]) -> list[tuple[list[int], list[int]]]:
+        per_rank = self.B // self.info.world_size
+        m = per_rank // self.accum
+        lo = self.info.rank * per_rank
+        out = []
+        for a in range(self.accum):
+            pos = list(range(lo + a * m, lo + (a + 1) * m))
+            out.append(([idx[p] for p in pos], pos))
+        return out
+
+    def __iter__(self) -> Iterator[tuple[int, list[tuple[list[int], list[int]]]]]:
+        for step in range(self.start, self.steps):
+            idx = self.stream.take(self.B)
+            if len(idx) != self.B:
+                raise RuntimeError(f"index stream gave {len(idx)} indices for a batch of {self.B}")
+            self.state_after[step] = self.stream.state_dict()
+            for old in [s for s in self.state_after if s < step - 64]:
+                del self.state_after[old]
+            yield step, self.plan(step, idx)
+
+
+class _Loader:
+    """Loads micro-batches, in the main process or through DataLoader workers (order preserved)."""
+
+    def __init__(self, data: TrainData, batches: _StepBatches, num_workers: int):
+        self.data, self.batches, self.num_workers = data, batches, num_workers
+
+    def __iter__(self):
+        if self.num_workers <= 0:
+            for step, plan in self.batches:
+                yield (
+                    step,
+                    [(self.data.collate([self.data.dataset[i] for i in ids]), pos) for ids, pos in plan],
+                )
+            return
+        from torch.utils.data import DataLoader
+
+        flat = _FlatPlan(self.batches)
+        dl = DataLoader(
+            self.data.dataset,
+            batch_sampler=flat,
+            collate_fn=self.data.collate,
+            num_workers=self.num_workers,
+            prefetch_factor=2,
+        )
+        cur: list = []
+        # every micro-batch the DataLoader returns was planned (and recorded) before it was loaded
+        for k, mb in enumerate(dl):
+            step, pos, last = flat.entries[k]
+            cur.append((mb, pos))
+            if last:
+                yield step, cur
+                cur = []
+
+
+class _FlatPlan:
+    """The step plans flattened into micro-batches, for a DataLoader's ``batch_sampler``."""
+
+    def __init__(self, batches: _StepBatches):
+        self.batches = batches
+        self.entries: list[tuple[int, list[int], bool]] = []
+
+    def __iter__(self):
+        for step, plan in self.batches:
+            for a, (ids, pos) in enumerate(plan):
+                self.entries.append((step, pos, a == len(plan) - 1))
+                yield ids
+
+
+def _loss_kwargs(model: nn.Module) -> set[str]:
+    fn = getattr(model, "compute_loss", None)
+    if fn is None:
+        raise TypeError(f"{type(model).__name__} has no compute_loss(batch) -> dict(loss, ...)")
+    try:
+        return set(inspect.signature(fn).parameters)
+    except (TypeError, ValueError):
+        return set()
+
+
+def _call_loss(model: nn.Module, wrapped: nn.Module, batch: dict, kwargs: dict) -> dict[str, torch.Tensor]:
+    if wrapped is not model:
+        # DDP/FSDP hooks run in forward(): route compute_loss through it
+        return wrapped(batch, _innon_loss_kwargs=kwargs)
+    return model.compute_loss(batch, **kwargs)
+
+
+def _install_forward(model: nn.Module) -> None:
+    """Make ``model(batch, _innon_loss_kwargs=...)`` call compute_loss, so DDP/FSDP wrappers see it."""
+    orig = model.forward
+
+    def forward(*args, _innon_loss_kwargs=None, **kw):
+        if _innon_loss_kwargs is not None:
+            return model.compute_loss(*args, **_innon_loss_kwargs)
+        return orig(*args, **kw)
+
+    model.forward = forward  # type: ignore[method-assign]
+
+
+def _model_state(wrapped: nn.Module, info: DistInfo, parallel: str) -> dict[str, torch.Tensor]:
+    if parallel == "fsdp":
+        from torch.distributed.checkpoint.state_dict import StateDictOptions, get_model_state_dict
+
+        return get_model_state_dict(wrapped, options=StateDictOptions(full_state_dict=True, cpu_offload=True))
+    return {k: v.detach().cpu() for k, v in unwrap(wrapped).state_dict().items()}
+
+
+def _optim_state(wrapped: nn.Module, opt: torch.optim.Optimizer, parallel: str) -> dict:
+    if parallel == "fsdp":
+        from torch.distributed.checkpoint.state_dict import StateDictOptions, get_optimizer_state_dict
+
+        return get_optimizer_state_dict(
+            wrapped, opt, options=StateDictOptions(full_state_dict=True, cpu_offload=True)
+        )
+    return opt.state_dict()
+
+
+def _load_states(wrapped: nn.Module, opt, path: Path, optim_sd: dict | None, parallel: str, device) -> None:
+    weights = ckpt.load_weights(path / "model.safetensors")
+    if parallel == "fsdp":
+        from torch.distributed.checkpoint.state_dict import (
+            StateDictOptions,
+            set_model_state_dict,
+            set_optimizer_state_dict,
+        )
+
+        opts = StateDictOptions(full_state_dict=True)
+        set_model_state_dict(wrapped, weights, options=opts)
+        if optim_sd is not None:
+            set_optimizer_state_dict(wrapped, opt, optim_sd, options=opts)
+        return
+    unwrap(wrapped).load_state_dict(weights, strict=True)
+    if optim_sd is not None:
+        opt.load_state_dict(optim_sd)
+
+
+class Logger:
+    """TensorBoard by default, wandb when asked (optional import), JSON lines always (rank 0)."""
+
+    def __init__(self, recipe: TrainRecipe, out: Path, info: DistInfo):
+        self.on = info.is_main
+        self.tb = self.wb = None
+        self.jsonl = None
+        if not self.on:
+            return
+        out.mkdir(parents=True, exist_ok=True)
+        self.jsonl = open(out / "metrics.jsonl", "a")
+        if recipe.tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+
+                self.tb = SummaryWriter(str(out / "tensorboard"))
+            except ImportError:
+                warnings.warn("tensorboard is not installed: no TensorBoard logs", stacklevel=2)
+        if recipe.wandb:
+            try:
+                import wandb
+            except ImportError as e:
+                raise RuntimeError(
+                    "--wandb asked for but the wandb package is not installed (pip install wandb)"
+                ) from e
+            self.wb = wandb.init(
+                project=recipe.wandb_project, name=recipe.name, config=recipe.to_dict(), dir=str(out)
+            )
+
+    def log(self, step: int, metrics: Mapping[str, float]) -> None:
+        if not self.on:
+            return
+        self.jsonl.write(json.dumps({"step": step, **metrics}) + "\n")
+        self.jsonl.flush()
+        if self.tb is not None:
+            for k, v in metrics.items():
+                self.tb.add_scalar(f"train/{k}", v, step)
+        if self.wb is not None:
+            self.wb.log(dict(metrics), step=step)
+
+    def close(self) -> None:
+        if self.jsonl:
+            self.jsonl.close()
+        if self.tb is not None:
+            self.tb.close()
+        if self.wb is not None:
+            self.wb.finish()
+
+
+def _autocast(info: DistInfo, recipe: TrainRecipe):
+    bf16 = recipe.precision == "bf16" or (recipe.precision == "auto" and info.device.type == "cuda")
+    if bf16:
+        return torch.autocast(info.device.type, dtype=torch.bfloat16), True
+    import contextlib
+
+    return contextlib.nullcontext(), False
+
+
+def run_dir(recipe: TrainRecipe) -> Path:
+    return Path(recipe.out_dir or f"runs/{recipe.name}")
+
+
+def train(
+    recipe: TrainRecipe,
+    *,
+    model: nn.Module | None = None,
+    data: TrainData | None = None,
+    info: DistInfo | None = None,
+    stop_after: int | None = None,
+) -> TrainResult:
+    """Train ``recipe``. ``model``/``data`` default to what the recipe builds (innon.model, innon.datasets).
+
+    ``stop_after``: return after this many steps of this call (tests, benchmarks).
+    """
+    from .build import build_data, build_model, prepare_model
+
+    info = info or init_distributed()
+    recipe.check(info.world_size)
+    out = run_dir(recipe)
+    ck_root = out / "checkpoints"
+    # same initial weights on every rank
+    torch.manual_seed(recipe.seed)
+    np.random.seed(recipe.seed)
+    if model is None:
+        model = build_model(recipe.model)
+    model = prepare_model(model, recipe.model)
+    if data is None:
+        data = build_data(recipe, model, rank=info.rank, world_size=info.world_size)
+    model.to(info.device)
+    model.train()
+    autocast, bf16 = _autocast(info, recipe)
+    _install_forward(model)
+    wrapped = wrap_model(model, info, recipe.parallel, bf16)
+    opt = build_optimizer(wrapped, recipe.optim)
+    ema = EMA(model, recipe.optim.ema_decay) if recipe.optim.ema_decay > 0 else None
+    loss_kw = _loss_kwargs(model)
+    mcfg = getattr(model, "cfg", None) or getattr(model, "config", None)
+    horizon = getattr(mcfg, "action_horizon", None)
+    adim = getattr(mcfg, "action_dim", None)
+
+    start = 0
+    history: list[dict[str, float]] = []
+    latest = ckpt.latest_checkpoint(ck_root) if recipe.resume else None
+    if recipe.resume and latest is None and info.is_main:
+        print(f"--resume: no checkpoint under {ck_root}, starting from step 0")
+    if latest is not None:
+        st = ckpt.read_checkpoint(latest, info.rank)
+        _load_states(wrapped, opt, latest, st.get("optimizer"), recipe.parallel, info.device)
+        if ema is not None:
+            ema.load_state_dict(ckpt.load_weights(latest / "ema.safetensors"))
+        ts = st["trainer_state"]
+        data.stream.load_state_dict(ts["sampler"])
+        start = int(ts["step"])
+        history = list(ts.get("history", []))
+        ckpt.set_rng_state(st["rng"])
+        if info.is_main:
+            print(f"resumed from {latest} at step {start}")
+    else:
+        torch.manual_seed(recipe.seed * 1000 + info.rank)
+        np.random.seed(recipe.seed * 1000 + info.rank)
+
+    logger = Logger(recipe, out, info)
+    if info.is_main:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "recipe.json").write_text(recipe.to_json())
+    end = recipe.steps if stop_after is None else min(recipe.steps, start + stop_after)
+    batches = _StepBatches(data.stream, start, end, recipe.batch_size, info, recipe.grad_accum)
+    loader = _Loader(data, batches, recipe.data.num_workers)
+    pbar = None
+    if info.is_main and recipe.progress:
+        from tqdm import tqdm
+
+        pbar = tqdm(
+            total=recipe.steps, initial=start, desc=f"train {recipe.name}", unit="step", dynamic_ncols=True
+        )
+    params = [p for p in wrapped.parameters() if p.requires_grad]
+    if info.device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(info.device)
+    t0 = time.perf_counter()
+    done = 0
+    metrics: dict[str, float] = {}
+    window: dict[str, list[float]] = {}
+    last_ck = None
+    # Human0 checkpoints stay loadable with Human0.from_pretrained: its own files, plus ours
+    can_save = recipe.parallel != "fsdp" and hasattr(model, "save_pretrained") and recipe.model.lora_rank == 0
+    cfg_json = _config_json(mcfg)
+    for step, micro in loader:
+        lr = lr_at(step, recipe.optim, recipe.total_decay_steps)
+        set_lr(opt, lr)
+        sums: dict[str, float] = {}
+        # The FM loss is a mean over the valid action slots of the GLOBAL batch: weigh each
+        # micro-batch's mean by its share of them, so that ranks / micro-batches with more padded
+        # steps count as they would in one big batch (DDP then averages exactly right).
+        counts = [float(b["action_mask"].sum()) if "action_mask" in b else 0.0 for b, _ in micro]
+        total = all_reduce_mean({"n": sum(counts)}, info)["n"] * info.world_size
+        parts = len(micro) * info.world_size
+        for a, (batch, pos) in enumerate(micro):
+            batch = _to_device(batch, info.device)
+            kw: dict[str, Any] = {}
+            if horizon and adim and "noise" in loss_kw:
+                noise, tt = sample_noise_time(recipe.seed, step, pos, horizon, adim)
+                kw["noise"] = noise.to(info.device)
+                if "time" in loss_kw:
+                    kw["time"] = tt.to(info.device)
+            if "step" in loss_kw:
+                kw["step"] = step
+            elif hasattr(model, "set_step"):  # the GRL coefficient's ramp
+                model.set_step(step)
+            with no_sync(wrapped, recipe.parallel, a < len(micro) - 1), autocast:
+                out_d = dict(_call_loss(model, wrapped, batch, kw))
+                if "fm_loss" in out_d and total > 0:
+                    scale = counts[a] * parts / total
+                    out_d["loss"] = out_d["loss"] + out_d["fm_loss"] * (scale - 1.0)
+                    out_d["fm_loss"] = out_d["fm_loss"] * scale
+                loss = out_d["loss"] / len(micro)
+            loss.backward()
+            for k, v in out_d.items():
+                if isinstance(v, torch.Tensor) and v.numel() == 1:
+                    sums[k] = sums.get(k, 0.0) + float(v.detach()) / len(micro)
+        gnorm = torch.nn.utils.clip_grad_norm_(params, recipe.optim.clip_norm)
+        gnorm = float(gnorm.full_tensor() if hasattr(gnorm, "full_tensor") else gnorm)
+        if not math.isfinite(gnorm):
+            if info.is_main:
+                warnings.warn(f"step {step}: non-finite gradient norm, update skipped", stacklevel=1)
+            opt.zero_grad(set_to_none=True)
+        else:
+            opt.step()
+            opt.zero_grad(set_to_none=True)
+            if ema is not None:
+                ema.update(model)
+        sums = all_reduce_mean(sums, info)
+        sums.update(lr=lr, grad_norm=gnorm)
+        for k, v in sums.items():
+            window.setdefault(k, []).append(v)
+        done += 1
+        cur = step + 1
+        if cur % recipe.log_every == 0 or cur == recipe.steps:
+            metrics = {k: float(np.mean(v)) for k, v in window.items()}
+            window = {}
+            el = time.perf_counter() - t0
+            metrics["steps_per_s"] = done / el
+            metrics["samples_per_s"] = done * recipe.batch_size / el
+            history.append({"step": cur, **metrics})
+            logger.log(cur, metrics)
+            if pbar is not None:
+                post = {"loss": f"{metrics.get('loss', float('nan')):.4f}"}
+                if "disc_acc" in metrics:
+                    post["disc_acc"] = f"{metrics['disc_acc']:.2f}"
+                post["samples/s"] = f"{metrics['samples_per_s']:.1f}"
+                pbar.set_postfix(post, refresh=False)
+        if pbar is not None:
+            pbar.update(1)
+        if cur % recipe.save_every == 0 or cur == recipe.steps:
+            last_ck = ckpt.write_checkpoint(
+                ck_root,
+                cur,
+                rank=info.rank,
+                model_state=_model_state(wrapped, info, recipe.parallel) if not can_save else None,
+                write_model=(lambda d: model.save_pretrained(d)) if can_save else None,
+                ema_state=ema.state_dict() if ema is not None else None,
+                optimizer_state=_optim_state(wrapped, opt, recipe.parallel),
+                trainer_state={
+                    "step": cur,
+                    "sampler": batches.state_after[step],
+                    "metrics": metrics,
+                    "history": history,
+                    "world_size": info.world_size,
+                },
+                config_json=cfg_json,
+                recipe_json=recipe.to_json(),
+                normalizer=data.normalizer,
+                barrier=lambda: barrier(info),
+                keep_last=recipe.keep_last,
+            )
+    el = time.perf_counter() - t0
+    if pbar is not None:
+        pbar.close()
+    logger.close()
+    if window:  # steps since the last log line
+        metrics = {**metrics, **{k: float(np.mean(v)) for k, v in window.items()}}
+    peak = torch.cuda.max_memory_allocated(info.device) / 2**30 if info.device.type == "cuda" else None
+    return TrainResult(
+        out_dir=out,
+        step=start + done,
+        metrics=metrics,
+        history=history,
+        checkpoint=last_ck,
+        steps_per_s=done / el if el > 0 else 0.0,
+        samples_per_s=done * recipe.batch_size / el if el > 0 else 0.0,
+        peak_memory_gb=peak,
+    )
+
+
+def _config_json(cfg) -> str | None:
+    if cfg is None or not hasattr(cfg, "to_dict"):
+        return None
+    try:
+        from innon.model.human0 import FORMAT
+    except ImportError:
+        return json.dumps(cfg.to_dict(), indent=2, sort_keys=True)
+    return json.dumps({"format": FORMAT, "config": cfg.to_dict()}, indent=2, sort_keys=True)
+
+
+def replace_recipe(recipe: TrainRecipe, **kw: Any) -> TrainRecipe:
+    return dataclasses.replace(recipe, **kw)

@@ -1,0 +1,335 @@
+"""Training recipes as data: one registry of frozen dataclasses, with dotted overrides.
+
+A recipe fixes everything a run needs (model config, data mixture, optimiser, schedule, steps,
+batch, parallelism, checkpointing, logging). ``innon train --list`` prints the registry;
+``innon train RECIPE --steps 100 --data.path X optim.lr=1e-4`` applies overrides that are
+generated from the dataclass fields (types come from the annotations).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Literal, get_args, get_origin
+
+
+class RecipeError(ValueError):
+    """Unknown recipe, unknown override key or a value of the wrong type."""
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """Which model to build and how to initialise and adapt it."""
+
+    config: str = "tiny"  # innon.model config name: human0, small, tiny, pi0
+    # initial weights: "" = random; a directory with LeRobot/openpi pi0 weights ("pi0:DIR") or a
+    # Human0 checkpoint ("DIR", as written by save_pretrained or by this trainer)
+    init: str = ""
+    discriminator: bool = True
+    disc_weight: float = 0.1  # lambda in L = L_FM + lambda * L_D
+    grl_coef: float = 1.0
+    grl_schedule: Literal["constant", "ganin"] = "constant"
+    action_horizon: int = 0  # 0: the model config's
+    gradient_checkpointing: bool = False
+    freeze_vision: bool = False
+    lora_rank: int = 0  # >0: LoRA adapters (peft) on the backbone's attention/MLP projections
+    lora_alpha: int = 16
+
+
+@dataclass(frozen=True)
+class DataSpec:
+    """Where the samples come from.
+
+    ``mixture`` names a recipe of ``innon.datasets.mixture``; ``path`` (comma-separated unified
+    datasets) replaces the mixture's datasets by these. ``human_fraction`` >= 0 rebalances any
+    mixture so that human samples are drawn with that probability (the paper's ~70 %), split
+    over the human (and the robot) datasets in proportion to their own weights; -1 keeps the
+    mixture's weights; 0 drops human data.
+    """
+
+    mixture: str = ""
+    root: str = ""  # directory the mixture's relative source paths are under ("" = as given)
+    path: str = ""
+    human_fraction: float = -1.0
+    augment: bool = True
+    num_workers: int = 0
+    norm_mode: Literal["zscore", "quantile"] = "quantile"
+
+
+@dataclass(frozen=True)
+class OptimSpec:
+    """AdamW with linear warm-up then cosine decay (openpi's pi0 defaults)."""
+
+    lr: float = 2.5e-5
+    min_lr: float = 2.5e-6
+    warmup_steps: int = 1000
+    decay_steps: int = 0  # 0: the run's steps
+    beta1: float = 0.9
+    beta2: float = 0.95
+    eps: float = 1e-8
+    weight_decay: float = 1e-10
+    clip_norm: float = 1.0
+    ema_decay: float = 0.99  # 0 disables EMA weights
+
+
+@dataclass(frozen=True)
+class TrainRecipe:
+    name: str
+    description: str
+    model: ModelSpec = field(default_factory=ModelSpec)
+    data: DataSpec = field(default_factory=DataSpec)
+    optim: OptimSpec = field(default_factory=OptimSpec)
+    steps: int = 1000
+    batch_size: int = 8  # global batch (all ranks, all accumulation micro-steps)
+    grad_accum: int = 1
+    seed: int = 0
+    precision: Literal["auto", "bf16", "fp32"] = "auto"  # auto: bf16 autocast on CUDA, fp32 on CPU
+    parallel: Literal["ddp", "fsdp"] = "ddp"
+    hardware: str = "1 CPU"  # what the recipe was sized for (documentation)
+    out_dir: str = ""  # "": runs/<name>
+    resume: bool = False
+    save_every: int = 1000
+    keep_last: int = 3
+    log_every: int = 10
+    tensorboard: bool = True
+    wandb: bool = False
+    wandb_project: str = "innon"
+    progress: bool = True
+
+    def replace(self, **kw: Any) -> TrainRecipe:
+        return dataclasses.replace(self, **kw)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainRecipe:
+        d = dict(d)
+        d["model"] = ModelSpec(**d["model"])
+        d["data"] = DataSpec(**d["data"])
+        d["optim"] = OptimSpec(**d["optim"])
+        return cls(**d)
+
+    @property
+    def total_decay_steps(self) -> int:
+        return self.optim.decay_steps or self.steps
+
+    def check(self, world_size: int = 1) -> None:
+        per = world_size * self.grad_accum
+        if self.batch_size % per:
+            raise RecipeError(
+                f"recipe {self.name}: batch_size {self.batch_size} is not divisible by "
+                f"world_size x grad_accum = {world_size} x {self.grad_accum}"
+            )
+        if self.steps <= 0:
+            raise RecipeError(f"recipe {self.name}: steps must be > 0")
+
+
+# The mixtures are innon.datasets.mixture's registry: `pretrain_phsd` (EgoDex, PH2D, ActionNet,
+# rebalanced against the overwhelming human share as in the paper's Fig. 4a; the figure's exact
+# factors are not in the text) and `posttrain_ontask` (on-task human + robot).
+_PI0_INIT = "pi0:checkpoints/pi0_base"
+
+_RECIPES: dict[str, TrainRecipe] = {}
+
+
+def _register(r: TrainRecipe) -> TrainRecipe:
+    if r.name in _RECIPES:
+        raise RecipeError(f"recipe {r.name} registered twice")
+    _RECIPES[r.name] = r
+    return r
+
+
+_register(
+    TrainRecipe(
+        name="pretrain",
+        description="Human0 base model from pi0 weights on the in-the-wild mix (EgoDex, ActionNet, PH2D), rebalanced",
+        model=ModelSpec(config="human0", init=_PI0_INIT, gradient_checkpointing=True),
+        data=DataSpec(mixture="pretrain_phsd", root="data"),
+        optim=OptimSpec(lr=2.5e-5, min_lr=2.5e-6, warmup_steps=1000, decay_steps=100_000),
+        steps=100_000,
+        batch_size=160,
+        parallel="fsdp",
+        hardware="8x H200 (torchrun --nproc-per-node 8)",
+        save_every=5000,
+    )
+)
+_POST = TrainRecipe(
+    name="posttrain",
+    description="post-train the base model on on-task human + robot data, ~70% human sampling",
+    model=ModelSpec(config="human0", init="runs/pretrain", gradient_checkpointing=True),
+    data=DataSpec(mixture="posttrain_ontask", root="data", human_fraction=0.7),
+    optim=OptimSpec(lr=2.5e-5, min_lr=2.5e-6, warmup_steps=1000, decay_steps=30_000),
+    steps=30_000,
+    batch_size=10,
+    hardware="1x H100",
+    save_every=2000,
+)
+_register(_POST)
+_register(
+    _POST.replace(
+        name="posttrain-no-human",
+        description="ablation: post-training on the robot data only",
+        data=DataSpec(mixture="posttrain_ontask", root="data", human_fraction=0.0),
+    )
+)
+_register(
+    _POST.replace(
+        name="posttrain-no-discriminator",
+        description="ablation: post-training without the embodiment discriminator (vanilla FM objective)",
+        model=dataclasses.replace(_POST.model, discriminator=False),
+    )
+)
+_register(
+    _POST.replace(
+        name="posttrain-pi0",
+        description="baseline: stock pi0 (32-d padded projections, no discriminator) fine-tuned on the robot data",
+        model=ModelSpec(config="pi0", init=_PI0_INIT, discriminator=False, gradient_checkpointing=True),
+        data=DataSpec(mixture="posttrain_ontask", root="data", human_fraction=0.0),
+    )
+)
+_register(
+    TrainRecipe(
+        name="demo",
+        description="CPU, minutes: the tiny model on the demo's generated human + robot data",
+        model=ModelSpec(config="tiny", discriminator=True, disc_weight=0.1),
+        data=DataSpec(mixture="", path="demo_out/data", human_fraction=0.5, augment=False),
+        optim=OptimSpec(lr=1e-3, min_lr=1e-4, warmup_steps=20, ema_decay=0.0),
+        steps=300,
+        batch_size=16,
+        save_every=100,
+        keep_last=2,
+        log_every=10,
+    )
+)
+
+
+def list_recipes() -> list[str]:
+    return list(_RECIPES)
+
+
+def get_recipe(name: str) -> TrainRecipe:
+    if name not in _RECIPES:
+        raise RecipeError(f"unknown recipe {name!r}; known: {', '.join(_RECIPES)}")
+    return _RECIPES[name]
+
+
+def format_recipes() -> str:
+    rows = [("recipe", "model", "data", "steps", "batch", "hardware", "description")]
+    for r in _RECIPES.values():
+        data = r.data.mixture or r.data.path
+        if r.data.human_fraction >= 0:
+            data += f" (human {r.data.human_fraction:.0%})"
+        model = r.model.config + ("" if r.model.discriminator else " -disc")
+        rows.append((r.name, model, data, str(r.steps), str(r.batch_size), r.hardware, r.description))
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]) - 1)]
+    lines = []
+    for row in rows:
+        lines.append("  ".join(c.ljust(w) for c, w in zip(row[:-1], widths)) + "  " + row[-1])
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# overrides
+
+
+def override_keys(cls: type = TrainRecipe, prefix: str = "") -> dict[str, Any]:
+    """Every overridable dotted key with its type (nested dataclasses flattened)."""
+    out: dict[str, Any] = {}
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        if dataclasses.is_dataclass(tp):
+            out.update(override_keys(tp, prefix + f.name + "."))
+        elif f.name not in ("name",):
+            out[prefix + f.name] = tp
+    return out
+
+
+def _convert(key: str, tp: Any, text: str) -> Any:
+    origin = get_origin(tp)
+    if origin is Literal:
+        choices = get_args(tp)
+        if text not in choices:
+            raise RecipeError(f"override {key}={text!r}: expected one of {choices}")
+        return text
+    if tp is bool:
+        low = text.lower()
+        if low in ("1", "true", "yes", "on"):
+            return True
+        if low in ("0", "false", "no", "off"):
+            return False
+        raise RecipeError(f"override {key}={text!r}: expected a boolean (true/false)")
+    try:
+        return tp(text)
+    except (TypeError, ValueError) as e:
+        raise RecipeError(f"override {key}={text!r}: expected {getattr(tp, '__name__', tp)}") from e
+
+
+def parse_overrides(tokens: typing.Sequence[str]) -> dict[str, str]:
+    """``--a.b V``, ``--a.b=V``, ``a.b=V``, ``--flag`` / ``--no-flag`` -> {dotted key: text}."""
+    keys = override_keys()
+    out: dict[str, str] = {}
+    i = 0
+    toks = list(tokens)
+    while i < len(toks):
+        tok = toks[i]
+        if tok.startswith("--"):
+            body = tok[2:]
+            if "=" in body:
+                k, v = body.split("=", 1)
+            else:
+                k = body
+                norm = k.replace("-", "_")
+                if norm not in keys and norm.startswith("no_") and keys.get(norm[3:]) is bool:
+                    out[norm[3:]] = "false"
+                    i += 1
+                    continue
+                if keys.get(norm) is bool and (
+                    i + 1 == len(toks) or toks[i + 1].startswith("--") or "=" in toks[i + 1]
+                ):
+                    out[norm] = "true"
+                    i += 1
+                    continue
+                if i + 1 == len(toks):
+                    raise RecipeError(f"override --{k} needs a value")
+                v = toks[i + 1]
+                i += 1
+        elif "=" in tok:
+            k, v = tok.split("=", 1)
+        else:
+            raise RecipeError(f"cannot read override {tok!r}: use --key value or key=value")
+        out[k.replace("-", "_")] = v
+        i += 1
+    return out
+
+
+def apply_overrides(recipe: TrainRecipe, overrides: typing.Mapping[str, Any]) -> TrainRecipe:
+    """Replace dotted keys; values may be strings (converted by the field's type) or typed values."""
+    keys = override_keys()
+    groups: dict[str, dict[str, Any]] = {}
+    top: dict[str, Any] = {}
+    for k, v in overrides.items():
+        if k not in keys:
+            close = [c for c in keys if c.split(".")[-1] == k.split(".")[-1]]
+            hint = f" (did you mean {', '.join(close)}?)" if close else ""
+            raise RecipeError(f"unknown override key {k!r}{hint}; see `innon train --list --keys`")
+        val = _convert(k, keys[k], v) if isinstance(v, str) else v
+        if "." in k:
+            g, sub = k.split(".", 1)
+            groups.setdefault(g, {})[sub] = val
+        else:
+            top[k] = val
+    for g, kv in groups.items():
+        top[g] = dataclasses.replace(getattr(recipe, g), **kv)
+    return dataclasses.replace(recipe, **top)
+
+
+def resolve(name: str, tokens: typing.Sequence[str] = ()) -> TrainRecipe:
+    """The named recipe with command-line override tokens applied."""
+    return apply_overrides(get_recipe(name), parse_overrides(tokens))
