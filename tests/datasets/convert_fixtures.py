@@ -288,3 +288,89 @@ def robot_truth(robot, vector_names, vectors_s, vectors_a):
         vec, _ = dataclasses.replace(st, head=T @ np.asarray(st.head)).to_flat()
         out.append(np.asarray(vec))
     return out
+
+
+# ---------------------------------------------------------------------------------------------- on-task
+def avp25(landmarks9: np.ndarray, rng) -> np.ndarray:
+    """(N,9,3) innon landmarks -> (N,25,3) Vision Pro hand joints (unused joints near the wrist)."""
+    pts = np.repeat(landmarks9[:, :1], 25, axis=1) + rng.normal(0, 0.02, (landmarks9.shape[0], 25, 3))
+    for k, j in enumerate((0, 6, 11, 21, 4, 9, 14, 19, 24)):
+        pts[:, j] = landmarks9[:, k]
+    return pts
+
+
+def write_visionpro(folder: Path, name: str = "take0", n: int = 10, seed: int = 0, size=(60, 80)) -> dict:
+    """A Vuer frame log (.jsonl, ARKit y-up, column-major matrices) + head video at 30 fps."""
+    tr = example_tracking(n, seed=seed)
+    to_arkit = np.linalg.inv(ARKIT_TO_ZUP)
+    cam = to_arkit @ tr.head @ np.linalg.inv(ARKIT_CAMERA_TO_HEAD)
+    rng = np.random.default_rng(seed)
+    t = 5.0 + np.arange(n) / 30.0
+    folder.mkdir(parents=True, exist_ok=True)
+    lines = []
+    for i in range(n):
+        rec = {"timestamp": t[i], "camera": {"matrix": cam[i].T.reshape(-1).tolist()}}
+        for s, side in enumerate(("left", "right")):
+            lm = avp25(tr.landmarks[i : i + 1, s], rng)[0] @ to_arkit[:3, :3].T
+            rec[f"{side}Landmarks"] = lm.tolist()
+            rec[f"{side}Hand"] = np.eye(4).reshape(-1).tolist()
+        lines.append(json.dumps(rec))
+    (folder / f"{name}.jsonl").write_text("\n".join(lines) + "\n")
+    h, w = size
+    K = np.array([[60.0, 0, w / 2], [0, 60.0, h / 2], [0, 0, 1]])
+    level_video(folder / f"{name}.mp4", n, h, w)
+    write_json(folder / f"{name}_timestamps.json", t.tolist())
+    write_json(folder / f"{name}_meta.json", {"description": "stack the blocks", "intrinsics": K.tolist()})
+    return {"tracking": tr, "K": K}
+
+
+def write_aria(folder: Path, n: int = 10, seed: int = 0, drop_left_at: int | None = None) -> dict:
+    """An Aria MPS-style recording: device trajectory at 60 Hz (quaternions), hand CSV at 30 Hz, rgb.mp4."""
+    import csv
+
+    from innon.space.rotations import matrix_to_quat
+
+    HEAD_FROM_OPENCV = np.array([[0.0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
+    n60 = 2 * n - 1
+    tr60 = example_tracking(n60, rate=60.0, seed=seed)
+    tr = example_tracking(n, seed=seed)
+    device60 = tr60.head @ np.linalg.inv(HEAD_FROM_OPENCV)
+    device = tr.head @ np.linalg.inv(HEAD_FROM_OPENCV)
+    folder.mkdir(parents=True, exist_ok=True)
+    t60 = 2_000_000 + np.round(np.arange(n60) / 60.0 * 1e6).astype(np.int64)
+    q = matrix_to_quat(device60[:, :3, :3])
+    with open(folder / "closed_loop_trajectory.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(
+            ["graph_uid", "tracking_timestamp_us", "utc_timestamp_ns"]
+            + [f"t{a}_world_device" for a in "xyz"]
+            + [f"q{a}_world_device" for a in "xyzw"]
+        )
+        for i in range(n60):
+            w.writerow(["uid", t60[i], 0, *device60[i, :3, 3], q[i, 1], q[i, 2], q[i, 3], q[i, 0]])
+    mps_of = (5, 8, 11, 17, 0, 1, 2, 3, 4)  # MPS index of each innon landmark
+    t30 = 2_000_000 + np.round(np.arange(n) / 30.0 * 1e6).astype(np.int64)
+    rng = np.random.default_rng(seed)
+    header = ["tracking_timestamp_us"]
+    for side in ("left", "right"):
+        header += [f"{side}_tracking_confidence"] + [
+            f"t{a}_{side}_landmark_{i}_device" for i in range(21) for a in "xyz"
+        ]
+    with open(folder / "hand_tracking_results.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        for i in range(n):
+            row = [t30[i]]
+            inv = np.linalg.inv(device[i])
+            for s, side in enumerate(("left", "right")):
+                pts = rng.normal(0, 0.05, (21, 3)) + tr.landmarks[i, s, 0]
+                for k, j in enumerate(mps_of):
+                    pts[j] = tr.landmarks[i, s, k]
+                dev = pts @ inv[:3, :3].T + inv[:3, 3]
+                conf = -1.0 if (side == "left" and i == drop_left_at) else 0.9
+                row += [conf] + dev.reshape(-1).tolist()
+            w.writerow(row)
+    level_video(folder / "rgb.mp4", n, 48, 48)
+    write_json(folder / "rgb_timestamps.json", (t30 * 1e-6).tolist())
+    write_json(folder / "meta.json", {"description": "open the drawer"})
+    return {"tracking": tr}

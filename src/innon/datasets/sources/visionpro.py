@@ -1,0 +1,126 @@
+"""On-task Apple Vision Pro recordings (OpenTeleVision / Vuer streams).
+
+Two containers are accepted (FORMATS.md only fixes the per-frame fields):
+- the PH2D raw human layout (`*.hdf5` with `/obs/timestamp`, `/action/cmd/...`, side files), which is
+  one such recording format: converted exactly as `innon convert ph2d` does;
+- a Vuer frame log `<name>.jsonl` (assumed container), one JSON object per tracking frame:
+  `timestamp` (s), `camera.matrix` (head camera pose, 16 floats column-major), `leftHand` /
+  `rightHand` (wrist poses, 16 column-major, unused: canonical wrists come from landmarks),
+  `leftLandmarks` / `rightLandmarks` (25x3, world), all in the ARKit y-up world, with
+  `<name>.mp4` (head camera video), `<name>_timestamps.json` (frame times in s, same clock) and
+  `<name>_meta.json` (`description`; optional `intrinsics`, 3x3 of the source video, for
+  keypoints_2d; the camera is taken at the head camera pose, looking along -z, y up).
+Missing hands (all-zero or absent landmarks) are masked invalid.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from innon.space import ARKIT_CAMERA_TO_HEAD, arkit_to_zup
+
+from ..common import Camera, EpisodeError, human_episode
+from ..convert import ConvertOptions, Item
+from ..video import adjust_intrinsics
+from ._io import video_frame_count, video_loader
+from .ph2d import AVP25_TO_LANDMARKS, PH2DSource
+
+
+def _mat16(v, n_line: int, file, key: str) -> np.ndarray:
+    a = np.asarray(v, np.float64)
+    if a.shape != (16,):
+        raise EpisodeError(file, f"line {n_line}: '{key}' must have 16 values, got shape {a.shape}")
+    return a.reshape(4, 4).T  # column-major
+
+
+def read_vuer_log(path: Path) -> dict[str, np.ndarray]:
+    t, cam, lms = [], [], {"left": [], "right": []}
+    try:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as e:
+        raise EpisodeError(path, f"unreadable frame log: {e}") from e
+    for i, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise EpisodeError(path, f"line {i}: not JSON ({e})") from e
+        for key in ("timestamp", "camera", "leftLandmarks", "rightLandmarks"):
+            if key not in rec:
+                raise EpisodeError(path, f"line {i}: missing key '{key}'")
+        camera = rec["camera"]
+        if not isinstance(camera, dict) or "matrix" not in camera:
+            raise EpisodeError(path, f"line {i}: missing key 'camera.matrix'")
+        t.append(float(rec["timestamp"]))
+        cam.append(_mat16(camera["matrix"], i, path, "camera.matrix"))
+        for side in ("left", "right"):
+            v = rec[f"{side}Landmarks"]
+            a = np.full((25, 3), np.nan) if v is None else np.asarray(v, np.float64)
+            if a.shape != (25, 3):
+                raise EpisodeError(path, f"line {i}: '{side}Landmarks' must be 25x3, got {a.shape}")
+            if not np.any(a):
+                a = np.full((25, 3), np.nan)  # Vuer sends zeros for an untracked hand
+            lms[side].append(a)
+    if len(t) < 2:
+        raise EpisodeError(path, "frame log has fewer than 2 frames")
+    return {"t": np.asarray(t), "camera": np.stack(cam), **{s: np.stack(v) for s, v in lms.items()}}
+
+
+class VisionProSource:
+    name = "visionpro"
+
+    def items(self, src: Path) -> list[Item]:
+        files = sorted(p for p in Path(src).rglob("*") if p.is_file() and p.suffix in (".jsonl", ".hdf5"))
+        return [Item(key=str(p.relative_to(src)), path=str(p)) for p in files]
+
+    def convert(self, src: Path, item: Item, opts: ConvertOptions):
+        path = Path(item.path)
+        if path.suffix == ".hdf5":
+            ep, rep = PH2DSource().convert(src, item, opts)
+            ep.source = "visionpro"
+            return ep, rep
+        stem = str(path.with_suffix(""))
+        video, ts_p, meta_p = Path(stem + ".mp4"), Path(stem + "_timestamps.json"), Path(stem + "_meta.json")
+        for p in (video, ts_p, meta_p):
+            if not p.is_file():
+                raise EpisodeError(path, f"missing side file {p.name}")
+        try:
+            vt = np.asarray(json.loads(ts_p.read_text()), np.float64).reshape(-1)
+            meta = json.loads(meta_p.read_text())
+        except (json.JSONDecodeError, ValueError, TypeError) as e:
+            raise EpisodeError(path, f"unreadable side file: {e}") from e
+        task = str(meta.get("description", "")).strip()
+        if not task:
+            raise EpisodeError(path, f"{meta_p.name}: empty 'description'")
+        log = read_vuer_log(path)
+        frames, h, w, _ = video_frame_count(video, path)
+        if frames != vt.shape[0]:
+            raise EpisodeError(
+                path, f"length mismatch: {video.name} has {frames} frames, {ts_p.name} {vt.shape[0]}"
+            )
+        head = arkit_to_zup(log["camera"]) @ ARKIT_CAMERA_TO_HEAD
+        lm = np.stack([log[s][:, list(AVP25_TO_LANDMARKS)] for s in ("left", "right")], axis=1)
+        lm = arkit_to_zup(lm, points=True)
+        cam = None
+        if meta.get("intrinsics") is not None:
+            K = np.asarray(meta["intrinsics"], np.float64)
+            if K.shape != (3, 3):
+                raise EpisodeError(path, f"{meta_p.name}: 'intrinsics' must be 3x3")
+            cam = Camera(adjust_intrinsics(K, h, w))
+        return human_episode(
+            file=path,
+            track_times=log["t"],
+            head_zup=head,
+            landmarks_zup=lm,
+            landmark_valid=None,
+            image_times=vt,
+            load_images=video_loader(video, path),
+            camera=cam,
+            task=task,
+            source="visionpro",
+            sync=opts.sync,
+        )
