@@ -211,3 +211,32 @@ def load_policy(
             "normalizer_embodiments": list(normalizer.embodiments),
         },
     )
+
+
+def write_random_checkpoint(
+    directory, config: str = "tiny", embodiments: Sequence[str] = ("human",), seed: int = 0
+) -> Path:
+    """A Human0 with random weights and plausible per-embodiment statistics, as a servable checkpoint.
+
+    For wiring checks, tests and benchmarks (`innon serve` on it behaves like on a trained one).
+    """
+    import torch
+
+    from innon.datasets.normalize import FeatureStats, Normalizer
+    from innon.model import Human0, get_config
+
+    directory = Path(directory)
+    torch.manual_seed(seed)
+    Human0(get_config(config)).save_pretrained(directory)
+    rng = np.random.default_rng(seed)
+
+    def stats() -> FeatureStats:
+        mean = rng.normal(size=59) * 0.1
+        std = np.abs(rng.normal(size=59)) * 0.1 + 0.05
+        return FeatureStats(
+            tuple(mean), tuple(std), tuple(mean - 2 * std), tuple(mean + 2 * std), (100,) * 59
+        )
+
+    feats = {e: {STATE_FEATURE: stats(), ACTION_FEATURE: stats()} for e in embodiments}
+    Normalizer(feats, mode="quantile").save(directory / NORMALIZER_FILE)
+    return directory

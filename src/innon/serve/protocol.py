@@ -122,6 +122,10 @@ def parse_request(obs, limits: RequestLimits = RequestLimits()) -> Request:
     if len(obs) > limits.max_keys:
         raise RequestError("<message>", f"{len(obs)} keys, at most {limits.max_keys} allowed")
     flat = flatten(obs)
+    if len(flat) > limits.max_keys:
+        raise RequestError(
+            "<message>", f"{len(flat)} fields after flattening, at most {limits.max_keys} allowed"
+        )
     images = {}
     for key, v in flat.items():
         if key.startswith(IMAGE_PREFIX):
