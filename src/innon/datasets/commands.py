@@ -1,0 +1,183 @@
+"""`innon convert <source> ...`, `innon dataset info`, `innon dataset view` (more `innon dataset` commands
+may be appended at the end of this module)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from innon.cli import arg, command
+
+
+@dataclass(frozen=True)
+class _Convert:
+    src: Path = arg(help="source folder", positional=True)
+    out: Path = arg(help="output dataset folder (LeRobot v3); reruns resume", positional=True)
+    workers: int = arg(1, help="worker processes")
+    shard: str = arg("0/1", help="I/N: convert every N-th episode starting at I (job arrays share OUT)")
+    robot_assets: Path | None = arg(None, help="folder with the official robot descriptions (robot sources)")
+    confidence_threshold: float = arg(0.5, help="tracking confidence below which a joint is masked invalid")
+    limit: int | None = arg(None, help="convert only the first N source episodes (a quick look)")
+    progress: bool = arg(True, help="show a progress bar")
+    json: bool = arg(False, help="print the shard summary as JSON")
+
+    source = ""
+
+    def run(self) -> int:
+        from .convert import ConvertOptions, convert_dataset, parse_shard
+
+        opts = ConvertOptions(
+            robot_assets=str(self.robot_assets) if self.robot_assets else None,
+            confidence_threshold=self.confidence_threshold,
+        )
+        s = convert_dataset(
+            self.source,
+            self.src,
+            self.out,
+            workers=self.workers,
+            shard=parse_shard(self.shard),
+            opts=opts,
+            progress=self.progress,
+            limit=self.limit,
+        )
+        if self.json:
+            print(json.dumps(s, indent=2))
+        else:
+            print(
+                f"{self.source} shard {s['shard'][0]}/{s['shard'][1]}: {s['converted']} of {s['episodes']} episodes "
+                f"converted ({s['resumed']} already done), {len(s['skipped'])} skipped, "
+                f"{s['dropped_frames']} frames dropped by sync"
+            )
+            for r in s["skipped"]:
+                print(f"  skipped {r['file']}: {r['reason']}")
+            print(
+                f"dataset {'assembled' if s['finalized'] else 'not assembled yet (waiting for other shards)'}: {self.out}"
+            )
+        return 0
+
+
+@command("convert egodex")
+@dataclass(frozen=True)
+class ConvertEgoDex(_Convert):
+    """Convert EgoDex (<split>/<task>/<i>.hdf5 + .mp4) into a unified LeRobot v3 dataset."""
+
+    source = "egodex"
+
+
+@command("convert ph2d")
+@dataclass(frozen=True)
+class ConvertPH2D(_Convert):
+    """Convert PH2D (processed 128-d files: human and H1; raw recordings) into a unified dataset."""
+
+    source = "ph2d"
+
+
+@command("convert actionnet")
+@dataclass(frozen=True)
+class ConvertActionNet(_Convert):
+    """Convert Fourier ActionNet (GR1-T1 joints through forward kinematics, top camera) into a unified dataset."""
+
+    source = "actionnet"
+
+
+@command("convert visionpro")
+@dataclass(frozen=True)
+class ConvertVisionPro(_Convert):
+    """Convert on-task Vision Pro recordings (Vuer frame logs or the PH2D raw layout) into a unified dataset."""
+
+    source = "visionpro"
+
+
+@command("convert aria")
+@dataclass(frozen=True)
+class ConvertAria(_Convert):
+    """Convert on-task Meta Aria recordings (MPS trajectory + hand tracking, RGB export) into a unified dataset."""
+
+    source = "aria"
+
+
+def dataset_summary(root) -> dict:
+    """Episodes, frames, hours, per-embodiment and per-source counts, tasks, skipped episodes."""
+    from .convert import SUMMARY_FILE
+    from .lerobot import LeRobotDataset
+
+    ds = LeRobotDataset(root)
+    eps = ds.episodes(["episode_index", "length", "embodiment", "source", "instruction"])
+    fps = ds.fps
+    by_emb: dict[str, dict] = {}
+    by_src: dict[str, dict] = {}
+    for e in eps:
+        for table, key in ((by_emb, e["embodiment"]), (by_src, e["source"])):
+            d = table.setdefault(key, {"episodes": 0, "frames": 0})
+            d["episodes"] += 1
+            d["frames"] += e["length"]
+    for table in (by_emb, by_src):
+        for d in table.values():
+            d["hours"] = round(d["frames"] / fps / 3600, 4)
+    summary_path = Path(root) / SUMMARY_FILE
+    conv = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    return {
+        "root": str(root),
+        "episodes": ds.num_episodes,
+        "frames": ds.num_frames,
+        "hours": round(ds.num_frames / fps / 3600, 4),
+        "fps": fps,
+        "tasks": len(ds.tasks),
+        "embodiments": by_emb,
+        "sources": by_src,
+        "cameras": ds.image_keys,
+        "skipped": conv.get("skipped", []),
+        "dropped_frames": conv.get("dropped_frames", 0),
+    }
+
+
+@command("dataset info")
+@dataclass(frozen=True)
+class DatasetInfo:
+    """Summarise a unified dataset: episodes, hours, frames, embodiments, tasks, skipped episodes."""
+
+    root: Path = arg(help="dataset folder", positional=True)
+    json: bool = arg(False, help="print JSON")
+
+    def run(self) -> int:
+        s = dataset_summary(self.root)
+        if self.json:
+            print(json.dumps(s, indent=2))
+            return 0
+        print(
+            f"{s['root']}: {s['episodes']} episodes, {s['frames']} frames, {s['hours']:.3f} h at {s['fps']:g} Hz, {s['tasks']} tasks"
+        )
+        print(f"cameras: {', '.join(s['cameras'])}")
+        for name, table in (("embodiment", s["embodiments"]), ("source", s["sources"])):
+            for k, d in sorted(table.items()):
+                print(f"  {name} {k}: {d['episodes']} episodes, {d['frames']} frames, {d['hours']:.3f} h")
+        print(f"skipped episodes: {len(s['skipped'])}; frames dropped by sync: {s['dropped_frames']}")
+        for r in s["skipped"]:
+            print(f"  {r['file']}: {r['reason']}")
+        return 0
+
+
+@command("dataset view")
+@dataclass(frozen=True)
+class DatasetView:
+    """Write an episode's head video with the projected wrists and fingertips drawn on it."""
+
+    root: Path = arg(help="dataset folder", positional=True)
+    episode: int = arg(0, help="episode index")
+    out: Path = arg(Path("clip.mp4"), help="output mp4")
+
+    def run(self) -> int:
+        from .lerobot import KEYPOINTS, LeRobotDataset
+        from .video import encode_video
+        from .viz import draw_keypoints
+
+        ds = LeRobotDataset(self.root)
+        frames = ds.video_frames(self.episode)
+        kp = ds.frames(self.episode)[KEYPOINTS]
+        encode_video(self.out, draw_keypoints(frames, kp), fps=ds.fps)
+        ep = ds.episode(self.episode)
+        print(
+            f"wrote {self.out}: episode {self.episode} ({ep['length']} frames, {ep['embodiment']}, '{ep['instruction']}')"
+        )
+        return 0
