@@ -44,16 +44,37 @@ def test_commands_never_leave_limits_or_exceed_velocity(targets, replans, q0):
 
 
 def test_safety_tracks_reachable_targets_exactly_and_holds_on_nan():
-    f = SafetyFilter(LOWER, UPPER, VEL, DT, SafetyConfig(velocity_scale=1.0, limit_margin=0.0))
+    f = SafetyFilter(LOWER, UPPER, VEL, DT, SafetyConfig(velocity_scale=1.0, limit_margin=0.0, max_accel=1e6))
     f.reset(np.zeros(4))
     target = np.array([0.01, -0.01, 0.02, 0.0])
     np.testing.assert_allclose(f(target), target)
     q = f(np.array([np.nan, -0.01, 0.02, np.nan]))
     np.testing.assert_allclose(q, target)
     assert f.counts.nonfinite == 2
-    q = f(np.array([5.0, -0.01, 0.02, 0.0]))  # far away: moves by one velocity step only
+    q = f(np.array([0.9, -0.01, 0.02, 0.0]))  # far away: moves by one velocity step only
     assert q[0] == pytest.approx(0.01 + 2.0 * DT)
     assert f.counts.velocity_clipped == 1
+
+
+def test_acceleration_is_limited_and_joints_brake_before_their_limits():
+    accel = 6.0
+    f = SafetyFilter(
+        LOWER, UPPER, VEL, DT, SafetyConfig(velocity_scale=1.0, limit_margin=0.0, max_accel=accel)
+    )
+    prev = f.reset(np.zeros(4))
+    v_prev = np.zeros(4)
+    vs = []
+    for t in range(120):  # bang-bang targets at and beyond the limits
+        q = f(np.where(t % 40 < 20, UPPER + 1, LOWER - 1))
+        v = (q - prev) / DT
+        assert np.all(q >= LOWER) and np.all(q <= UPPER)
+        room = np.minimum(UPPER - prev, prev - LOWER)
+        # acceleration within the budget, except where braking for a limit demands more
+        feasible = v_prev**2 <= 2 * accel * room + 1e-9
+        assert np.all(np.abs(v - v_prev)[feasible] <= accel * DT + 1e-9)
+        prev, v_prev = q, v
+        vs.append(v)
+    assert np.max(np.abs(vs)) > 0.5  # it does move
 
 
 def test_broker_replans_every_k_steps_and_when_the_chunk_runs_out():

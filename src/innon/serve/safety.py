@@ -88,7 +88,8 @@ class SafetyFilter:
         dt, cfg = self.dt, self.config
         finite = np.isfinite(target)
         target = np.where(finite, target, self.last)
-        v_want = (target - self.last) / dt
+        with np.errstate(over="ignore"):  # a 1e300 target becomes an infinite wish, clipped below
+            v_want = (target - self.last) / dt
         dv = cfg.max_accel * dt
         v = np.clip(v_want, self.velocity - dv, self.velocity + dv)
         vmax = self.max_step / dt
