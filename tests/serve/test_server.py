@@ -298,3 +298,28 @@ def test_joint_positions_are_converted_and_joint_targets_come_back(server, serve
     np.testing.assert_allclose(joints, want, atol=1e-4)
     with pytest.raises(RuntimeError, match="joints"):
         client.infer({**obs, "observation/joint_positions": q[:-1]})
+
+
+def test_innon_serve_command_serves_openpi_clients(checkpoint_dir):
+    import os
+    import re
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "innon.cli", "serve", str(checkpoint_dir), "--port", "0", "--seed", "0"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=os.environ)
+    try:
+        port = None
+        for line in proc.stdout:  # the command prints its address once it listens
+            m = re.search(r"on ws://127\.0\.0\.1:(\d+)", line)
+            if m:
+                port = int(m.group(1))
+                break
+        assert port, "innon serve did not report its address"
+        client = WebsocketClientPolicy("127.0.0.1", port)
+        assert client.get_server_metadata()["policy"] == "human0:tiny"
+        reply = client.infer(observation())
+        assert reply["actions"].shape == (client.get_server_metadata()["action_horizon"], DIM)
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
