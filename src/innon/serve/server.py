@@ -34,6 +34,7 @@ from .protocol import PolicyError, Request, RequestError, RequestLimits, parse_r
 log = logging.getLogger("innon.serve")
 
 ERROR_PREFIX = "innon.serve error: "
+DECODE_IN_THREAD_BYTES = 1 << 20
 
 
 class ServablePolicy(Protocol):
@@ -88,6 +89,9 @@ class PolicyServer:
         }
         self._metadata_bytes = wire.packb(self.metadata)
 
+    def _decode(self, message: bytes) -> Request:
+        return parse_request(wire.unpackb(message, self.config.wire), self.config.request)
+
     def _infer_locked(self, request: Request, t_submit: float) -> tuple[dict, float, float]:
         with self._lock:
             t0 = time.monotonic()
@@ -100,10 +104,13 @@ class PolicyServer:
         try:
             if isinstance(message, str):
                 raise RequestError("<message>", "expected a binary msgpack message, got a text frame")
-            obs = wire.unpackb(message, self.config.wire)
-            request = parse_request(obs, self.config.request)
-            t1 = time.monotonic()
             loop = asyncio.get_running_loop()
+            if len(message) > DECODE_IN_THREAD_BYTES:
+                # a big message of many small objects takes long to decode: keep the loop free
+                request = await loop.run_in_executor(None, self._decode, message)
+            else:
+                request = self._decode(message)
+            t1 = time.monotonic()
             reply, queue_s, infer_s = await loop.run_in_executor(
                 self._executor, self._infer_locked, request, t1
             )
