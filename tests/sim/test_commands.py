@@ -48,3 +48,34 @@ def test_retarget_command_reports_a_bad_source(tmp_path, capsys):
     np.savez(bad, state=np.zeros((4, 10)), mask=np.ones((4, 10), bool))
     assert main(["retarget", str(bad), "--robots", "innon_humanoid"]) == 2
     assert "bad.npz" in capsys.readouterr().err
+
+
+def test_source_from_a_unified_dataset_episode(tmp_path):
+    lerobot = pytest.importorskip("innon.datasets.lerobot")
+    state, mask = load_source("example", frames=6)
+    from innon.space.layout import HEAD_POSITION
+
+    eps = []
+    for k in range(2):
+        s = state.copy()
+        s[:, HEAD_POSITION] += k  # two distinguishable episodes
+        eps.append(
+            lerobot.EpisodeData(
+                state=s.astype(np.float32),
+                state_mask=mask,
+                action=np.concatenate([s[1:], s[-1:]]).astype(np.float32),
+                action_mask=mask,
+                keypoints_2d=np.full((6, 24), np.nan, np.float32),
+                timestamps=np.arange(6) / 30.0,
+                images={lerobot.HEAD_IMAGE: np.zeros((6, 240, 320, 3), np.uint8)},
+                task="reach",
+            )
+        )
+    with lerobot.LeRobotWriter(tmp_path / "ds", robot_type="human") as w:
+        for ep in eps:
+            w.add_episode(ep)
+    got, got_mask = load_source(tmp_path / "ds", episode=1)
+    assert np.allclose(got, eps[1].state, atol=1e-6) and (got_mask == mask).all()
+    assert not np.allclose(got, state, atol=1e-3)
+    with pytest.raises(RetargetInputError, match="episode 5 out of range"):
+        load_source(tmp_path / "ds", episode=5)

@@ -93,3 +93,16 @@ def test_config_without_tabletop_and_explicit_head(gr1_source):
             MujocoRobot(gr1_source, MujocoRobotConfig(tabletop=None, head_link="nope"))
     finally:
         r.close()
+
+
+def test_play_replays_a_trajectory_kinematically(sim):
+    sim.reset()
+    q0 = sim.read_joint_positions()
+    k = sim.joint_names.index(next(j for j in sim.joint_names if "shoulder_pitch" in j))
+    q = np.stack([q0, q0])
+    q[1, k] = np.clip(q0[k] - 1.2, sim.lower[k], sim.upper[k])
+    images, heads = sim.play(q)
+    assert images.shape == (2, 240, 320, 3) and heads.shape == (2, 4, 4)
+    assert (np.abs(images[1].astype(int) - images[0].astype(int)).max(-1) > 30).mean() > 0.005
+    assert np.allclose(heads[0], sim.head_pose())  # the arm does not move the head
+    assert np.allclose(sim.read_joint_positions(), q0)  # state restored

@@ -42,6 +42,7 @@ class Retarget:
     width: int = arg(960, help="video width")
     height: int = arg(540, help="video height")
     fps: float = arg(30.0, help="video frame rate")
+    shadows: bool = arg(True, help="cast shadows (software GL: about half the render time)")
 
     def run(self) -> int:
         os.environ.setdefault("MUJOCO_GL", "egl")
@@ -65,7 +66,9 @@ class Retarget:
             save_trajectories(self.out, robots, qs, self.fps)
             print(f"joint trajectories: {self.out}")
         if self.render is not None:
-            t = render_side_by_side(robots, qs, self.render, self.width, self.height, self.fps)
+            t = render_side_by_side(
+                robots, qs, self.render, self.width, self.height, self.fps, shadows=self.shadows
+            )
             print(
                 f"video: {self.render} ({t['frames']} frames {self.width}x{self.height}, "
                 f"scene {t['build_s']:.1f} s, {t['render_s_per_frame']:.3f} s/frame, encode {t['encode_s']:.1f} s)"

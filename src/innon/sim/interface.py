@@ -235,6 +235,30 @@ class MujocoRobot(RobotInterface):
         T[:3, 3] = self.data.cam_xpos[self._cam]
         return T
 
+    def play(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Kinematic replay of q (T, nq) (no physics): head images (T, 240, 320, 3) and head
+        poses (T, 4, 4) in the room, e.g. to render a robot episode for a dataset. The robot's
+        state is restored afterwards."""
+        q = np.asarray(q, dtype=np.float64)
+        if q.ndim != 2 or q.shape[1] != self.nq:
+            raise ValueError(f"robot {self.name}: q must be (T, {self.nq}), got {q.shape}")
+        saved_q, saved_v = self.data.qpos.copy(), self.data.qvel.copy()
+        images = np.empty((len(q), self.cfg.camera.height, self.cfg.camera.width, 3), np.uint8)
+        heads = np.empty((len(q), 4, 4))
+        try:
+            for t in range(len(q)):
+                self.data.qpos[self._qadr] = np.clip(
+                    np.where(np.isfinite(q[t]), q[t], self._target), self.lower, self.upper
+                )
+                mujoco.mj_kinematics(self.model, self.data)
+                mujoco.mj_camlight(self.model, self.data)
+                heads[t] = self.head_pose()
+                images[t] = self.get_images()["head"]
+        finally:
+            self.data.qpos[:], self.data.qvel[:] = saved_q, saved_v
+            mujoco.mj_forward(self.model, self.data)
+        return images, heads
+
     def reset(self, q: np.ndarray | None = None) -> None:
         q = self._target if q is None else np.clip(np.asarray(q, dtype=np.float64), self.lower, self.upper)
         self.data.qpos[self._qadr] = q

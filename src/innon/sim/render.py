@@ -6,8 +6,6 @@ computed for all frames first. The renderer is always closed, also on errors.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Callable, Iterable
 from contextlib import contextmanager
 from pathlib import Path
@@ -65,11 +63,12 @@ def render_trajectories(
 
 
 def write_mp4(path: str | Path, frames: np.ndarray, fps: float = 30.0, crf: int = 23) -> Path:
-    """Write (T, H, W, 3) uint8 frames as an h264 mp4 (yuv420p), atomically (temp file, rename).
+    """Write (T, H, W, 3) uint8 frames as an h264 mp4 (yuv420p), atomically.
 
-    Odd sizes are padded by one pixel (yuv420p needs even ones). Uses PyAV's bundled FFmpeg.
+    Odd sizes are padded by one pixel (yuv420p needs even ones). Encoding is the datasets stage's
+    `innon.datasets.video.encode_video` (PyAV, temp name then rename), with a 1 s GOP.
     """
-    import av
+    from innon.datasets.video import VideoSpec, encode_video
 
     path = Path(path)
     frames = np.asarray(frames)
@@ -77,30 +76,10 @@ def write_mp4(path: str | Path, frames: np.ndarray, fps: float = 30.0, crf: int 
         raise ValueError(f"{path}: frames must be (T, H, W, 3) uint8, got {frames.shape} {frames.dtype}")
     if frames.shape[0] == 0:
         raise ValueError(f"{path}: no frames to write")
-    T, H, W, _ = frames.shape
-    pad_h, pad_w = H % 2, W % 2
+    pad_h, pad_w = frames.shape[1] % 2, frames.shape[2] % 2
     if pad_h or pad_w:
         frames = np.pad(frames, ((0, 0), (0, pad_h), (0, pad_w), (0, 0)), mode="edge")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".mp4", prefix=f".{path.stem}.", dir=path.parent)
-    os.close(fd)
-    try:
-        from fractions import Fraction
-
-        with av.open(tmp, mode="w", format="mp4") as container:
-            stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1000))
-            stream.width, stream.height = frames.shape[2], frames.shape[1]
-            stream.pix_fmt = "yuv420p"
-            stream.options = {"crf": str(crf), "preset": "veryfast"}
-            for f in frames:
-                for packet in stream.encode(av.VideoFrame.from_ndarray(f, format="rgb24")):
-                    container.mux(packet)
-            for packet in stream.encode():
-                container.mux(packet)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    encode_video(path, frames, fps=fps, spec=VideoSpec(gop=max(int(round(fps)), 1), crf=crf, threads=0))
     return path
 
 

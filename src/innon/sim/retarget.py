@@ -128,6 +128,7 @@ def render_side_by_side(
     height: int = 540,
     fps: float = 30.0,
     progress: bool = True,
+    shadows: bool = True,
 ) -> dict[str, float]:
     """Render ``qs`` on ``robots`` side by side into an mp4; returns timings (s)."""
     import time
@@ -136,7 +137,7 @@ def render_side_by_side(
     from .scene import SceneConfig, build_scene
 
     t0 = time.perf_counter()
-    scene = build_scene(robots, SceneConfig(offscreen=(width, height)))
+    scene = build_scene(robots, SceneConfig(offscreen=(width, height), shadows=shadows))
     t1 = time.perf_counter()
     frames = render_trajectories(
         scene, {r.name: qs[r.name] for r in robots}, width, height, progress=progress

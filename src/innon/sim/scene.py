@@ -67,6 +67,7 @@ class SceneConfig:
     offscreen: tuple[int, int] = (1920, 1080)  # largest (width, height) rendered offscreen
     geoms: Geoms = "visual"
     skybox: bool = True
+    shadows: bool = True  # one shadow-casting light (software GL: shadows cost ~a third of a frame)
     camera_azimuth: float = 20.0  # degrees: the figure camera's view, turned from straight ahead (+x)
     camera_elevation: float = 12.0  # degrees above the robots' centre
 
@@ -142,12 +143,12 @@ def _add_environment(spec: mujoco.MjSpec, cfg: SceneConfig) -> None:
             width=256,
             height=256,
         )
-        mat = spec.add_material(name="floor_mat", texrepeat=[6, 6], reflectance=0.1)
+        mat = spec.add_material(name="floor_mat", texrepeat=[6, 6], reflectance=0.0)
         mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "floor_tex"
         spec.worldbody.add_geom(
             name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05], material="floor_mat"
         )
-    spec.worldbody.add_light(name="key", pos=[2.0, -1.5, 3.5], dir=[-0.5, 0.4, -1.0], castshadow=True)
+    spec.worldbody.add_light(name="key", pos=[2.0, -1.5, 3.5], dir=[-0.5, 0.4, -1.0], castshadow=cfg.shadows)
     spec.worldbody.add_light(name="fill", pos=[-2.0, 2.0, 3.0], dir=[0.5, -0.5, -1.0], castshadow=False)
 
 
