@@ -40,6 +40,15 @@ def make_batch(model: Human0, bsz: int = 3, ncam: int = 2, seed: int = 0, action
     return batch
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny tensors: OpenMP threads only add contention on the shared CPU."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(scope="module")
 def tiny() -> Human0:
     torch.manual_seed(0)

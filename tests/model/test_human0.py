@@ -231,3 +231,35 @@ def test_tiny_model_overfits_a_small_batch():
         opt.step()
         losses.append(out["fm_loss"].item())
     assert losses[-1] < 0.05 * losses[0], losses[::10]
+
+
+def test_gradient_checkpointing_gives_the_same_loss_and_gradients(batch):
+    torch.manual_seed(0)
+    model = Human0(get_config("tiny")).train()
+    noise, time = torch.randn_like(batch["actions"]), torch.rand(3)
+    grads = []
+    for ckpt in (False, True):
+        model.gradient_checkpointing = ckpt
+        model.zero_grad()
+        out = model.compute_loss(batch, noise=noise, time=time)
+        out["loss"].backward()
+        grads.append((out["loss"].detach(), model.language_model.layers[0].mlp.up_proj.weight.grad.clone()))
+    torch.testing.assert_close(grads[0][0], grads[1][0])
+    torch.testing.assert_close(grads[0][1], grads[1][1])
+
+
+def test_bfloat16_forward_and_sampling_are_finite(batch):
+    torch.manual_seed(0)
+    model = Human0(get_config("tiny")).to(torch.bfloat16)
+    out = model.compute_loss(batch)
+    out["loss"].backward()
+    assert torch.isfinite(out["loss"]) and out["fm_loss"].dtype == torch.float32
+    with torch.no_grad():
+        a = model.sample_actions(batch, num_steps=2)
+    assert a.dtype == torch.float32 and torch.isfinite(a).all()
+
+
+def test_missing_labels_are_a_clear_error(tiny, batch):
+    b = {k: v for k, v in batch.items() if k != "is_human"}
+    with pytest.raises(KeyError, match="is_human"):
+        tiny.compute_loss(b)

@@ -382,6 +382,10 @@ class Human0(nn.Module):
         zero = fm.new_zeros(())
         out = {"fm_loss": fm, "disc_loss": zero, "disc_acc": zero}
         if self.discriminator is not None:
+            if "is_human" not in batch:
+                raise KeyError(
+                    f"batch has no 'is_human' (B,) labels, needed by config {self.cfg.name}'s discriminator"
+                )
             logits = self.discriminate(visual, visual_valid, state_latent)
             d_loss, d_acc = self.discriminator.loss(logits, batch["is_human"].to(logits.device))
             out.update(disc_loss=d_loss, disc_acc=d_acc.detach(), disc_logits=logits.detach())
