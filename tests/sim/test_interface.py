@@ -106,3 +106,29 @@ def test_play_replays_a_trajectory_kinematically(sim):
     assert (np.abs(images[1].astype(int) - images[0].astype(int)).max(-1) > 30).mean() > 0.005
     assert np.allclose(heads[0], sim.head_pose())  # the arm does not move the head
     assert np.allclose(sim.read_joint_positions(), q0)  # state restored
+
+
+def test_head_camera_matches_the_robots_head_frame(sim, builtin_robot):
+    # the wrists that forward kinematics puts in the head frame H appear where the camera model
+    # projects them: the sim's camera is the space's head frame
+    if not hasattr(builtin_robot, "inverse"):
+        pytest.skip("needs innon.robots")
+    from innon.sim import HEAD_CAMERA
+    from innon.sim.retarget import example_source
+    from innon.space.layout import WRIST_POSITION
+
+    state, mask = example_source(4)
+    q = builtin_robot.inverse(state[:1], mask[:1])
+    hc, _ = builtin_robot.forward(q)
+    images, heads = sim.play(np.concatenate([q, q]))
+    away = q.copy()
+    for k, jn in enumerate(sim.joint_names):
+        if "shoulder_pitch" in jn:
+            away[0, k] = sim.upper[k] if abs(sim.upper[k]) > abs(sim.lower[k]) else sim.lower[k]
+    moved, _ = sim.play(away)
+    for side in ("left", "right"):
+        u, v = HEAD_CAMERA.project(hc[0, WRIST_POSITION[side]])
+        assert np.isfinite(u), f"{side} wrist in view"
+        a = images[0, int(v) - 2 : int(v) + 3, int(u) - 2 : int(u) + 3].astype(int)
+        b = moved[0, int(v) - 2 : int(v) + 3, int(u) - 2 : int(u) + 3].astype(int)
+        assert np.abs(a - b).max(-1).mean() > 20, side

@@ -106,3 +106,16 @@ def test_unknown_joint_names_are_reported(gr1_source):
     src = RobotSource("gr1", gr1_source.description_path, ("not_a_joint",))
     with pytest.raises(DescriptionError, match="not_a_joint"):
         build_scene([src], SceneConfig(offscreen=(64, 48)))
+
+
+@pytest.mark.parametrize("name", ["innon_humanoid", "innon_humanoid_gripper"])
+def test_builtin_robots_compile_and_map_their_joints(name):
+    robots = pytest.importorskip("innon.robots")
+    robot = robots.load_robot(name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MissingMeshWarning)
+        scene = build_scene([robot], SceneConfig(offscreen=(64, 48)))
+    r = scene.robots[robot.name]
+    assert len(r.qpos_adr) == len(robot.joint_names)
+    assert np.allclose(r.lower, robot.lower, atol=1e-9) and np.allclose(r.upper, robot.upper, atol=1e-9)
+    assert np.allclose(scene.data.qpos[r.qpos_adr], robot.nominal_q)
