@@ -92,3 +92,15 @@ def test_human_view_draws_hands_where_the_camera_model_projects_them(human, huma
 def test_bad_human_inputs_are_reported(human_scene):
     with pytest.raises(ValueError, match="landmarks"):
         render_human(human_scene, np.tile(np.eye(4), (2, 1, 1)), np.zeros((3, 2, 9, 3)))
+
+
+def test_dataset_camera_agrees_with_the_datasets_keypoint_projection():
+    common = pytest.importorskip("innon.datasets.common")
+    rng = np.random.default_rng(0)
+    head = np.tile(np.eye(4), (3, 1, 1))
+    head[:, :3, 3] = rng.normal(size=(3, 3))
+    pts_H = np.concatenate([rng.uniform(0.3, 0.6, (3, 2, 6, 1)), rng.uniform(-0.15, 0.15, (3, 2, 6, 2))], -1)
+    pts_W = pts_H + head[:, None, None, :3, 3]
+    kp = common.project_keypoints(head, pts_W, np.ones((3, 2, 6), bool), HEAD_CAMERA.dataset_camera())
+    ours = HEAD_CAMERA.project(pts_H) - 0.5
+    assert np.allclose(kp.reshape(3, 2, 6, 2), ours, atol=1e-4, equal_nan=True)

@@ -37,6 +37,16 @@ class CameraSpec:
         f = self.focal
         return np.array([[f, 0.0, self.width / 2], [0.0, f, self.height / 2], [0.0, 0.0, 1.0]])
 
+    def dataset_camera(self):
+        """This camera as `innon.datasets.common.Camera` (for `project_keypoints`): its pixel
+        centres sit at integers, ours at i + 0.5 (pixel i covers [i, i + 1)), hence cx, cy - 0.5."""
+        from innon.datasets.common import Camera
+
+        K = self.intrinsics()
+        K[0, 2] -= 0.5
+        K[1, 2] -= 0.5
+        return Camera(K=K, height=self.height, width=self.width)
+
     def project(self, points_H: np.ndarray) -> np.ndarray:
         """Points (..., 3) in the head frame -> pixels (..., 2); NaN behind the camera or off-image."""
         p = np.asarray(points_H, dtype=np.float64)

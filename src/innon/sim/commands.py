@@ -11,14 +11,17 @@ from innon.cli import arg, command
 
 
 def _robots(names: str, assets: Path | None):
-    from innon.robots import load_robot
+    from innon.robots import AssetNotFoundError, RobotConfigError, load_robot
 
     out = []
     for n in (s.strip() for s in names.split(",")):
         if n:
-            out.append(load_robot(n, assets=assets))
+            try:
+                out.append(load_robot(n, assets=assets))
+            except (AssetNotFoundError, RobotConfigError, FileNotFoundError) as e:
+                raise SystemExit(f"innon: robot {n}: {e}") from e
     if not out:
-        raise SystemExit("innon retarget: --robots names no robot")
+        raise SystemExit("innon: --robots names no robot")
     return out
 
 
