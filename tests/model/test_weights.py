@@ -168,3 +168,16 @@ def test_registry_and_parameter_counts():
     tiny = describe(get_config("tiny"))["total"]
     assert 1e6 < tiny < 1e7
     assert tiny == sum(p.numel() for p in Human0(get_config("tiny")).parameters())
+
+
+def test_meta_build_then_materialise_matches(tmp_path, batch):
+    """Build on meta, to_empty, load the weights, recompute the non-persistent buffers: same outputs."""
+    torch.manual_seed(0)
+    ref = Human0(get_config("tiny")).eval()
+    with torch.device("meta"):
+        m = Human0(get_config("tiny"))
+    m = m.to_empty(device="cpu").eval()
+    m.load_state_dict(ref.state_dict())
+    m.reset_non_persistent_buffers()
+    noise = torch.randn(3, ref.cfg.action_horizon, 59)
+    assert torch.equal(m.sample_actions(batch, noise=noise), ref.sample_actions(batch, noise=noise))

@@ -144,6 +144,22 @@ class Human0(nn.Module):
         self.gradient_checkpointing = False
         self._grl_step: int | None = None
 
+    @torch.no_grad()
+    def reset_non_persistent_buffers(self) -> None:
+        """Recompute the buffers a state dict does not hold (RoPE frequencies, positions, embedding scale).
+
+        Needed after building on the meta device and ``to_empty`` (e.g. FSDP2 or fast checkpoint loads).
+        """
+        emb = self.vision_tower.embeddings
+        emb.position_ids.copy_(torch.arange(emb.position_ids.shape[-1], device=emb.position_ids.device)[None])
+        et = self.language_model.embed_tokens
+        et.embed_scale.fill_(et.scalar_embed_scale)
+        for gm in (self.language_model, self.action_expert):
+            rot = gm.rotary_emb
+            inv_freq, _ = rot.compute_default_rope_parameters(rot.config)
+            rot.inv_freq.copy_(inv_freq)
+            rot.original_inv_freq.copy_(inv_freq)
+
     # ------------------------------------------------------------------ small helpers
     @property
     def dtype(self) -> torch.dtype:
