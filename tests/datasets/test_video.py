@@ -85,3 +85,21 @@ def test_corrupt_and_missing_videos(tmp_path):
     with pytest.raises(VideoError, match="uint8"):
         encode_video(tmp_path / "x.mp4", np.zeros((2, 8, 8, 3), np.float32))
     assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_decode_resized_matches_exact_path(tmp_path):
+    """The converters' FFmpeg crop + area path agrees with the exact numpy/Pillow path."""
+    from innon.datasets.video import decode_resized
+
+    frames = moving_frames(6, 480, 1280)  # 8:3, like a side-by-side stereo pair of 4:3 views (downscaled)
+    p = tmp_path / "s.mp4"
+    encode_video(p, frames, spec=VideoSpec(crf=10))
+    dec = read_all(p)
+    got = decode_resized(p, [0, 2, 2, 5])
+    want = crop_resize(dec[[0, 2, 2, 5]])
+    assert got.shape == (4, 240, 320, 3)
+    assert np.abs(got.astype(int) - want).mean() < 2.0
+    left = decode_resized(p, [1], region=(0, 0, 480, 640))
+    assert np.abs(left.astype(int) - crop_resize(dec[1:2, :, :640])).mean() < 2.0
+    with pytest.raises(VideoError, match="frame 9 requested"):
+        decode_resized(p, [9])

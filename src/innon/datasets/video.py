@@ -413,3 +413,65 @@ def _selected_blocks(r: VideoReader, keep: np.ndarray, block: int, out_h: int, o
             break
     if k < keep.size:
         raise VideoError(r.path, f"video has {pos} frames, frame {int(keep[k])} requested")
+
+
+def decode_resized(
+    path,
+    indices,
+    region: tuple[int, int, int, int] | None = None,
+    out_h: int = TARGET_HEIGHT,
+    out_w: int = TARGET_WIDTH,
+) -> np.ndarray:
+    """Decode the frames at (non-decreasing) `indices`, centre-cropped to 4:3 and area-resized.
+
+    The fast path of the converters: FFmpeg's crop and swscale `area` filters run on the decoded
+    YUV planes, so the full-resolution frame is never converted to RGB. Luma is box-averaged
+    (as `crop_resize`, up to rounding); chroma is resized at the 4:2:0 output resolution, which is
+    all the output encoding keeps anyway. `region` (top, left, h, w) restricts the source first
+    (e.g. the left half of a side-by-side stereo frame); the 4:3 crop is centred in it.
+    """
+    import av
+
+    path = Path(path)
+    keep = np.asarray(indices, np.int64).reshape(-1)
+    if keep.size and np.any(np.diff(keep) < 0):
+        raise ValueError("indices must be non-decreasing")
+    out = np.empty((keep.size, out_h, out_w, 3), np.uint8)
+    if not path.is_file():
+        raise VideoError(path, "file not found")
+    try:
+        with av.open(str(path)) as c:
+            if not c.streams.video:
+                raise VideoError(path, "no video stream")
+            st = c.streams.video[0]
+            st.codec_context.thread_count = 1
+            H, W = st.codec_context.height, st.codec_context.width
+            rt, rl, rh, rw = region or (0, 0, H, W)
+            top, left, h, w = crop_box_4x3(rh, rw)
+            g = av.filter.Graph()
+            chain = [
+                g.add_buffer(template=st),
+                g.add("crop", f"{w}:{h}:{left + rl}:{top + rt}:exact=1"),
+                g.add("scale", f"{out_w}:{out_h}:flags=area"),
+                g.add("format", "rgb24"),
+                g.add("buffersink"),
+            ]
+            for a, b in zip(chain, chain[1:]):
+                a.link_to(b)
+            g.configure()
+            k, j = 0, 0
+            for frame in c.decode(st):
+                if j >= keep.size:
+                    break
+                if keep[j] == k:
+                    g.push(frame)
+                    img = g.pull().to_ndarray()
+                    while j < keep.size and keep[j] == k:
+                        out[j] = img
+                        j += 1
+                k += 1
+    except av.error.FFmpegError as e:
+        raise VideoError(path, f"cannot decode video: {e}") from e
+    if j < keep.size:
+        raise VideoError(path, f"video has {k} frames, frame {int(keep[j])} requested")
+    return out

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..common import EpisodeError
-from ..video import VideoError, VideoReader, crop_resize
+from ..video import VideoError, VideoReader, decode_resized
 
 
 def h5_array(f, key: str, file, shape_tail: tuple | None = None, n: int | None = None) -> np.ndarray:
@@ -45,31 +45,14 @@ def video_frame_count(path, file) -> tuple[int, int, int, float]:
         raise EpisodeError(file, f"video {Path(path).name}: {e.problem}") from e
 
 
-def video_loader(path, file, crop=None):
-    """load(indices) -> crop-resized (n,240,320,3) frames; `crop(frames)` pre-crops (e.g. stereo left half)."""
+def video_loader(path, file, region=None):
+    """load(indices) -> (n,240,320,3) frames, 4:3 centre crop (within `region` (top, left, h, w) if
+    given, e.g. the left half of a stereo frame) and area resize, decoded in one sequential pass."""
 
     def load(indices: np.ndarray) -> np.ndarray:
-        keep = np.asarray(indices, np.int64)
-        out = []
         try:
-            with VideoReader(path) as r:
-                pos, k = 0, 0
-                for b in r.iter_blocks(32):
-                    stop = np.searchsorted(keep, pos + len(b))
-                    sel = keep[k:stop] - pos
-                    pos += len(b)
-                    k = stop
-                    if sel.size:
-                        x = b[sel]
-                        out.append(crop_resize(crop(x) if crop else x))
-                    if k >= keep.size:
-                        break
+            return decode_resized(path, indices, region=region)
         except VideoError as e:
             raise EpisodeError(file, f"video {Path(path).name}: {e.problem}") from e
-        if k < keep.size:
-            raise EpisodeError(
-                file, f"video {Path(path).name}: has {pos} frames, frame {int(keep[k])} needed"
-            )
-        return np.concatenate(out) if out else np.zeros((0, 240, 320, 3), np.uint8)
 
     return load

@@ -241,11 +241,7 @@ class PH2DSource:
             raise EpisodeError(
                 path, f"{Path(str(path.with_suffix('')) + '_meta.json').name}: empty 'description'"
             )
-        _, _, w, _ = video_frame_count(video, path)
-
-        def left_half(x):
-            return x[:, :, : x.shape[2] // 2]
-
+        _, h, w, _ = video_frame_count(video, path)
         return human_episode(
             file=path,
             track_times=t,
@@ -253,7 +249,7 @@ class PH2DSource:
             landmarks_zup=lm,
             landmark_valid=None,
             image_times=vt,
-            load_images=video_loader(video, path, crop=left_half),
+            load_images=video_loader(video, path, region=(0, 0, h, w // 2)),
             camera=None,
             task=task,
             source="ph2d",
@@ -274,9 +270,7 @@ class PH2DSource:
             raise EpisodeError(path, f"embodiment '{emb}' has no robot config (known: {sorted(ROBOTS)})")
         robot = get_robot(ROBOTS[emb], opts.robot_assets, path)
         sync = synchronise(t, vt, path, opts.sync)
-
-        def left_half(x):
-            return x[:, :, : x.shape[2] // 2]
+        _, h, w, _ = video_frame_count(video, path)
 
         return robot_episode(
             file=path,
@@ -285,7 +279,7 @@ class PH2DSource:
             q_action=robot.vector_to_q("ph2d", qcmd),
             sync=sync,
             track_times=t,
-            load_images=video_loader(video, path, crop=left_half),
+            load_images=video_loader(video, path, region=(0, 0, h, w // 2)),
             camera=None,
             task=task,
             source="ph2d",
