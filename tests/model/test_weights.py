@@ -181,3 +181,11 @@ def test_meta_build_then_materialise_matches(tmp_path, batch):
     m.reset_non_persistent_buffers()
     noise = torch.randn(3, ref.cfg.action_horizon, 59)
     assert torch.equal(m.sample_actions(batch, noise=noise), ref.sample_actions(batch, noise=noise))
+
+
+def test_describe_command_prints_json(capsys):
+    from innon.model.commands import ModelDescribe
+
+    assert ModelDescribe(name="tiny", json=True).run() == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["total"] == sum(info["components"].values()) == describe(get_config("tiny"))["total"]

@@ -219,7 +219,10 @@ class Human0(nn.Module):
     def embed_state(self, state: torch.Tensor, state_mask: torch.Tensor | None) -> torch.Tensor:
         """The state latent (B, expert width): the state token's input embedding."""
         if self.cfg.projections == "pi0":
-            return self.state_proj(self._pad_vec(state, self.cfg.state_dim, "state").to(self.dtype))
+            state = self._pad_vec(state, self.cfg.state_dim, "state")
+            if state_mask is not None:  # pi0 has no mask input: invalid slots read as 0
+                state = state * self._pad_vec(state_mask, self.cfg.state_dim, "state_mask").to(state.dtype)
+            return self.state_proj(state.to(self.dtype))
         if state.shape[-1] != self.cfg.state_dim:
             raise ValueError(f"state: width {state.shape[-1]}, expected {self.cfg.state_dim}")
         m = torch.ones_like(state) if state_mask is None else state_mask.to(state.dtype)
