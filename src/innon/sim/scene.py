@@ -68,6 +68,10 @@ class SceneConfig:
     geoms: Geoms = "visual"
     skybox: bool = True
     shadows: bool = True  # one shadow-casting light (software GL: shadows cost ~a third of a frame)
+    # robots shorter than `pedestal_below` (upper bodies) stand on a pedestal bringing their top
+    # to `pedestal_height`; legged robots stand on the floor
+    pedestal_below: float = 1.1
+    pedestal_height: float = 1.45
     camera_azimuth: float = 20.0  # degrees: the figure camera's view, turned from straight ahead (+x)
     camera_elevation: float = 12.0  # degrees above the robots' centre
 
@@ -246,6 +250,16 @@ def build_scene(
         roots[s.name] = child.worldbody.first_body().name
         frame = spec.worldbody.add_frame()
         frame.attach_body(child.worldbody.first_body(), f"{s.name}/", "")
+        # sized and placed by `arrange` (hidden until then)
+        spec.worldbody.add_geom(
+            name=f"{s.name}/pedestal",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[1e-3] * 3,
+            pos=[0, 0, -1],
+            rgba=[0.3, 0.3, 0.33, 1],
+            contype=0,
+            conaffinity=0,
+        )
     spec.worldbody.add_camera(name="figure", pos=[3.0, 0.0, 1.2], quat=[1, 0, 0, 0], fovy=40.0)
     if extra is not None:
         extra(spec)
@@ -279,9 +293,28 @@ def arrange(scene: Scene, cfg: SceneConfig = SceneConfig()) -> None:
     for k, (name, r) in enumerate(scene.robots.items()):
         e = extents[name]
         y_target = -(n - 1) / 2 * spacing + k * spacing
+        height = e[1, 2] - e[0, 2]
+        lift = cfg.pedestal_height - height if cfg.floor and height < cfg.pedestal_below else 0.0
         m.body_pos[r.root_body] += np.array(
-            [-(e[0, 0] + e[1, 0]) / 2, y_target - (e[0, 1] + e[1, 1]) / 2, -e[0, 2] if cfg.floor else 0.0]
+            [
+                -(e[0, 0] + e[1, 0]) / 2,
+                y_target - (e[0, 1] + e[1, 1]) / 2,
+                (lift - e[0, 2]) if cfg.floor else 0.0,
+            ]
         )
+        g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{name}/pedestal")
+        if g >= 0 and lift > 0:
+            # under the root link's own shapes (the pelvis), not under hanging arms
+            own = np.flatnonzero(m.geom_bodyid == r.root_body)
+            mujoco.mj_kinematics(m, d)
+            base = geom_extent(m, d, own) if len(own) else geom_extent(m, d, _subtree_geoms(m, r.root_body))
+            top = float(base[0, 2])
+            half = np.maximum(
+                np.array([(base[1, 0] - base[0, 0]) / 2, (base[1, 1] - base[0, 1]) / 2, top / 2]), 0.05
+            )
+            m.geom_size[g] = half
+            m.geom_pos[g] = [(base[0, 0] + base[1, 0]) / 2, (base[0, 1] + base[1, 1]) / 2, top / 2]
+            m.geom_rbound[g] = float(np.linalg.norm(half))
     mujoco.mj_kinematics(m, d)
     if n:
         ext = geom_extent(
