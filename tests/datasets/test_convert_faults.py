@@ -111,3 +111,27 @@ def test_other_listing_is_refused(converted, tmp_path):
     write_egodex(tmp_path / "other", "0", n=N)
     with pytest.raises(ValueError, match="different listing"):
         convert_dataset("egodex", tmp_path / "other", out, progress=False)
+
+
+def test_sync_trims_and_counts_end_drops_and_refuses_interior_gaps():
+    import numpy as np
+
+    from innon.datasets.common import EpisodeError, SyncConfig, synchronise
+
+    track = np.arange(0, 61) / 60.0  # 1 s of tracking at 60 Hz
+    images = np.r_[np.arange(0, 10), np.arange(10, 31)] / 30.0
+    s = synchronise(track, images, "f.hdf5")
+    assert len(s.grid) == 31 and s.dropped == 0
+    np.testing.assert_array_equal(s.image_index, np.arange(31))
+    # a hole in the images at the start of the tracking: those grid frames are trimmed and counted
+    late = np.r_[0.0, images[images >= 0.5]]
+    s = synchronise(track[6:], late, "f.hdf5", SyncConfig(image_tolerance=0.02))
+    assert s.grid[0] == pytest.approx(0.5) and s.dropped == 12 and len(s.grid) == 16
+    holes = np.r_[images[:5], images[5:] + 0.0]
+    holes = np.delete(holes, np.arange(12, 20))  # 0.27 s without images in the middle
+    with pytest.raises(EpisodeError, match="timestamp gap"):
+        synchronise(track, holes, "f.hdf5", SyncConfig(image_tolerance=0.1))
+    with pytest.raises(EpisodeError, match="timestamp gap of 0.517 s"):
+        synchronise(np.r_[track[:30], track[30:] + 0.5], images, "f.hdf5")
+    with pytest.raises(EpisodeError, match="not increasing"):
+        synchronise(np.r_[track[:5], track[3:]], images, "f.hdf5")
