@@ -239,13 +239,19 @@ def test_gradient_checkpointing_gives_the_same_loss_and_gradients(batch):
     noise, time = torch.randn_like(batch["actions"]), torch.rand(3)
     grads = []
     for ckpt in (False, True):
-        model.gradient_checkpointing = ckpt
+        model.gradient_checkpointing_enable(ckpt)
         model.zero_grad()
         out = model.compute_loss(batch, noise=noise, time=time)
         out["loss"].backward()
-        grads.append((out["loss"].detach(), model.language_model.layers[0].mlp.up_proj.weight.grad.clone()))
-    torch.testing.assert_close(grads[0][0], grads[1][0])
-    torch.testing.assert_close(grads[0][1], grads[1][1])
+        grads.append(
+            (
+                out["loss"].detach(),
+                model.language_model.layers[0].mlp.up_proj.weight.grad.clone(),
+                model.vision_tower.embeddings.patch_embedding.weight.grad.clone(),
+            )
+        )
+    for a, b in zip(*grads):
+        torch.testing.assert_close(a, b)
 
 
 def test_bfloat16_forward_and_sampling_are_finite(batch):

@@ -177,6 +177,16 @@ class Human0(nn.Module):
             )
         return self.tokenizer(texts)
 
+    def gradient_checkpointing_enable(self, enabled: bool = True) -> None:
+        """Recompute each shared-attention layer (and SigLIP's layers) in the backward pass."""
+        self.gradient_checkpointing = enabled
+        if enabled:
+            self.vision_tower.activation_checkpointing_enable(
+                activation_checkpointing_kwargs={"use_reentrant": False}
+            )
+        else:
+            self.vision_tower.activation_checkpointing_disable()
+
     def set_step(self, step: int | None) -> None:
         """Training step, for the GRL coefficient's ramp (``DiscriminatorConfig.grl_schedule``)."""
         self._grl_step = step
