@@ -135,3 +135,13 @@ def test_sync_trims_and_counts_end_drops_and_refuses_interior_gaps():
         synchronise(np.r_[track[:30], track[30:] + 0.5], images, "f.hdf5")
     with pytest.raises(EpisodeError, match="not increasing"):
         synchronise(np.r_[track[:5], track[3:]], images, "f.hdf5")
+
+
+def test_limited_run_resumes_to_the_full_dataset(converted, faulty_source, tmp_path):
+    out, _ = converted
+    part = tmp_path / "partial"
+    first = convert_dataset("egodex", faulty_source, part, limit=3, progress=False)
+    assert first["episodes"] == 3 and first["converted"] == 2
+    full = convert_dataset("egodex", faulty_source, part, progress=False)
+    assert full["resumed"] == 2
+    assert dataset_hashes(part) == dataset_hashes(out)

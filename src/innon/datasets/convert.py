@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from .common import EpisodeError, SyncConfig
-from .lerobot import DatasetError, EpisodeData, finalize, part_dir, part_exists, write_part
+from .lerobot import EpisodeData, finalize, part_dir, part_exists, write_part
 from .video import DEFAULT_SPEC, VideoSpec
 
 SUMMARY_FILE = "conversion_summary.json"
@@ -80,16 +80,7 @@ def _convert_one(args) -> dict:
         ep.original_file = item.key
         write_part(out, slot, ep, spec=opts.video, where=f"{file} (episode {item.key})", extra=report)
         return {"slot": slot, "key": item.key, "file": file, "status": "ok", **report}
-    except (
-        EpisodeError,
-        DatasetError,
-        KeyError,
-        OSError,
-        ValueError,
-        IndexError,
-        TypeError,
-        RuntimeError,
-    ) as e:
+    except Exception as e:  # one bad episode must never stop a 1,000-hour run: skip and report it
         reason = e.reason if isinstance(e, EpisodeError) else f"{type(e).__name__}: {e}"
         return {"slot": slot, "key": item.key, "file": file, "status": "skipped", "reason": reason}
 
@@ -114,8 +105,6 @@ def convert_dataset(
         raise FileNotFoundError(f"source folder {src} does not exist")
     source = get_source(source_name)
     items = source.items(src)
-    if limit is not None:
-        items = items[:limit]
     if not items:
         raise ValueError(f"{src}: no {source_name} episodes found")
     out.mkdir(parents=True, exist_ok=True)
@@ -131,7 +120,8 @@ def convert_dataset(
     else:
         _write_json(mpath, manifest)
     i, n = shard
-    mine = [k for k in range(len(items)) if k % n == i]
+    # --limit restricts the slots converted, never the listing (a quick look can be resumed in full).
+    mine = [k for k in range(len(items) if limit is None else min(limit, len(items))) if k % n == i]
     todo = [k for k in mine if not part_exists(out, k)]
     reused = [k for k in mine if k not in set(todo)]
     args = [(source_name, str(src), str(out), k, items[k], opts) for k in todo]
