@@ -7,7 +7,8 @@ Measured in the same run, each as seconds per frame and as a ratio to the 30 Hz 
 - the human head view (tabletop + hand capsules) at 240x320,
 - the built-in robot's head camera (`MujocoRobot.get_images`) at 240x320,
 - `MujocoRobot.step()` (one 30 Hz control tick = 16 physics steps),
-- the side-by-side retargeting figure at 640x360 (built-in robot; with --official, G1 + H1 + GR1).
+- the side-by-side retargeting figure at 640x360 (built-in robot; with --official, G1 + H1 + GR1,
+  with and without shadows).
 """
 
 from __future__ import annotations
@@ -59,8 +60,8 @@ def main() -> None:
         report("robot head camera 240x320", timed(sim.get_images, a.frames))
         report("MujocoRobot.step (16 physics steps)", timed(sim.step, 30 * a.frames))
 
-    def figure(robots, label):
-        sc = build_scene(robots, SceneConfig(offscreen=(640, 360)))
+    def figure(robots, label, shadows=True):
+        sc = build_scene(robots, SceneConfig(offscreen=(640, 360), shadows=shadows))
         qs = {r.name: np.repeat(r.nominal_q[None], a.frames, 0) for r in robots}
         t = time.perf_counter()
         render_trajectories(sc, qs, 640, 360)
@@ -69,7 +70,9 @@ def main() -> None:
     figure([robot], "figure 640x360, innon_humanoid")
     if a.official:
         names = ("g1_inspire", "h1_inspire", "gr1t1_fourier")
-        figure([load_robot(n, assets=a.official) for n in names], "figure 640x360, G1 + H1 + GR1-T1")
+        official = [load_robot(n, assets=a.official) for n in names]
+        figure(official, "figure 640x360, G1 + H1 + GR1-T1")
+        figure(official, "  same, no shadows", shadows=False)
 
 
 if __name__ == "__main__":
