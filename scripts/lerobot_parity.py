@@ -207,6 +207,13 @@ def innon_side(out: Path) -> int:
     ok = all(d < TOL for d in diffs.values()) and not report.reinitialised
     for k, d in diffs.items():
         print(f"  max |diff| {k}: {d:.3e} {'OK' if d < TOL else 'FAIL'} (tol {TOL})")
+    # the same LeRobot checkpoint into Human0's own 59-d projections: what is kept and what is re-initialised
+    h0 = cfg.replace(
+        projections="human0", state_dim=59, action_dim=59, discriminator=get_config("human0").discriminator
+    )
+    _, h0_report = Human0.from_pi0_checkpoint(out / "checkpoint", h0)
+    print("into the human0 projections:")
+    print("  " + h0_report.summary().replace("\n", "\n  "))
     print("PARITY OK" if ok else "PARITY FAILED")
     return 0 if ok else 1
 
