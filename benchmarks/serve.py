@@ -17,6 +17,7 @@ prompt. Measured in the same run:
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import tempfile
 import threading
@@ -33,6 +34,7 @@ def percentiles(ms: list[float]) -> str:
 
 
 def observation(rng, embodiment: bool, kin=None) -> dict:
+    """One 240x320 observation: a 59-d state, or the robot's joints and its name."""
     obs = {
         "observation/images/head": rng.integers(0, 256, (240, 320, 3), dtype=np.uint8),
         "prompt": "pick up the cup",
@@ -119,12 +121,7 @@ def main(argv=None) -> int:
     from innon.serve.checkpoint import write_random_checkpoint
 
     rng = np.random.default_rng(0)
-    kin = None
-    if args.embodiment:
-        from innon.robots import load_robot
-
-        kin = load_robot(ROBOT)
-    obs = observation(rng, args.embodiment, kin)
+    state_obs = observation(rng, False)
     with tempfile.TemporaryDirectory() as tmp:
         policy = load_policy(write_random_checkpoint(tmp, "tiny", ("human", ROBOT)), embodiments=(ROBOT,))
     horizon = policy.action_horizon
@@ -133,13 +130,23 @@ def main(argv=None) -> int:
         return np.zeros((horizon, 59), np.float32)
 
     null_policy = Policy(zero_cost, action_horizon=horizon, robots=RobotCache((ROBOT,)))
+    cases = [("tiny Human0, 59-d state", policy, state_obs)]
+    if args.embodiment:
+        from innon.robots import load_robot
 
+        cases.append(
+            ("tiny Human0, joints + embodiment (FK + IK)", policy, observation(rng, True, load_robot(ROBOT)))
+        )
+    # the server's own cost: the same messages with a predictor that costs nothing
+    cases.append(("zero-cost predictor, 59-d state", null_policy, state_obs))
+
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     print(
-        f"tiny Human0, 240x320 head image, {'joints + embodiment' if args.embodiment else '59-d state'}, "
-        f"{args.requests} requests, torch threads {torch.get_num_threads()}"
+        f"240x320 head image, {args.requests} requests per row, torch threads {torch.get_num_threads()}, "
+        f"{os.cpu_count()} CPUs, load average {load} (shared machines: medians are noisy)"
     )
     overheads = {}
-    for name, pol in (("tiny Human0", policy), ("zero-cost predictor", null_policy)):
+    for name, pol, obs in cases:
         time_direct(pol, obs, 5)  # warm-up
         with serve_in_thread(pol, ServerConfig(port=0)) as s:
             direct, paired = time_paired(pol, s.port, obs, args.requests)
@@ -149,18 +156,18 @@ def main(argv=None) -> int:
         print(f"  server (paired)    {percentiles(paired)}")
         for c, (lat, rps) in results.items():
             print(f"  server, {c} client{'s' if c > 1 else ' '}  {percentiles(lat)}   {rps:8.1f} req/s")
-        diffs = np.asarray(paired) - np.asarray(direct)
-        overheads[name] = float(np.median(diffs))
+        overheads[name] = float(np.median(np.asarray(paired) - np.asarray(direct)))
         ratio = statistics.median(paired) / statistics.median(direct)
         print(
             f"  overhead over the direct call: median {overheads[name]:+.2f} ms per request "
             f"(server/direct median ratio {ratio:.2f}x)"
         )
-    over = overheads["zero-cost predictor"]
+    over = overheads[cases[-1][0]]
+    verdict = "OK" if over < 5 else "MISSED"
     print(
-        f"\nserver overhead at 240x320: {over:.2f} ms per request (goal < 5 ms): {'OK' if over < 5 else 'MISSED'}"
+        f"\nserver overhead at 240x320 (zero-cost predictor): {over:.2f} ms per request (goal < 5 ms): {verdict}"
     )
-    print(f"(with the tiny model, median paired difference: {overheads['tiny Human0']:+.2f} ms)")
+    print(f"with the tiny model (paired, median): {overheads[cases[0][0]]:+.2f} ms per request")
     return 0
 
 
