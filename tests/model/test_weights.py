@@ -87,6 +87,7 @@ def test_pi0_checkpoint_into_human0_reports_loaded_reinitialised_unexpected(tmp_
     model, report = Human0.from_pi0_checkpoint(tmp_path, get_config("tiny"))
     reinit = dict(report.reinitialised)
     assert "size changed" in reinit["action_in_proj.weight"]
+    assert "action_in_proj.bias" in reinit and "action_in_proj.bias" not in report.loaded
     assert any(k.startswith("state_mlp.") for k in reinit) and any(
         k.startswith("discriminator.") for k in reinit
     )

@@ -174,6 +174,11 @@ def load_pi0_checkpoint(directory: str | Path, cfg: Human0Config):
             report.notes.append(f"language embedding taken from the tied {lm_head_key}")
         else:
             report.unexpected.append(lm_head_key)
+    # a projection is re-initialised as a whole: no pi0 bias beside a fresh weight
+    resized = {k.rsplit(".", 1)[0] for k, _ in report.reinitialised}
+    for key in [k for k in new_state if k.rsplit(".", 1)[0] in resized]:
+        del new_state[key]
+        report.reinitialised.append((key, "its module's weight changed size"))
     if mismatches:
         raise CheckpointError(
             f"{weights}: shape mismatch outside the re-initialisable projections:\n  "
