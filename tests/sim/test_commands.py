@@ -79,3 +79,14 @@ def test_source_from_a_unified_dataset_episode(tmp_path):
     assert not np.allclose(got, state, atol=1e-3)
     with pytest.raises(RetargetInputError, match="episode 5 out of range"):
         load_source(tmp_path / "ds", episode=5)
+
+
+def test_retarget_command_on_an_official_robot(tmp_path, robots_dir):
+    pytest.importorskip("innon.robots")
+    if not (robots_dir / "fourier_gr1t1").is_dir():
+        pytest.skip("GR1-T1 description not found")
+    video = tmp_path / "gr1.mp4"
+    argv = ["retarget", "example", "--robots", "gr1t1_fourier", "--assets", str(robots_dir)]
+    argv += ["--render", str(video), "--frames", "2", "--width", "64", "--height", "48", "--no-shadows"]
+    assert main(argv) == 0
+    assert read_mp4(video).shape == (2, 48, 64, 3)

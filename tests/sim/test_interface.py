@@ -132,3 +132,17 @@ def test_head_camera_matches_the_robots_head_frame(sim, builtin_robot):
         a = images[0, int(v) - 2 : int(v) + 3, int(u) - 2 : int(u) + 3].astype(int)
         b = moved[0, int(v) - 2 : int(v) + 3, int(u) - 2 : int(u) + 3].astype(int)
         assert np.abs(a - b).max(-1).mean() > 20, side
+
+
+def test_gains_per_group_and_override(builtin_robot):
+    groups = getattr(getattr(builtin_robot, "config", None), "groups", None)
+    if not groups:
+        pytest.skip("needs an innon.robots robot (joint groups)")
+    hand = groups["left_hand"][0]
+    arm = groups["left_arm"][0]
+    cfg = MujocoRobotConfig(tabletop=None, gains=((arm, 90.0, 5.0),))
+    with MujocoRobot(builtin_robot, cfg) as r:
+        prefix = f"{r.name}/"
+        assert r.model.actuator(prefix + hand).gainprm[0] == pytest.approx(cfg.hand_kp)
+        assert r.model.actuator(prefix + arm).gainprm[0] == pytest.approx(90.0)
+        assert r.model.actuator(prefix + arm).biasprm[2] == pytest.approx(-5.0)

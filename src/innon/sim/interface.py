@@ -77,8 +77,11 @@ class RobotInterface(abc.ABC):
 class MujocoRobotConfig:
     control_rate: float = 30.0
     physics_substeps: int = 16  # physics dt = 1 / (control_rate * substeps) ~ 2.1 ms at 30 Hz
-    kp: float = 150.0  # N m / rad
+    kp: float = 150.0  # N m / rad (arms, torso, legs)
     kv: float = 8.0  # N m s / rad
+    hand_kp: float = 40.0  # joints of the robot config's left_hand / right_hand groups
+    hand_kv: float = 2.0
+    gains: tuple[tuple[str, float, float], ...] = ()  # (joint name, kp, kv) overrides
     armature: float = 0.05  # reflected rotor inertia added to every controlled joint (stabilises light links)
     gravity_compensation: bool = True
     realtime: bool = False  # step() sleeps to keep wall time in step with robot time
@@ -125,6 +128,15 @@ class MujocoRobot(RobotInterface):
         R_cam = head_offset[:3, :3] @ HEAD_TO_CAMERA
         cam_quat = mat_to_quat(R_cam)
 
+        groups = getattr(getattr(robot, "config", None), "groups", None) or {}
+        hand_joints = set(groups.get("left_hand", ())) | set(groups.get("right_hand", ()))
+        overrides = {name: (kp, kv) for name, kp, kv in cfg.gains}
+
+        def gains(jn: str) -> tuple[float, float]:
+            if jn in overrides:
+                return overrides[jn]
+            return (cfg.hand_kp, cfg.hand_kv) if jn in hand_joints else (cfg.kp, cfg.kv)
+
         mimic = _mimic_joints(self.source.description_path)
         # mimic joints follow their source through the description's equality constraints
         self.actuated = tuple(jn for jn in self.joint_names if jn not in mimic)
@@ -138,7 +150,8 @@ class MujocoRobot(RobotInterface):
                 j = spec.joint(prefix + jn)
                 j.armature = max(j.armature, cfg.armature)
                 a = spec.add_actuator(name=prefix + jn, target=prefix + jn, trntype=mujoco.mjtTrn.mjTRN_JOINT)
-                a.set_to_position(kp=cfg.kp, kv=cfg.kv)
+                kp, kv = gains(jn)
+                a.set_to_position(kp=kp, kv=kv)
                 if j.range[0] < j.range[1]:
                     a.ctrlrange = list(j.range)
                     a.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
