@@ -29,6 +29,7 @@ class IKOptions:
     hand_iterations: int = 40
     rotation_weight: float = 0.3  # metres per radian in the wrist error
     damping: float = 1e-4
+    error_damping: float = 0.1  # damping grows with the error: cautious steps toward far/unreachable targets
     posture_gain: float = 0.05  # null-space pull toward the reference posture
     smooth: float = 0.5  # share of the neighbours' mean in that reference (0 = nominal only)
     max_step: float = 0.4  # rad per iteration per joint
@@ -41,6 +42,12 @@ class IKOptions:
     pair_weight: float = 1.0
     pinch_distance: float = 0.03
     hand_regularization: float = 1e-4
+    chain_jump: float = 0.5  # rad between consecutive frames that counts as a branch switch
+    chain_budget: int = 64  # single-frame re-solves per arm and call for branch continuity
+    smooth_relative: float = 0.05  # ... and relative slack (matters for unreachable targets)
+    smooth_passes: int = 3
+    smooth_iterations: int = 10
+    smooth_tolerance: float = 2e-4  # m (+ rotation_weight x rad) of task error a smoothing step may cost
     coarse_stride: int = 4  # warm start: levels of every 4^k-th frame, coarse to fine
 
 
@@ -167,6 +174,7 @@ class Retargeter:
         prism = A["prism"][None, :, None]
         act = np.arange(qf.shape[0])
         prev_cost = np.full(qf.shape[0], np.inf)
+        last_qa = qf[:, idx].copy()
         for _ in range(iters):
             if len(act) == 0:
                 break
@@ -174,9 +182,13 @@ class Retargeter:
             P, js, ep, er = self._arm_error(s, qa_full, target[act])
             cost = _norm(ep) + wr * _norm(er)
             done = (_norm(ep) < o.tol_position) & (_norm(er) < o.tol_rotation)
-            # no progress (a local minimum against the limits, or oscillation): leave it to the restarts
+            # no progress (a local minimum against the limits, or oscillation): undo a step that made
+            # it worse (keep the best posture found) and leave the frame to the restarts
+            worse = cost > prev_cost[act]
+            if worse.any():
+                qf[np.ix_(act[worse], idx)] = last_qa[act[worse]]
             done |= cost > 0.999 * prev_cost[act]
-            prev_cost[act] = cost
+            prev_cost[act] = np.minimum(cost, prev_cost[act])
             if done.any():
                 keep = ~done
                 act, P, ep, er, qa_full = act[keep], P[keep], ep[keep], er[keep], qa_full[keep]
@@ -189,7 +201,7 @@ class Retargeter:
             Jr = np.where(prism, 0.0, a)
             J = np.concatenate([Jp, wr * Jr], -1).transpose(0, 2, 1)  # (N, 6, n)
             e = np.concatenate([ep, wr * er], -1)
-            lam = o.damping + 0.01 * (e * e).sum(-1)
+            lam = o.damping + o.error_damping * np.sqrt((e * e).sum(-1))
             qa = qa_full[:, idx]
             ref = nom if ref_fn is None else ref_fn(qf[:, idx])[act]
             at_lo, at_hi = qa <= lo + 1e-9, qa >= hi - 1e-9
@@ -206,6 +218,7 @@ class Retargeter:
             m = np.abs(dq).max(-1, keepdims=True)
             dq = dq * np.minimum(1.0, o.max_step / np.maximum(m, 1e-12))
             qn = np.clip(qa + dq, lo, hi)
+            last_qa[act] = qa
             qf[np.ix_(act, idx)] = qn
             # stalled (against the limits or at the nearest reachable pose): stop iterating it
             act = act[np.abs(qn - qa).max(-1) > 1e-7]
@@ -257,6 +270,43 @@ class Retargeter:
             _, _, ep_b, er_b = self._arm_error(s, q[bi], target[bi])
             ep[bi], er[bi] = np.linalg.norm(ep_b, axis=-1), np.linalg.norm(er_b, axis=-1)
         q[~valid] = np.where(np.isfinite(held[~valid]), held[~valid], q[~valid])
+        # branch continuity: where consecutive frames jump (another IK branch), re-solve the later
+        # frame from the earlier one's posture and keep that if it is as good; this walks along
+        # the jump's segment, so it is capped per call
+        if T > 1 and o.chain_budget > 0:
+            cost = ep + o.rotation_weight * er
+            budget = o.chain_budget
+            i = 1
+            while budget > 0 and i < T:
+                # next valid frame that jumps away from its predecessor
+                rest = (np.abs(np.diff(q[i - 1 :, idx], axis=0)).max(-1) > o.chain_jump) & valid[i:]
+                if not rest.any():
+                    break
+                i += int(np.argmax(rest))
+                budget -= 1
+                cand = q[i : i + 1].copy()
+                cand[:, idx] = q[i - 1, idx]
+                cand, e1, e2 = self._arm_iterate(s, cand, target[i : i + 1], o.iterations)
+                c1 = e1[0] + o.rotation_weight * e2[0]
+                # as good, up to a small absolute and (for unreachable targets) relative slack
+                if c1 <= cost[i] * (1 + o.smooth_relative) + o.smooth_tolerance:
+                    q[i] = cand[0]
+                    ep[i], er[i], cost[i] = e1[0], e2[0], c1
+                i += 1
+        # smoothing passes: start every frame from the mean of itself and its neighbours and keep the
+        # result wherever the task error does not grow (redundant or unreachable frames settle on
+        # their neighbours' posture; reachable ones come back to an exact solution on the same branch)
+        if T >= 3 and o.smooth_passes > 0:
+            cost = ep + o.rotation_weight * er
+            for _ in range(o.smooth_passes):
+                qs = q.copy()
+                qa = q[:, idx]
+                qs[1:-1, idx] = 0.25 * qa[:-2] + 0.5 * qa[1:-1] + 0.25 * qa[2:]
+                qs, ep2, er2 = self._arm_iterate(s, qs, target, o.smooth_iterations, ref_fn)
+                c2 = ep2 + o.rotation_weight * er2
+                ok = valid & (c2 <= cost * (1 + o.smooth_relative) + o.smooth_tolerance)
+                q[ok] = qs[ok]
+                ep[ok], er[ok], cost[ok] = ep2[ok], er2[ok], c2[ok]
         return q, ep, er
 
     # -- hands ----------------------------------------------------------------------------------
@@ -289,6 +339,8 @@ class Retargeter:
             )
         act = np.nonzero(tip_valid.any(-1))[0]
         ref = q[:, indep].copy()
+        prev_cost = np.full(q.shape[0], np.inf)
+        last_qi = q[:, indep].copy()
         for _ in range(o.hand_iterations):
             if len(act) == 0:
                 break
@@ -314,6 +366,19 @@ class Retargeter:
             rr = np.concatenate(res, 1)
             JJ = np.concatenate(Js, 1)
             qi = qa[:, indep]
+            cost = (rr * rr).sum(-1)
+            worse = cost > prev_cost[act]
+            if worse.any():
+                # a step that made it worse: back to the best posture, and stop there
+                back = act[worse]
+                q[np.ix_(back, indep)] = last_qi[back]
+                q[np.ix_(back, hand_q)] = last_qi[back] @ S.T + moff
+                keep = ~worse
+                act, rr, JJ, qi, cost = act[keep], rr[keep], JJ[keep], qi[keep], cost[keep]
+                if len(act) == 0:
+                    break
+            prev_cost[act] = cost
+            last_qi[act] = qi
             JT = JJ.transpose(0, 2, 1)
             A = JT @ JJ + (o.damping + o.hand_regularization) * eyek
             b = -(JT @ rr[..., None])[..., 0] + o.hand_regularization * (ref[act] - qi)
@@ -416,16 +481,14 @@ class Retargeter:
                 qs = rb.apply_mimic(
                     rb.clip(np.stack([np.interp(ci, prev_idx, prev_q[:, j]) for j in range(rb.nq)], 1))
                 )
-            prev_q = self._run(
-                {kk: v[ci] for kk, v in tg.items()}, qs, qs if k else q0[ci], objective, k == 0
-            )[0]
+            prev_q = self._run({kk: v[ci] for kk, v in tg.items()}, qs, qs if k else q0[ci], objective)[0]
             prev_idx = ci
         if prev_idx is not None:
             q_start = rb.apply_mimic(
                 rb.clip(np.stack([np.interp(t, prev_idx, prev_q[:, j]) for j in range(rb.nq)], 1))
             )
             q_hold = q_start
-        q, pe, re, tip_err, hand_valid, hand_reached = self._run(tg, q_start, q_hold, objective, not strides)
+        q, pe, re, tip_err, hand_valid, hand_reached = self._run(tg, q_start, q_hold, objective)
         q = rb.apply_mimic(rb.clip(q))
         q = np.where(np.isfinite(q), q, rb.nominal_q)
         q = np.clip(q, rb.lower, rb.upper)
