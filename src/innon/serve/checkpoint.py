@@ -28,6 +28,21 @@ class CheckpointError(ValueError):
     """A checkpoint directory that cannot be served; names the file and the problem."""
 
 
+def resize_with_pad(images, height: int, width: int):
+    """openpi's resize-with-pad for (N, 3, h, w) in [-1, 1] (as ``innon.model.human0``'s), safe for any aspect."""
+    import torch.nn.functional as F
+
+    h, w = images.shape[-2:]
+    if (h, w) == (height, width):
+        return images
+    ratio = max(w / width, h / height)
+    # at least one pixel: a 1x2048 image must not become 0 pixels high
+    rh, rw = max(1, int(h / ratio)), max(1, int(w / ratio))
+    out = F.interpolate(images, size=(rh, rw), mode="bilinear", align_corners=False).clamp(-1.0, 1.0)
+    ph, pw = height - rh, width - rw
+    return F.pad(out, (pw // 2, pw - pw // 2, ph // 2, ph - ph // 2), value=-1.0)
+
+
 class Human0Predictor:
     """Observation -> de-normalised (H, 59) action chunk with a Human0 model.
 
@@ -74,7 +89,6 @@ class Human0Predictor:
     def batch(
         self, images: dict[str, np.ndarray], prompt: str, state: np.ndarray, mask: np.ndarray, embodiment: str
     ):
-        from innon.model.human0 import resize_with_pad
 
         torch = self.torch
         s = self.image_size
