@@ -89,7 +89,6 @@ class Human0Predictor:
     def batch(
         self, images: dict[str, np.ndarray], prompt: str, state: np.ndarray, mask: np.ndarray, embodiment: str
     ):
-
         torch = self.torch
         s = self.image_size
         dev, dt = self.model.device, self.model.dtype
