@@ -128,19 +128,22 @@ class Plan:
                 else:
                     K4[i, :3, :3] = _skew(ax[i])
             P = tree.placement[js]
-            # P @ J(q) = P + sin(q) PK + (1 - cos(q)) PK^2 + q PD: three constant products
-            self.levels.append(
-                {
-                    "joints": js,
-                    "q": tree.q_index[js],
-                    "parent": par,
-                    "P": P,
-                    "K": P @ K4,
-                    "K2": P @ K4 @ K4,
-                    "D": P @ D4,
-                }
-            )
+            # P @ J(q) = [1, sin q, 1 - cos q, q] . [P, PK, PK^2, PD]: one small contraction per level
+            C = np.stack([P, P @ K4, P @ K4 @ K4, P @ D4], 1).reshape(len(js), 4, 16)
+            prev_n = len(self.levels[-1]["joints"]) if self.levels else 1
+            same = len(par) == prev_n and bool((par == np.arange(len(par))).all())
+            self.levels.append({"joints": js, "q": tree.q_index[js], "parent": None if same else par, "C": C})
         self.frames = [(self.where[j], np.asarray(P, dtype=np.float64)) for j, P in frames]
+        # frames grouped by the level of their joint: one product per group, then back in order
+        groups: dict[int, list[int]] = {}
+        for f, ((lev, _), _) in enumerate(self.frames):
+            groups.setdefault(lev, []).append(f)
+        self.frame_groups = [
+            (lev, np.array([self.frames[f][0][1] for f in fs]), np.stack([self.frames[f][1] for f in fs]))
+            for lev, fs in groups.items()
+        ]
+        order = np.concatenate([np.array(fs) for fs in groups.values()]) if groups else np.zeros(0, int)
+        self.frame_order = np.argsort(order)
         self.jac_joints = list(jac_joints)
         self._torch_cache: dict = {}
 
@@ -152,35 +155,39 @@ class Plan:
                 def cv(a):
                     return torch.as_tensor(a, dtype=like.dtype, device=like.device)
 
-                levels = [
-                    {k: (cv(v) if k in ("P", "K", "K2", "D") else v) for k, v in L.items()}
-                    for L in self.levels
-                ]
-                frames = [(w, cv(P)) for w, P in self.frames]
-                self._torch_cache[key] = (levels, frames, cv(np.eye(4)))
+                levels = [{**L, "C": cv(L["C"])} for L in self.levels]
+                groups = [(lev, i, cv(P)) for lev, i, P in self.frame_groups]
+                self._torch_cache[key] = (levels, groups, cv(np.eye(4)))
             return self._torch_cache[key]
-        return self.levels, self.frames, np.eye(4)
+        return self.levels, self.frame_groups, np.eye(4)
 
     def run(self, q):
         """-> (frame poses (T, F, 4, 4), [joint poses (T, 4, 4) for jac_joints])."""
         is_t = torch is not None and isinstance(q, torch.Tensor)
-        levels, frames, eye = self._consts(q)
+        levels, groups, eye = self._consts(q)
         T = q.shape[0]
         root = eye.expand(T, 1, 4, 4) if is_t else np.broadcast_to(eye, (T, 1, 4, 4))
         world = [root]
         prev = root
         for lev, L in enumerate(levels):
-            th = q[:, L["q"]][..., None, None]
+            th = q[:, L["q"]]
+            n = th.shape[1]
             if is_t:
-                s, c = torch.sin(th), torch.cos(th)
+                coef = torch.stack([torch.ones_like(th), torch.sin(th), 1 - torch.cos(th), th], -1)
+                local = torch.einsum("tnk,nkj->tnj", coef, L["C"]).reshape(T, n, 4, 4)
             else:
-                s, c = np.sin(th), np.cos(th)
-            local = L["P"] + s * L["K"] + (1 - c) * L["K2"] + th * L["D"]
+                coef = np.stack([np.ones_like(th), np.sin(th), 1 - np.cos(th), th], -1)
+                local = np.einsum("tnk,nkj->tnj", coef, L["C"], optimize=True).reshape(T, n, 4, 4)
             # the first level hangs on the root (identity): no product needed
-            prev = local if lev == 0 else prev[:, L["parent"]] @ local
+            if lev > 0:
+                local = (prev if L["parent"] is None else prev[:, L["parent"]]) @ local
+            prev = local
             world.append(prev)
-        out = [world[lev + 1][:, i] @ P for (lev, i), P in frames]
-        fr = torch.stack(out, 1) if is_t else np.stack(out, 1)
+        out = [world[lev + 1][:, i] @ P for lev, i, P in groups]
+        if is_t:
+            fr = torch.cat(out, 1)[:, torch.as_tensor(self.frame_order)] if out else None
+        else:
+            fr = np.concatenate(out, 1)[:, self.frame_order] if out else None
         js = []
         for j in self.jac_joints:
             lev, i = self.where[j]
