@@ -142,3 +142,16 @@ def test_innon_run_command_in_process(checkpoint_dir, tmp_path, capsys):
     from innon.datasets.lerobot import LeRobotDataset
 
     assert LeRobotDataset(out).num_frames == 15
+
+
+def test_innon_run_command_through_a_server(serve_policy, checkpoint_dir, tmp_path, capsys):
+    from innon.cli import main
+    from innon.datasets.lerobot import LeRobotDataset
+
+    out = tmp_path / "run"
+    with serve_in_thread(serve_policy) as server:
+        argv = ["run", str(checkpoint_dir), "--robot", ROBOT, "--server", server.url, "--seconds", "0.5"]
+        assert main([*argv, "--out", str(out), "--image-every", "100", "--replan-every", "5"]) == 0
+    printed = capsys.readouterr().out
+    assert "15 steps" in printed and "3 policy calls" in printed and "0 failed" in printed
+    assert LeRobotDataset(out).num_frames == 15

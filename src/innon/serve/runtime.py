@@ -4,7 +4,7 @@ Per control tick t (at the robot's rate, ``robot.step()`` keeps the clock):
 
 1. read the joint positions (and, every ``image_every`` ticks, the cameras);
 2. when the broker asks (every ``replan_every`` ticks, or when the chunk runs out), send an
-   observation — head image, raw joint positions + embodiment name (the server runs forward
+   observation — the cameras (head and any others), raw joint positions + embodiment name (the server runs forward
    kinematics), instruction — to the policy and take its joint-target chunk (the server's
    retargeting; a reply with human-centric actions only is retargeted here with the robot's
    ``inverse``). A failed or malformed reply holds the current command;
@@ -33,6 +33,7 @@ from .protocol import EMBODIMENT, IMAGE_PREFIX, JOINTS, PROMPT, parse_request
 from .safety import SafetyConfig, SafetyFilter
 
 log = logging.getLogger("innon.serve.runtime")
+NO_INSTRUCTION = "(no instruction)"
 
 
 class PolicyClient(Protocol):
@@ -112,9 +113,9 @@ class Runtime:
         )
         self.recording = Recording(tuple(kinematics.joint_names), self.dt)
 
-    def _plan(self, step: int, q: np.ndarray, image: np.ndarray) -> None:
+    def _plan(self, step: int, q: np.ndarray, images: dict[str, np.ndarray]) -> None:
         obs = {
-            IMAGE_PREFIX + "head": image,
+            **{IMAGE_PREFIX + name: img for name, img in images.items()},
             JOINTS: q.astype(np.float64),
             EMBODIMENT: self.kin.name,
             PROMPT: self.config.prompt,
@@ -146,14 +147,14 @@ class Runtime:
         q = np.asarray(self.robot.read_joint_positions(), np.float64)[self._to_kin]
         self.safety.reset(q)
         self.broker.reset()
-        image = None
+        images = None
         for step in range(steps):
             q = np.asarray(self.robot.read_joint_positions(), np.float64)[self._to_kin]
             dq = np.asarray(self.robot.read_joint_velocities(), np.float64)[self._to_kin]
-            if image is None or step % self.config.image_every == 0:
-                image = self.robot.get_images()["head"]
+            if images is None or step % self.config.image_every == 0:
+                images = self.robot.get_images()
             if self.broker.needs_plan(step):
-                self._plan(step, q, image)
+                self._plan(step, q, images)
             target, replanned = self.broker.action(step)
             command = self.safety(target, replanned)  # LAST: nothing alters the command after this
             self.robot.send_joint_targets(command[self._to_robot])
@@ -163,7 +164,7 @@ class Runtime:
             rec.command.append(command)
             rec.replanned.append(replanned)
             rec.times.append(step * self.dt)
-            rec.images.append(image)
+            rec.images.append(images["head"])
             self.robot.step()
             if on_step is not None:
                 on_step(step, q, command)
@@ -185,7 +186,7 @@ class Runtime:
             keypoints_2d=np.full((T, KEYPOINT_DIM), np.nan, np.float32),
             timestamps=a["time"].astype(np.float64),
             images={HEAD_IMAGE: np.stack(self.recording.images).astype(np.uint8)},
-            task=self.config.prompt,
+            task=self.config.prompt or NO_INSTRUCTION,  # the dataset requires a non-empty task
             embodiment=self.kin.name,
             source=source,
             original_file=original_file,
