@@ -35,7 +35,15 @@ import pyarrow.parquet as pq
 
 from innon.space import DIM, FINGERS, SIDES, SLOTS
 
-from .stats import RunningStats, lerobot_entry, load_stats_state, merge_groups, stats_state
+from .stats import (
+    LEROBOT_QUANTILES,
+    RunningStats,
+    lerobot_entry,
+    load_stats_state,
+    merge_groups,
+    quantile_key,
+    stats_state,
+)
 from .video import DEFAULT_SPEC, VideoReader, VideoSpec, encode_video
 
 CODEBASE_VERSION = "v3.0"
@@ -51,6 +59,7 @@ KEYPOINT_DIM = 2 * len(KEYPOINT_POINTS) * 2  # sides x points x (u, v) = 24
 PART_FORMAT = "innon.episode_part/1"
 EXTRA_EPISODE_COLUMNS = ("embodiment", "source", "instruction", "original_file")
 DEFAULT_CHUNKS_SIZE = 1000
+MERGED_FEATURES = ("observation.state", "action")
 
 
 class DatasetError(ValueError):
@@ -310,6 +319,7 @@ def write_part(
         }
         pq.write_table(pa.table(cols), tmp / "frames.parquet", compression="snappy")
         stats = _episode_stats(ep, image_keys)
+        shapes = {k: (3, 1, 1) for k in image_keys}
         meta = {
             "format": PART_FORMAT,
             "slot": int(slot),
@@ -320,7 +330,10 @@ def write_part(
             "original_file": ep.original_file,
             "image_keys": list(image_keys),
             "fps": fps,
-            "stats": stats_state({"episode": stats}),
+            # Per-episode LeRobot entries are computed here, in the (parallel) worker; only state and
+            # action keep their mergeable histograms, for exact per-embodiment quantiles.
+            "lerobot_stats": {f: lerobot_entry(rs, shapes.get(f)) for f, rs in stats.items()},
+            "stats": stats_state({"episode": {f: stats[f] for f in MERGED_FEATURES}}),
             "extra": dict(extra or {}),
         }
         (tmp / "part.json").write_text(json.dumps(meta, allow_nan=False))
@@ -358,12 +371,40 @@ def list_parts(root) -> list[int]:
 
 
 # ---------------------------------------------------------------------------------------------- finalise
-def _stat_columns(features: Mapping[str, RunningStats], shapes: Mapping[str, tuple]) -> dict[str, Any]:
-    row = {}
-    for feat, rs in features.items():
-        for k, v in lerobot_entry(rs, shapes.get(feat)).items():
-            row[f"stats/{feat}/{k}"] = v
-    return row
+def _exact_entry(x: np.ndarray) -> dict[str, list]:
+    """LeRobot stats entry of a 1-d feature, exactly (the index columns: cheap, no histogram)."""
+    qs = np.quantile(x, LEROBOT_QUANTILES)
+    out = {
+        "min": [float(x.min())],
+        "max": [float(x.max())],
+        "mean": [float(x.mean())],
+        "std": [float(x.std())],
+    }
+    out["count"] = [int(x.size)]
+    out.update({quantile_key(q): [float(v)] for q, v in zip(LEROBOT_QUANTILES, qs)})
+    return out
+
+
+def aggregate_entries(entries: list[dict]) -> dict[str, list]:
+    """Merge per-episode LeRobot entries the way LeRobot does (count-weighted means, pooled variance,
+    min/max, count-weighted quantiles). Used for features whose exact quantiles nobody normalises by
+    (images, masks, keypoints, timestamps, indices); state and action are merged exactly instead."""
+    n = np.array([e["count"][0] for e in entries], np.float64)
+    w = (n / n.sum()).reshape((-1,) + (1,) * np.ndim(entries[0]["mean"]))
+    mean = np.array([e["mean"] for e in entries], np.float64)
+    var = np.array([e["std"] for e in entries], np.float64) ** 2
+    m = (w * mean).sum(0)
+    out = {
+        "min": np.min([e["min"] for e in entries], 0).tolist(),
+        "max": np.max([e["max"] for e in entries], 0).tolist(),
+        "mean": m.tolist(),
+        "std": np.sqrt(np.maximum((w * (var + (mean - m) ** 2)).sum(0), 0)).tolist(),
+        "count": [int(n.sum())],
+    }
+    for q in LEROBOT_QUANTILES:
+        k = quantile_key(q)
+        out[k] = (w * np.array([e[k] for e in entries], np.float64)).sum(0).tolist()
+    return out
 
 
 def _tasks_table(tasks: list[str]) -> pa.Table:
@@ -436,29 +477,37 @@ def finalize(
             task_index[p["task"]] = len(tasks)
             tasks.append(p["task"])
     schema = data_schema()
-    shapes = {k: (3, 1, 1) for k in image_keys}
     rows = []
-    all_stats: dict[str, dict[str, RunningStats]] = {}
+    emb_stats: dict[str, dict[str, RunningStats]] = {}
+    entries: dict[str, list[dict]] = {}
     written_data: set[str] = set()
     offset = 0
     for ep_idx, (slot, p) in enumerate(zip(slots, parts)):
         T = int(p["length"])
         chunk, file = chunk_file(slot, chunks_size)
-        frames = pq.read_table(part_dir(root, slot) / "frames.parquet")
-        if frames.num_rows != T:
-            raise DatasetError(f"slot {slot}", "frames.parquet", f"{frames.num_rows} rows, part says {T}")
-        cols = {name: frames.column(name) for name in frames.column_names}
-        cols["episode_index"] = pa.array(np.full(T, ep_idx, np.int64))
-        cols["index"] = pa.array(np.arange(offset, offset + T, dtype=np.int64))
-        cols["task_index"] = pa.array(np.full(T, task_index[p["task"]], np.int64))
-        table = pa.table([cols[f.name] for f in schema], schema=schema)
         rel = data_path(chunk, file)
-        _atomic_write_table(root / rel, table)
+        assigned = {"episode_index": ep_idx, "offset": offset, "task_index": task_index[p["task"]]}
+        marker = part_dir(root, slot) / "assigned.json"
+        # Incremental: a data file already written with the same indices is identical: keep it.
+        if not ((root / rel).is_file() and marker.is_file() and json.loads(marker.read_text()) == assigned):
+            frames = pq.read_table(part_dir(root, slot) / "frames.parquet")
+            if frames.num_rows != T:
+                raise DatasetError(f"slot {slot}", "frames.parquet", f"{frames.num_rows} rows, part says {T}")
+            cols = {name: frames.column(name) for name in frames.column_names}
+            cols["episode_index"] = pa.array(np.full(T, ep_idx, np.int64))
+            cols["index"] = pa.array(np.arange(offset, offset + T, dtype=np.int64))
+            cols["task_index"] = pa.array(np.full(T, task_index[p["task"]], np.int64))
+            _atomic_write_table(root / rel, pa.table([cols[f.name] for f in schema], schema=schema))
+            _atomic_write_bytes(marker, json.dumps(assigned).encode())
         written_data.add(rel)
-        ep_stats = load_stats_state(p["stats"], where=f"slot {slot}")["episode"]
-        ep_stats["episode_index"] = RunningStats(1).update(np.full((T, 1), ep_idx, np.float64))
-        ep_stats["index"] = RunningStats(1).update(np.arange(offset, offset + T, dtype=np.float64)[:, None])
-        ep_stats["task_index"] = RunningStats(1).update(np.full((T, 1), task_index[p["task"]], np.float64))
+        ep_entries = dict(p["lerobot_stats"])
+        ep_entries["episode_index"] = _exact_entry(np.full(T, ep_idx, np.float64))
+        ep_entries["index"] = _exact_entry(np.arange(offset, offset + T, dtype=np.float64))
+        ep_entries["task_index"] = _exact_entry(np.full(T, task_index[p["task"]], np.float64))
+        for feat, entry in ep_entries.items():
+            entries.setdefault(feat, []).append(entry)
+        merged = load_stats_state(p["stats"], where=f"slot {slot}")["episode"]
+        emb_stats = merge_groups(emb_stats, {p["embodiment"]: merged})
         row: dict[str, Any] = {
             "episode_index": ep_idx,
             "tasks": [p["task"]],
@@ -473,18 +522,15 @@ def finalize(
             row[f"videos/{key}/file_index"] = file
             row[f"videos/{key}/from_timestamp"] = 0.0
             row[f"videos/{key}/to_timestamp"] = T / fps
-        row.update(_stat_columns(ep_stats, shapes))
+        for feat, entry in ep_entries.items():
+            for k, v in entry.items():
+                row[f"stats/{feat}/{k}"] = v
         row["meta/episodes/chunk_index"], row["meta/episodes/file_index"] = chunk_file(
             ep_idx // chunks_size, chunks_size
         )
         for k in EXTRA_EPISODE_COLUMNS:
             row[k] = p["task"] if k == "instruction" else p[k]
         rows.append(row)
-        groups = {
-            "all": ep_stats,
-            p["embodiment"]: {k: v for k, v in ep_stats.items() if k in (STATE, ACTION)},
-        }
-        all_stats = merge_groups(all_stats, groups)
         offset += T
     # Remove data files of slots that no longer have a part (stale output of an older run).
     for old in sorted((root / "data").glob("chunk-*/file-*.parquet")):
@@ -505,21 +551,24 @@ def finalize(
             root / f"meta/episodes/chunk-{c:03d}/file-{f:03d}.parquet", _episodes_table(block)
         )
     _atomic_write_table(root / "meta" / "tasks.parquet", _tasks_table(tasks))
-    stats_json = {}
-    if "all" in all_stats:
-        for feat, rs in all_stats["all"].items():
-            stats_json[feat] = lerobot_entry(rs, shapes.get(feat))
+    # stats.json: state and action exactly (histograms merged over embodiments, in name order);
+    # the other features aggregated from the per-episode entries as LeRobot itself aggregates.
+    stats_json = {feat: aggregate_entries(es) for feat, es in entries.items()}
+    emb = dict(sorted(emb_stats.items()))
+    if emb:
+        merged_all = merge_groups(*({"all": feats} for feats in emb.values()))["all"]
+        for feat, rs in merged_all.items():
+            stats_json[feat] = lerobot_entry(rs)
     _atomic_write_json(root / "meta" / "stats.json", stats_json)
-    emb = {g: v for g, v in all_stats.items() if g != "all"}
     _atomic_write_json(
         root / "meta" / "embodiment_stats.json",
         {
             "format": "innon.embodiment_stats/1",
             "embodiments": {
                 e: {f: rs.summary((0.01, 0.10, 0.50, 0.90, 0.99)) for f, rs in feats.items()}
-                for e, feats in sorted(emb.items())
+                for e, feats in emb.items()
             },
-            "state": stats_state(dict(sorted(emb.items()))),
+            "state": stats_state(emb),
         },
     )
     embodiments = sorted({p["embodiment"] for p in parts})
