@@ -146,3 +146,31 @@ def test_recipe_yaml_and_registry(tmp_path):
     (tmp_path / "bad.yaml").write_text("sources: [{weight: 1}]\n")
     with pytest.raises(MixtureError, match="bad.yaml"):
         get_recipe(tmp_path / "bad.yaml")
+
+
+def test_mix_command_reports_realised_fractions(tmp_path, capsys):
+    import json
+
+    from innon.cli import main
+
+    from .conftest_pipeline import write_dataset
+
+    write_dataset(tmp_path / "human", ((0, 6, "human", "pick", False), (1, 4, "human", "wipe", False)))
+    write_dataset(tmp_path / "robot", ((2, 5, "g1_inspire", "pick", True),))
+    (tmp_path / "mix.yaml").write_text(
+        "name: t\nsources:\n  - {path: human, weight: 0.7}\n  - {path: robot, weight: 0.3}\n"
+    )
+    assert main(["dataset", "mix", str(tmp_path / "mix.yaml"), "--samples", "1000", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["sources"]["human"]["fraction"] == pytest.approx(0.7, abs=1e-3)
+    assert rep["sources"]["robot"]["frames"] == 5
+    assert rep["embodiments"]["g1_inspire"]["fraction"] == pytest.approx(0.3, abs=1e-3)
+    assert main(["dataset", "mix", str(tmp_path / "mix.yaml"), "--samples", "50"]) == 0
+    out = capsys.readouterr().out
+    assert "human" in out and "g1_inspire" in out and "realised" in out
+    # Filters apply: only the "wipe" episode of the human dataset.
+    (tmp_path / "f.yaml").write_text("sources:\n  - {path: human, tasks: [wipe]}\n")
+    assert main(["dataset", "mix", str(tmp_path / "f.yaml"), "--samples", "10", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["sources"]["human"]["frames"] == 4
+    assert main(["dataset", "mix", str(tmp_path / "nope.yaml")]) == 2
+    assert "recipe file not found" in capsys.readouterr().err

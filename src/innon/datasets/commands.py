@@ -181,3 +181,43 @@ class DatasetView:
             f"wrote {self.out}: episode {self.episode} ({ep['length']} frames, {ep['embodiment']}, '{ep['instruction']}')"
         )
         return 0
+
+
+@command("dataset mix")
+@dataclass(frozen=True)
+class DatasetMix:
+    """Sample a mixture recipe and print the realised fraction per dataset and per embodiment.
+
+    RECIPE is a registered recipe name (see innon.datasets.mixture.RECIPES) or a YAML file.
+    Only the episode tables are read; no video is decoded.
+    """
+
+    recipe: str = arg(help="recipe name or YAML file", positional=True)
+    samples: int = arg(10000, help="number of samples to draw")
+    seed: int = arg(0, help="sampler seed")
+    root: str = arg("", help="folder the recipe's dataset paths are relative to (overrides the recipe's)")
+    json: bool = arg(False, help="print JSON")
+
+    def run(self) -> int:
+        import json as _json
+        import sys
+
+        from .mixture import MixtureError, get_recipe, mix_report
+
+        try:
+            recipe = get_recipe(self.recipe, self.root or None)
+            report = mix_report(recipe, self.samples, self.seed)
+        except MixtureError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        if self.json:
+            print(_json.dumps(report, indent=2))
+            return 0
+        print(f"recipe {report['recipe']}: {report['samples']} samples (seed {report['seed']})")
+        print(f"{'dataset':<28} {'weight':>8} {'realised':>9} {'samples':>9} {'frames':>10}")
+        for name, r in report["sources"].items():
+            print(f"{name:<28} {r['weight']:>8.4f} {r['fraction']:>9.4f} {r['samples']:>9} {r['frames']:>10}")
+        print(f"{'embodiment':<28} {'':>8} {'realised':>9} {'samples':>9}")
+        for name, r in report["embodiments"].items():
+            print(f"{name:<28} {'':>8} {r['fraction']:>9.4f} {r['samples']:>9}")
+        return 0

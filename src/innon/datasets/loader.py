@@ -36,7 +36,7 @@ import torch
 
 from .decoding import FrameDecoder, index_video
 from .lerobot import ACTION, ACTION_MASK, STATE, STATE_MASK, DatasetError, LeRobotDataset
-from .mixture import MixtureRecipe, MixtureSampler, MixtureSource, get_recipe
+from .mixture import MixtureRecipe, MixtureSampler, MixtureSource, episode_task, get_recipe, select_episodes
 from .normalize import Normalizer
 from .stats import RunningStats, load_stats_state, merge_groups
 from .transforms import AugmentConfig, ImageTransform
@@ -89,21 +89,12 @@ class _Source:
         return int(self.lengths.sum())
 
 
-def episode_task(e: Mapping[str, Any]) -> str:
-    return str(e.get("instruction") or (e.get("tasks") or [""])[0])
-
-
 def kept_episodes(ds: LeRobotDataset, src: MixtureSource) -> list[dict]:
     """The episode rows of ``ds`` that pass the source's embodiment and task filters."""
     eps = ds.episodes()
     if not eps:
         raise LoaderError(f"{ds.root}: dataset has no episodes")
-    kept = [
-        e
-        for e in eps
-        if (not src.embodiments or e.get("embodiment") in src.embodiments)
-        and (not src.tasks or episode_task(e) in src.tasks)
-    ]
+    kept = select_episodes(eps, src)
     if not kept:
         raise LoaderError(
             f"{ds.root}: no episode left after the filters embodiments={list(src.embodiments)} "

@@ -412,3 +412,70 @@ class MixtureSampler:
             raise MixtureError(f"sampler position {state['position']} outside 0..{len(self)}")
         self.epoch = int(state["epoch"])
         self._position = int(state["position"])
+
+
+# ---------------------------------------------------------------------- episode selection, reports
+def episode_task(e: Mapping[str, Any]) -> str:
+    """An episode row's language instruction (innon's column, else LeRobot's first task)."""
+    return str(e.get("instruction") or (e.get("tasks") or [""])[0])
+
+
+def select_episodes(episodes: Sequence[Mapping[str, Any]], source: MixtureSource) -> list[Mapping[str, Any]]:
+    """Episode rows passing the source's embodiment and task filters."""
+    return [
+        e
+        for e in episodes
+        if (not source.embodiments or e.get("embodiment") in source.embodiments)
+        and (not source.tasks or episode_task(e) in source.tasks)
+    ]
+
+
+def mix_report(recipe: MixtureRecipe, samples: int, seed: int = 0) -> dict[str, Any]:
+    """Draw ``samples`` indices from the recipe's sampler (episode tables only, no frames decoded)
+    and count the realised fraction per source and per embodiment."""
+    from .lerobot import DatasetError, LeRobotDataset
+
+    sizes, emb_of_frame, names = [], [], []
+    for src in recipe.sources:
+        root = recipe.resolve(src)
+        try:
+            eps = LeRobotDataset(root).episodes()
+        except (DatasetError, FileNotFoundError) as e:
+            raise MixtureError(f"source {src.id!r}: {e}") from e
+        kept = select_episodes(eps, src)
+        if not kept:
+            raise MixtureError(f"{root}: no episode left after the filters of source {src.id!r}")
+        for e in kept:
+            emb = str(e.get("embodiment", ""))
+            if emb not in names:
+                names.append(emb)
+        emb_of_frame.append(
+            np.repeat(
+                [names.index(str(e.get("embodiment", ""))) for e in kept], [int(e["length"]) for e in kept]
+            )
+        )
+        sizes.append(sum(int(e["length"]) for e in kept))
+    sampler = MixtureSampler(sizes, recipe.weights, seed=seed, samples_per_epoch=max(samples, 1))
+    idx = sampler.indices(samples)
+    src_of = sampler.source_of(idx)
+    local = idx - sampler._starts[src_of]
+    emb = np.array([emb_of_frame[s][i] for s, i in zip(src_of, local)], np.int64)
+    n = max(samples, 1)
+    return {
+        "recipe": recipe.name,
+        "samples": samples,
+        "seed": seed,
+        "sources": {
+            s.id: {
+                "weight": float(w),
+                "frames": int(sz),
+                "samples": int((src_of == k).sum()),
+                "fraction": float((src_of == k).sum() / n),
+            }
+            for k, (s, w, sz) in enumerate(zip(recipe.sources, recipe.weights, sizes))
+        },
+        "embodiments": {
+            name: {"samples": int((emb == k).sum()), "fraction": float((emb == k).sum() / n)}
+            for k, name in enumerate(names)
+        },
+    }
