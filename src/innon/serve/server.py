@@ -35,6 +35,7 @@ log = logging.getLogger("innon.serve")
 
 ERROR_PREFIX = "innon.serve error: "
 DECODE_IN_THREAD_BYTES = 1 << 20
+MAX_ERROR_CHARS = 2000
 
 
 class ServablePolicy(Protocol):
@@ -62,6 +63,7 @@ class ServerStats:
 
     def error(self, message: str) -> None:
         self.errors += 1
+        message = message[:MAX_ERROR_CHARS]
         self.last_errors = (self.last_errors + [message])[-20:]
 
 
@@ -115,7 +117,8 @@ class PolicyServer:
                 self._executor, self._infer_locked, request, t1
             )
         except (wire.WireError, RequestError, PolicyError) as e:
-            text = f"{ERROR_PREFIX}bad request: {e}"
+            # client-chosen key names end up in the message: keep it short
+            text = f"{ERROR_PREFIX}bad request: {e}"[:MAX_ERROR_CHARS]
             self.stats.error(text)
             return text
         except Exception as e:  # a policy bug must not take the server down for everyone
