@@ -157,6 +157,11 @@ def run_demo(out: Path, cfg: DemoConfig = DemoConfig()) -> dict:
     OUT/summary.json and OUT/summary.md; returns the summary."""
     from innon.analysis.probe import ProbeConfig, plot_probabilities, probe_checkpoint
 
+    import torch
+
+    # one compute thread (the training loader has its own worker process): on a small shared
+    # machine more threads oversubscribe the cores and run many times slower, not faster
+    torch.set_num_threads(1)
     out = Path(out)
     t_all = time.perf_counter()
     timings: dict[str, float] = {}

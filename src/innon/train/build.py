@@ -22,6 +22,7 @@ def model_config(spec: ModelSpec):
         loss_weight=spec.disc_weight,
         grl_coef=spec.grl_coef,
         grl_schedule=spec.grl_schedule,
+        grl_ramp_steps=spec.grl_ramp_steps,
     )
     kw: dict[str, Any] = {"discriminator": disc}
     if spec.action_horizon:

@@ -310,6 +310,8 @@ def train(
 
     info = info or init_distributed()
     recipe.check(info.world_size)
+    if recipe.cpu_threads > 0 and info.device.type == "cpu":
+        torch.set_num_threads(recipe.cpu_threads)
     out = run_dir(recipe)
     ck_root = out / "checkpoints"
     # same initial weights on every rank

@@ -31,6 +31,7 @@ class ModelSpec:
     disc_weight: float = 0.1  # lambda in L = L_FM + lambda * L_D
     grl_coef: float = 1.0
     grl_schedule: Literal["constant", "ganin"] = "constant"
+    grl_ramp_steps: int = 10000  # ganin schedule: steps to ramp the GRL coefficient up
     action_horizon: int = 0  # 0: the model config's
     gradient_checkpointing: bool = False
     freeze_vision: bool = False
@@ -88,6 +89,7 @@ class TrainRecipe:
     precision: Literal["auto", "bf16", "fp32"] = "auto"  # auto: bf16 autocast on CUDA, fp32 on CPU
     parallel: Literal["ddp", "fsdp"] = "ddp"
     hardware: str = "1 CPU"  # what the recipe was sized for (documentation)
+    cpu_threads: int = 0  # torch intra-op threads on CPU (0: torch's default)
     out_dir: str = ""  # "": runs/<name>
     resume: bool = False
     save_every: int = 1000
@@ -198,13 +200,15 @@ _register(
         name="demo",
         description="CPU, minutes: the tiny model on the demo's generated human + robot data",
         model=ModelSpec(config="tiny", discriminator=True, disc_weight=0.1),
-        data=DataSpec(mixture="", path="demo_out/data", human_fraction=0.5, augment=False),
+        # loading in the main process: a forked loader worker can deadlock in PyAV once the parent has decoded
+        data=DataSpec(mixture="", path="demo_out/data", human_fraction=0.5, augment=False, num_workers=0),
         optim=OptimSpec(lr=1e-3, min_lr=1e-4, warmup_steps=20, ema_decay=0.0),
         steps=300,
         batch_size=16,
         save_every=100,
         keep_last=2,
         log_every=10,
+        cpu_threads=1,
     )
 )
 
