@@ -18,7 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from innon.space import FINGERS, SIDES, HumanCentricState, layout, so3_log
+from innon.space import FINGERS, SIDES, layout, rot6d_to_matrix, so3_log
+
+_ID6 = np.array([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
 
 from .kinematics import Plan
 
@@ -102,7 +104,7 @@ class Retargeter:
                         f"{cfg.source}: groups.{s}_arm: joint '{robot.joint_names[k]}' does not move the wrist"
                     )
             jj = [self.qjoint[k] for k in arm_q]
-            plan = Plan(tree, [(h.wrist_joint, h.wrist_in_joint)], 0, jj)
+            plan = Plan(tree, [(h.wrist_joint, h.wrist_in_joint)], 0, jj, model=robot.model)
             self.arm[s] = {
                 "q": arm_q,
                 "plan": plan,
@@ -128,7 +130,7 @@ class Retargeter:
                         )
                     S[r, col[src]] = robot.mimic_mult[m[0]]
             jj = [self.qjoint[int(k)] for k in hand_q]
-            plan = Plan(tree, h.tip_frames, h.wrist_joint, jj)
+            plan = Plan(tree, h.tip_frames, h.wrist_joint, jj, model=robot.model)
             # ancestry: does hand joint r move tip f?
             anc = np.zeros((5, len(hand_q)))
             for f, (tj, _) in enumerate(h.tip_frames):
@@ -146,6 +148,7 @@ class Retargeter:
                 "anc": anc,
                 "Wc": Wc,
                 "scale": scale,
+                "moff": _mimic_offsets(robot, hand_q),
             }
 
     # -- arms -----------------------------------------------------------------------------------
@@ -154,7 +157,7 @@ class Retargeter:
         fr, js = A["plan"].run(qf)
         P = fr[:, 0]
         ep = target[:, :3, 3] - P[:, :3, 3]
-        er = so3_log(target[:, :3, :3] @ np.swapaxes(P[:, :3, :3], -1, -2))
+        er = _rot_log(target[:, :3, :3] @ np.swapaxes(P[:, :3, :3], -1, -2))
         return P, js, ep, er
 
     def _arm_iterate(self, s, qf, target, iters, ref_fn=None):
@@ -172,19 +175,27 @@ class Retargeter:
         eye6 = np.eye(6)
         eyen = np.eye(n)
         prism = A["prism"][None, :, None]
-        act = np.arange(qf.shape[0])
-        prev_cost = np.full(qf.shape[0], np.inf)
+        Nf = qf.shape[0]
+        act = np.arange(Nf)
+        prev_cost = np.full(Nf, np.inf)
         last_qa = qf[:, idx].copy()
+        pe_all, re_all = np.zeros(Nf), np.zeros(Nf)
+        dirty = np.ones(Nf, dtype=bool)  # moved since its error was last evaluated
         for _ in range(iters):
             if len(act) == 0:
                 break
             qa_full = qf[act]
             P, js, ep, er = self._arm_error(s, qa_full, target[act])
-            cost = _norm(ep) + wr * _norm(er)
-            done = (_norm(ep) < o.tol_position) & (_norm(er) < o.tol_rotation)
+            pe, re = _norm(ep), _norm(er)
+            cost = pe + wr * re
+            done = (pe < o.tol_position) & (re < o.tol_rotation)
             # no progress (a local minimum against the limits, or oscillation): undo a step that made
-            # it worse (keep the best posture found) and leave the frame to the restarts
+            # it worse (keep the best posture found, whose errors are already stored) and leave the
+            # frame to the restarts
             worse = cost > prev_cost[act]
+            better = act[~worse]
+            pe_all[better], re_all[better] = pe[~worse], re[~worse]
+            dirty[act] = False
             if worse.any():
                 qf[np.ix_(act[worse], idx)] = last_qa[act[worse]]
             done |= cost > 0.999 * prev_cost[act]
@@ -220,10 +231,14 @@ class Retargeter:
             qn = np.clip(qa + dq, lo, hi)
             last_qa[act] = qa
             qf[np.ix_(act, idx)] = qn
+            dirty[act] = True
             # stalled (against the limits or at the nearest reachable pose): stop iterating it
             act = act[np.abs(qn - qa).max(-1) > 1e-7]
-        P, js, ep, er = self._arm_error(s, qf, target)
-        return qf, _norm(ep), _norm(er)
+        if dirty.any():
+            d = np.nonzero(dirty)[0]
+            _, _, ep, er = self._arm_error(s, qf[d], target[d])
+            pe_all[d], re_all[d] = _norm(ep), _norm(er)
+        return qf, pe_all, re_all
 
     def _solve_arm(self, s, q, target, valid, q0, random_restarts=True):
         o = self.opt
@@ -326,7 +341,7 @@ class Retargeter:
         pairs = objective == "dexpilot"
         Rc = H["Wc"][:3, :3]
         RcT_inv = np.linalg.inv(Rc).T
-        moff = _mimic_offsets(self.robot, hand_q)
+        moff = H["moff"]
         prism = H["prism"][None, None, :, None]
         k = len(indep)
         eyek = np.eye(k)
@@ -341,6 +356,9 @@ class Retargeter:
         ref = q[:, indep].copy()
         prev_cost = np.full(q.shape[0], np.inf)
         last_qi = q[:, indep].copy()
+        tips_all = np.zeros(target.shape)
+        dirty = np.zeros(q.shape[0], dtype=bool)
+        dirty[act] = True
         for _ in range(o.hand_iterations):
             if len(act) == 0:
                 break
@@ -368,6 +386,8 @@ class Retargeter:
             qi = qa[:, indep]
             cost = (rr * rr).sum(-1)
             worse = cost > prev_cost[act]
+            tips_all[act[~worse]] = tips[~worse]
+            dirty[act] = False
             if worse.any():
                 # a step that made it worse: back to the best posture, and stop there
                 back = act[worse]
@@ -388,11 +408,14 @@ class Retargeter:
             qn = np.clip(qi + dq, lo, hi)
             q[np.ix_(act, indep)] = qn
             q[np.ix_(act, hand_q)] = qn @ S.T + moff
+            dirty[act] = True
             # converged: the (clamped) step no longer moves any joint noticeably
-            moved = np.abs(qn - qi).max(-1) > 1e-6
+            moved = np.abs(qn - qi).max(-1) > 1e-5
             act = act[moved]
-        tips, _ = self._hand_fk(s, q)
-        err = _norm(tips - target)
+        if dirty.any():
+            d = np.nonzero(dirty)[0]
+            tips_all[d] = self._hand_fk(s, q[d])[0]
+        err = _norm(tips_all - target)
         return q, np.where(tip_valid, err, np.nan)
 
     # -- everything -------------------------------------------------------------------------------
@@ -426,7 +449,17 @@ class Retargeter:
             ok = (np.linalg.norm(d6[:, :3], axis=-1) > 1e-6) & (np.linalg.norm(d6[:, 3:], axis=-1) > 1e-6)
             mask[:, layout.WRIST[s]] &= ok[:, None]
         vec = np.where(mask, vec, 0.0)
-        st = HumanCentricState.from_flat(vec, mask)
+        # decode only what IK needs (wrist poses, fingertips); the head is not a target
+        wv = np.stack([mask[:, layout.WRIST[s]].all(-1) for s in SIDES], 1)
+        tv = np.stack([mask[:, layout.FINGERTIPS[s]].reshape(T, 5, 3).all(-1) for s in SIDES], 1)
+        R = rot6d_to_matrix(
+            np.where(wv[..., None], np.stack([vec[:, layout.WRIST_ROTATION[s]] for s in SIDES], 1), _ID6)
+        )
+        wrists_in_head = np.zeros((T, 2, 4, 4))
+        wrists_in_head[..., :3, :3] = R
+        wrists_in_head[..., :3, 3] = np.stack([vec[:, layout.WRIST_POSITION[s]] for s in SIDES], 1)
+        wrists_in_head[..., 3, 3] = 1.0
+        fingertips = np.stack([vec[:, layout.FINGERTIPS[s]].reshape(T, 5, 3) for s in SIDES], 1)
         objective = objective or rb.config.hand_objective
         if objective not in ("vector", "dexpilot"):
             raise ValueError(f"objective must be 'vector' or 'dexpilot', got {objective!r}")
@@ -446,12 +479,10 @@ class Retargeter:
             other[rb.groups[g]] = False
         q0[:, other] = rb.nominal_q[other]
         q0 = rb.apply_mimic(rb.clip(q0))
-        wv = st.wrist_valid()
-        tv = st.tip_valid()
-        tips = st.fingertips
+        tips = fingertips
         if source == "human":
             tips = np.stack([tips[:, i] * self._scale(s)[:, None] for i, s in enumerate(SIDES)], 1)
-        wrists = st.wrists
+        wrists = wrists_in_head
         if source == "human" and rb.config.arm_scale != 1.0:
             wrists = wrists.copy()
             wrists[..., :3, 3] *= rb.config.arm_scale
@@ -538,6 +569,20 @@ class Retargeter:
             mean_err = np.where(tv, err, 0).sum(-1) / np.maximum(tv.sum(-1), 1)
             hand_reached[:, i] = ~hand_valid[:, i] | (mean_err < o.reach_fingertip)
         return q, wrist_pe, wrist_re, tip_err, hand_valid, hand_reached
+
+
+def _rot_log(R):
+    """Axis-angle of rotations (N, 3, 3): trace/skew formula, the robust one near pi."""
+    w = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], -1)
+    c = np.clip((R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2] - 1) * 0.5, -1.0, 1.0)
+    ang = np.arccos(c)
+    s2 = _norm(w)  # 2 sin(angle)
+    scale = np.where(ang < 1e-6, 0.5 + ang * ang / 12, ang / np.maximum(s2, 1e-300))
+    out = w * scale[:, None]
+    far = ang > 3.0
+    if far.any():
+        out[far] = so3_log(R[far])
+    return out
 
 
 def _norm(x):

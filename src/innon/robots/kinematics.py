@@ -95,7 +95,9 @@ class Plan:
     (for Jacobians).
     """
 
-    def __init__(self, tree: Tree, frames: list[tuple[int, np.ndarray]], root: int = 0, jac_joints=()):
+    def __init__(
+        self, tree: Tree, frames: list[tuple[int, np.ndarray]], root: int = 0, jac_joints=(), model=None
+    ):
         need: set[int] = set()
         for j, _ in frames:
             need.update(tree.ancestors(j, root))
@@ -146,6 +148,12 @@ class Plan:
         self.frame_order = np.argsort(order)
         self.jac_joints = list(jac_joints)
         self._torch_cache: dict = {}
+        self.root = root
+        self._frames_joint = [(int(j), np.asarray(P, dtype=np.float64)) for j, P in frames]
+        # few frames (deployment: one frame at a time): Pinocchio's C++ per frame beats numpy's
+        # per-call overhead; same tree, same numbers (tested against the batched path)
+        self._model = model
+        self._data = model.createData() if model is not None else None
 
     def _consts(self, like):
         if torch is not None and isinstance(like, torch.Tensor):
@@ -161,9 +169,35 @@ class Plan:
             return self._torch_cache[key]
         return self.levels, self.frame_groups, np.eye(4)
 
-    def run(self, q):
+    SMALL = 4
+
+    def _run_pinocchio(self, q):
+        import pinocchio as pin
+
+        m, d = self._model, self._data
+        T = q.shape[0]
+        fr = np.empty((T, len(self._frames_joint), 4, 4))
+        js = [np.empty((T, 4, 4)) for _ in self.jac_joints]
+        for t in range(T):
+            pin.forwardKinematics(m, d, q[t])
+            oMi = d.oMi
+            rinv = oMi[self.root].inverse() if self.root else None
+            for f, (j, P) in enumerate(self._frames_joint):
+                M = oMi[j] if rinv is None else rinv * oMi[j]
+                fr[t, f] = M.homogeneous @ P
+            for k, j in enumerate(self.jac_joints):
+                js[k][t] = (oMi[j] if rinv is None else rinv * oMi[j]).homogeneous
+        return fr, js
+
+    def run(self, q, batched: bool | None = None):
         """-> (frame poses (T, F, 4, 4), [joint poses (T, 4, 4) for jac_joints])."""
         is_t = torch is not None and isinstance(q, torch.Tensor)
+        if (
+            not is_t
+            and self._model is not None
+            and (q.shape[0] <= self.SMALL if batched is None else not batched)
+        ):
+            return self._run_pinocchio(np.asarray(q, dtype=np.float64))
         levels, groups, eye = self._consts(q)
         T = q.shape[0]
         root = eye.expand(T, 1, 4, 4) if is_t else np.broadcast_to(eye, (T, 1, 4, 4))
@@ -177,7 +211,11 @@ class Plan:
                 local = torch.einsum("tnk,nkj->tnj", coef, L["C"]).reshape(T, n, 4, 4)
             else:
                 coef = np.stack([np.ones_like(th), np.sin(th), 1 - np.cos(th), th], -1)
-                local = np.einsum("tnk,nkj->tnj", coef, L["C"], optimize=True).reshape(T, n, 4, 4)
+                if T * n > 512:  # a BLAS contraction pays off for many frames; matmul is cheaper for few
+                    local = np.einsum("tnk,nkj->tnj", coef, L["C"], optimize=True)
+                else:
+                    local = (coef[:, :, None, :] @ L["C"])[:, :, 0]
+                local = local.reshape(T, n, 4, 4)
             # the first level hangs on the root (identity): no product needed
             if lev > 0:
                 local = (prev if L["parent"] is None else prev[:, L["parent"]]) @ local
