@@ -26,7 +26,7 @@ import pinocchio as pin
 import torch
 
 from innon.robots import load_robot
-from innon.space import SIDES, layout, relative_angle, rot6d_to_matrix
+from innon.space import SIDES, relative_angle
 from innon.space.example import example_sequence
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "robots"
@@ -105,8 +105,6 @@ class PinkDex:
         for s in SIDES:
             hc = r.config.hands[s]
             tip_links = [hc.fingertips[f].link for f in ("thumb", "index", "middle", "ring", "little")]
-            base = r.config.hands[s].wrist_link.replace("wrist_yaw_link", "")  # not used: see below
-            del base
             hand_base = "L_hand_base_link" if s == "left" else "R_hand_base_link"
             indep = [r.joint_names[k] for k in r.hands[s].independent]
             cfg = {
@@ -173,7 +171,7 @@ class PinkDex:
         tasks = [self.tasks["left"], self.tasks["right"], self.posture]
         for _ in range(20):
             ok = True
-            for i, s in enumerate(SIDES):
+            for s in SIDES:
                 e = self.tasks[s].compute_error(conf)
                 ok &= np.linalg.norm(e[:3]) < self.tol[0] and np.linalg.norm(e[3:]) < self.tol[1]
             if ok:

@@ -20,9 +20,9 @@ import numpy as np
 
 from innon.space import FINGERS, SIDES, layout, rot6d_to_matrix, so3_log
 
-_ID6 = np.array([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
-
 from .kinematics import Plan
+
+_ID6 = np.array([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
 
 
 @dataclass(frozen=True)
