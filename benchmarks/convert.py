@@ -61,6 +61,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=90)
     ap.add_argument("--reads", type=int, default=200)
+    ap.add_argument("--assembly-episodes", type=int, default=10)
     args = ap.parse_args()
 
     import av
@@ -86,15 +87,17 @@ def main() -> int:
         del frames
         video = src / "0.mp4"
 
-        t_decode = best_of(lambda: decode_rgb(video))
-
         def convert():
             out = tmp / "out"
             shutil.rmtree(out, ignore_errors=True)
             s = convert_dataset("egodex", tmp / "src", out, workers=1, progress=False)
             assert s["converted"] == 1, s
 
-        t_convert = best_of(convert)
+        # Interleaved, best of 3 each: the machine's load drifts, and both sides should see the same.
+        t_decode, t_convert = np.inf, np.inf
+        for _ in range(3):
+            t_decode = min(t_decode, best_of(lambda: decode_rgb(video), 1))
+            t_convert = min(t_convert, best_of(convert, 1))
         out_frames = LeRobotDataset(tmp / "out").num_frames
         dec_fps, conv_fps = n / t_decode, out_frames / t_convert
         print(f"source: 1920x1080 h264, {n} frames (one core; best of 3)")
@@ -140,6 +143,26 @@ def main() -> int:
             )
         (a, af), (b, bf) = res.values()
         print(f"  speed-up ours vs default : {b / a:.1f}x (open reader), {bf / af:.1f}x (fresh open)")
+
+        # -- assembling the meta files (finalize) per episode, first time and on a rerun
+        from tests.datasets.test_lerobot_format import episode
+
+        from innon.datasets.lerobot import finalize, write_part
+
+        k = args.assembly_episodes
+        root = tmp / "assembly"
+        for slot in range(k):
+            ep = episode(264, f"task {slot % 3}", seed=slot)  # ~9 s, EgoDex's mean episode length
+            ep.images = {
+                key: np.ascontiguousarray(np.broadcast_to(small[:1], v.shape)) for key, v in ep.images.items()
+            }
+            write_part(root, slot, ep)
+        t_first = best_of(lambda: (shutil.rmtree(root / "data", ignore_errors=True), finalize(root)), 1)
+        t_again = best_of(lambda: finalize(root))
+        print(f"assembly of meta files ({k} episodes of 264 frames, one process):")
+        print(
+            f"  first time: {1e3 * t_first / k:6.1f} ms/episode; rerun (data files kept): {1e3 * t_again / k:6.1f} ms/episode"
+        )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0
