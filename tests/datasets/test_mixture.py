@@ -174,3 +174,39 @@ def test_mix_command_reports_realised_fractions(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["sources"]["human"]["frames"] == 4
     assert main(["dataset", "mix", str(tmp_path / "nope.yaml")]) == 2
     assert "recipe file not found" in capsys.readouterr().err
+
+
+def test_grouped_sampling_keeps_fractions_and_yields_runs_inside_blocks():
+    sizes = [40, 12]
+    # Source 0: blocks of 4 frames; source 1: blocks of 4 with a short last block of 2 (wraps inside).
+    blocks = [(np.arange(0, 40, 4), np.full(10, 4)), (np.array([0, 4, 8, 10]), np.array([4, 4, 2, 2]))]
+    s = MixtureSampler(sizes, [0.5, 0.5], seed=2, samples_per_epoch=64, blocks=blocks, group=4)
+    assert len(s) == 64
+    idx = s.indices(64)
+    src = s.source_of(idx)
+    assert np.bincount(src).tolist() == [32, 32]
+    runs = idx.reshape(-1, 4)
+    assert (s.source_of(runs) == s.source_of(runs[:, :1])).all()
+    for r in runs:
+        if r[0] < 40:  # source 0: 4 consecutive frames starting on a block start
+            assert r[0] % 4 == 0 and (np.diff(r) == 1).all()
+        else:
+            local = r - 40
+            assert local[0] in (0, 4, 8, 10)
+            assert set(local) <= set(range(local[0], local[0] + (4 if local[0] < 8 else 2)))
+    # Resume mid-run, distributed: same as uninterrupted.
+    a = MixtureSampler(
+        sizes, [0.5, 0.5], seed=2, samples_per_epoch=64, blocks=blocks, group=4, rank=1, world_size=2
+    )
+    full = a.indices(32)
+    b = MixtureSampler(
+        sizes, [0.5, 0.5], seed=2, samples_per_epoch=64, blocks=blocks, group=4, rank=1, world_size=2
+    )
+    head = b.indices(7)
+    c = MixtureSampler(
+        sizes, [0.5, 0.5], seed=2, samples_per_epoch=64, blocks=blocks, group=4, rank=1, world_size=2
+    )
+    c.load_state_dict(b.state_dict())
+    np.testing.assert_array_equal(np.r_[head, c.indices(25)], full)
+    with pytest.raises(MixtureError, match="needs blocks"):
+        MixtureSampler(sizes, [1, 1], group=4)

@@ -132,15 +132,24 @@ class FrameDecoder:
             self._indices.move_to_end(key)
         return idx
 
-    def frame(self, path: str | Path, i: int) -> np.ndarray:
-        """Frame ``i`` (display order) of ``path`` as uint8 (H, W, 3) RGB."""
+    def frame(self, path: str | Path, i: int, size: tuple[int, int] | None = None) -> np.ndarray:
+        """Frame ``i`` (display order) of ``path`` as uint8 (H, W, 3) RGB.
+
+        ``size`` (h, w): resize with swscale's area filter in the same pass as the colour
+        conversion (much cheaper than resizing the RGB frame afterwards).
+        """
         idx = self.index(path)
         n = len(idx)
         if not 0 <= i < n:
             raise VideoError(path, f"frame index {i} out of range 0..{n - 1}")
         if not idx.in_order:
-            return self._fallback_frame(idx.path, i)
-        return self._decode(idx, int(i))
+            img = self._fallback_frame(idx.path, i)
+            if size is not None and img.shape[:2] != tuple(size):
+                from .transforms import resize_uint8
+
+                img = resize_uint8(img, *size)
+            return img
+        return self._decode(idx, int(i), size)
 
     def frames(self, path: str | Path, indices) -> np.ndarray:
         """Several frames of one video, uint8 (n, H, W, 3), decoded in ascending order."""
@@ -169,7 +178,7 @@ class FrameDecoder:
             self._contexts.move_to_end(key)
         return entry
 
-    def _decode(self, idx: PacketIndex, i: int) -> np.ndarray:
+    def _decode(self, idx: PacketIndex, i: int, size: tuple[int, int] | None = None) -> np.ndarray:
         import av
 
         self._check_fork()
@@ -205,16 +214,22 @@ class FrameDecoder:
             self._contexts.pop((idx.codec, idx.extradata), None)
             return self._fallback_frame(idx.path, i)
         entry[1], entry[2] = idx.path, i
-        return self._to_rgb(frame)
+        return self._to_rgb(frame, size)
 
-    def _to_rgb(self, frame) -> np.ndarray:
+    def _to_rgb(self, frame, size: tuple[int, int] | None = None) -> np.ndarray:
         # One single-threaded swscale context per process: a threaded one created before a
         # DataLoader fork leaves dead worker threads behind and hangs the child.
         if self._reformatter is None:
             from av.video.reformatter import VideoReformatter
 
             self._reformatter = VideoReformatter()
-        return self._reformatter.reformat(frame, format="rgb24", threads=1).to_ndarray()
+        if size is None or tuple(size) == (frame.height, frame.width):
+            return self._reformatter.reformat(frame, format="rgb24", threads=1).to_ndarray()
+        h, w = size
+        out = self._reformatter.reformat(
+            frame, width=w, height=h, format="rgb24", interpolation="AREA", threads=1
+        )
+        return out.to_ndarray()
 
     def _fallback_frame(self, path: str, i: int) -> np.ndarray:
         self.stats["fallback"] += 1

@@ -39,7 +39,7 @@ from .lerobot import ACTION, ACTION_MASK, STATE, STATE_MASK, DatasetError, LeRob
 from .mixture import MixtureRecipe, MixtureSampler, MixtureSource, episode_task, get_recipe, select_episodes
 from .normalize import Normalizer
 from .stats import RunningStats, load_stats_state, merge_groups
-from .transforms import AugmentConfig, ImageTransform
+from .transforms import AugmentConfig, ImageTransform, content_size
 
 Tokenizer = Callable[[str], Mapping[str, Any]]
 
@@ -254,10 +254,48 @@ class MixtureDataset(torch.utils.data.Dataset):
         return int(self.sizes.sum())
 
     def sampler(
-        self, seed: int = 0, rank: int = 0, world_size: int = 1, samples_per_epoch: int | None = None
+        self,
+        seed: int = 0,
+        rank: int = 0,
+        world_size: int = 1,
+        samples_per_epoch: int | None = None,
+        group: int = 1,
     ) -> MixtureSampler:
-        """The recipe's weighted sampler over this dataset's indices (pass to DataLoader)."""
-        return MixtureSampler(self.sizes, self.recipe.weights, seed, samples_per_epoch, rank, world_size)
+        """The recipe's weighted sampler over this dataset's indices (pass to DataLoader).
+
+        ``group`` > 1 draws runs of ``group`` consecutive frames inside one video GOP (see
+        :class:`MixtureSampler`): each GOP is decoded once for ``group`` samples.
+        """
+        blocks = [self._blocks(s, group) for s in range(len(self.sources))] if group > 1 else None
+        return MixtureSampler(
+            self.sizes,
+            self.recipe.weights,
+            seed,
+            samples_per_epoch,
+            rank,
+            world_size,
+            blocks=blocks,
+            group=group,
+        )
+
+    def _blocks(self, s: int, group: int) -> tuple[np.ndarray, np.ndarray]:
+        """Runs of <= group consecutive frames of source s that never cross a keyframe or an episode."""
+        src = self.sources[s]
+        key = self.image_keys[0] if self.image_keys else None
+        starts, lengths = [], []
+        for e in range(len(src.lengths)):
+            T, base = int(src.lengths[e]), int(src.starts[e])
+            cuts = {0}
+            if key is not None:
+                first = int(src.video_first[key][e])
+                kf = self.decoder.index(src.videos[key][e]).keyframes - first
+                cuts |= set(kf[(kf > 0) & (kf < T)].tolist())
+            cuts = sorted(cuts) + [T]
+            for a, b in zip(cuts[:-1], cuts[1:]):
+                for c in range(a, b, group):
+                    starts.append(base + c)
+                    lengths.append(min(group, b - c))
+        return np.asarray(starts, np.int64), np.asarray(lengths, np.int64)
 
     def set_epoch(self, epoch: int) -> None:
         """Reseed augmentation for a new epoch (call with the sampler's set_epoch)."""
@@ -295,7 +333,12 @@ class MixtureDataset(torch.utils.data.Dataset):
         out: dict[str, Any] = {}
         rng = np.random.default_rng([self.config.seed, self.epoch, index]) if self.config.train else None
         for k in self.image_keys:
-            img = self.decoder.frame(src.videos[k][e], int(src.video_first[k][e]) + f)
+            path = src.videos[k][e]
+            # Decode straight to the content size of the resize-with-pad (swscale, one pass); the
+            # transform then only pads (evaluation) or warps at that scale (training).
+            vi = self.decoder.index(path)
+            size = content_size(vi.height, vi.width, self.config.image_height, self.config.image_width)
+            img = self.decoder.frame(path, int(src.video_first[k][e]) + f, size=size)
             out[k] = self.transform(img, rng, wrist="wrist" in k)
         out.update(
             {

@@ -238,6 +238,12 @@ class MixtureSampler:
     ``sizes[s]`` frames in source ``s`` (global index = ``sum(sizes[:s]) + frame``); ``weights``
     need not be normalised; ``samples_per_epoch`` defaults to the total size. Iterable and sized,
     so it works as a ``torch.utils.data.DataLoader`` ``sampler``.
+
+    Optional locality: with ``blocks`` (per source, the local start frames and lengths of runs of
+    consecutive frames, e.g. each video GOP) and ``group`` g > 1, the sampler draws BLOCKS with the
+    same weighted, permuted, distributed logic and yields g consecutive frames of each (wrapping
+    inside a short block). Fractions stay exact; a decoder then decodes each GOP once for g samples,
+    at the price of g correlated frames (g/30 s of one episode) in a batch. Default: g = 1.
     """
 
     sizes: Sequence[int]
@@ -247,6 +253,8 @@ class MixtureSampler:
     rank: int = 0
     world_size: int = 1
     epoch: int = field(default=0)
+    blocks: Sequence[tuple[np.ndarray, np.ndarray]] | None = field(default=None, repr=False)
+    group: int = 1
     _position: int = field(default=0, repr=False)  # samples this rank yielded in this epoch
 
     def __post_init__(self):
@@ -269,12 +277,33 @@ class MixtureSampler:
             raise MixtureError(f"samples_per_epoch {total} < world_size {self.world_size}")
         self.samples_per_epoch = total
         self._starts = np.concatenate([[0], np.cumsum(self.sizes)[:-1]]).astype(np.int64)
+        if self.group < 1:
+            raise MixtureError(f"group must be >= 1, got {self.group}")
+        if self.blocks is None:
+            if self.group != 1:
+                raise MixtureError("group > 1 needs blocks (runs of consecutive frames per source)")
+            self._units = self.sizes
+            self._blocks = None
+        else:
+            if len(self.blocks) != len(self.sizes):
+                raise MixtureError(f"{len(self.blocks)} block tables for {len(self.sizes)} sources")
+            self._blocks = [(np.asarray(b, np.int64), np.asarray(n, np.int64)) for b, n in self.blocks]
+            for s, (b, n) in enumerate(self._blocks):
+                if (
+                    len(b) != len(n)
+                    or (n <= 0).any()
+                    or (len(b) and (b.min() < 0 or (b + n).max() > self.sizes[s]))
+                ):
+                    raise MixtureError(f"source {s}: blocks must be runs inside its {self.sizes[s]} frames")
+            self._units = np.array([len(b) for b, _ in self._blocks], np.int64)
+        # The unit stream (frames, or blocks of `group` samples) is what the plan distributes.
+        self._unit_epoch = max(self.world_size, -(-total // self.group))
 
     # -- epoch plan
     def _plan(self, epoch: int) -> _EpochPlan:
-        exact = self.weights * self.samples_per_epoch
+        exact = self.weights * self._unit_epoch
         counts = np.floor(exact).astype(np.int64)
-        short = self.samples_per_epoch - counts.sum()
+        short = self._unit_epoch - counts.sum()
         if short:
             # Largest remainder; ties broken by source order so the plan is deterministic.
             order = np.lexsort((np.arange(len(exact)), -(exact - counts)))
@@ -293,8 +322,8 @@ class MixtureSampler:
         c = np.where((c < n) & ((c + plan.offsets) / safe_n < t), c + 1, c)
         return c
 
-    def _global_window(self, plan: _EpochPlan, start: int, stop: int) -> np.ndarray:
-        """Global stream positions [start, stop) of the epoch as global sample indices."""
+    def _global_window(self, plan: _EpochPlan, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
+        """Global unit positions [start, stop) of the epoch as (source, unit of the source)."""
         lo_t = self._key_at(plan, start)
         hi_t = self._key_at(plan, stop)
         src, ks, keys = [], [], []
@@ -310,7 +339,8 @@ class MixtureSampler:
         src, ks = src[order], ks[order]
         first = int(k_lo.sum())  # items with key < lo_t: the window starts at this position
         sel = slice(start - first, stop - first)
-        return self._frames(src[sel], ks[sel])
+        src = src[sel]
+        return src, self._permuted(src, ks[sel])
 
     def _key_at(self, plan: _EpochPlan, position: int) -> float:
         """Largest key threshold t with fewer than ``position`` +1 samples strictly before it."""
@@ -325,34 +355,51 @@ class MixtureSampler:
                 hi = mid
         return lo
 
-    def _frames(self, src: np.ndarray, k: np.ndarray) -> np.ndarray:
+    def _permuted(self, src: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """Sample k of each source -> unit of that source (a fresh permutation per cycle)."""
         out = np.empty(len(src), np.int64)
         for s in np.unique(src):
             sel = src == s
-            m = int(self.sizes[s])
+            m = int(self._units[s])
             cycle, pos = np.divmod(k[sel], m)
             frames = np.empty(len(pos), np.int64)
             for c in np.unique(cycle):
                 cs = cycle == c
                 key = _key(self.seed, self.epoch, int(s), int(c))
                 frames[cs] = feistel_permute(pos[cs], m, key).astype(np.int64)
-            out[sel] = self._starts[s] + frames
+            out[sel] = frames
         return out
+
+    def _expand(self, src: np.ndarray, unit: np.ndarray) -> np.ndarray:
+        """Units -> global frame indices: one per frame unit, or ``group`` per block."""
+        if self._blocks is None:
+            return self._starts[src] + unit
+        g = self.group
+        out = np.empty((len(src), g), np.int64)
+        j = np.arange(g)
+        for s in np.unique(src):
+            sel = src == s
+            b, n = self._blocks[s]
+            out[sel] = self._starts[s] + b[unit[sel], None] + j[None] % n[unit[sel], None]
+        return out.reshape(-1)
 
     # -- iteration
     def __len__(self) -> int:
-        return self.samples_per_epoch // self.world_size
+        return (self._unit_epoch // self.world_size) * self.group
 
     def __iter__(self) -> Iterator[int]:
         plan = self._plan(self.epoch)
-        n = len(self)
-        block = 4096
-        while self._position < n:
-            # This rank's positions p_j = rank + j·W for j in [position, position + block).
-            j0, j1 = self._position, min(n, self._position + block)
-            g0, g1 = self.rank + j0 * self.world_size, self.rank + (j1 - 1) * self.world_size + 1
-            window = self._global_window(plan, g0, g1)[:: self.world_size]
-            for idx in window:
+        n_units = self._unit_epoch // self.world_size
+        g, W = self.group, self.world_size
+        block = max(1, 4096 // g)
+        while self._position < len(self):
+            # This rank's units u_j = rank + j·W for j in [j0, j1); each unit is g samples.
+            j0 = self._position // g
+            j1 = min(n_units, j0 + block)
+            u0, u1 = self.rank + j0 * W, self.rank + (j1 - 1) * W + 1
+            src, unit = self._global_window(plan, u0, u1)
+            window = self._expand(src[::W], unit[::W])
+            for idx in window[self._position - j0 * g :]:
                 self._position += 1
                 yield int(idx)
         self.epoch += 1
@@ -382,7 +429,13 @@ class MixtureSampler:
 
     # -- checkpointing
     def _fingerprint(self) -> list:
-        return [self.sizes.tolist(), [round(float(w), 12) for w in self.weights], self.samples_per_epoch]
+        return [
+            self.sizes.tolist(),
+            [round(float(w), 12) for w in self.weights],
+            self.samples_per_epoch,
+            self.group,
+            self._units.tolist(),
+        ]
 
     def state_dict(self, samples_consumed: int | None = None) -> dict[str, Any]:
         """Resumable state. With a prefetching DataLoader pass ``samples_consumed`` (this rank's
@@ -458,7 +511,7 @@ def mix_report(recipe: MixtureRecipe, samples: int, seed: int = 0) -> dict[str, 
     sampler = MixtureSampler(sizes, recipe.weights, seed=seed, samples_per_epoch=max(samples, 1))
     idx = sampler.indices(samples)
     src_of = sampler.source_of(idx)
-    local = idx - sampler._starts[src_of]
+    local = idx - sampler._starts[src_of]  # noqa: SLF001 (same module)
     emb = np.array([emb_of_frame[s][i] for s, i in zip(src_of, local)], np.int64)
     n = max(samples, 1)
     return {

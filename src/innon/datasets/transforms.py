@@ -51,6 +51,18 @@ def _fit(h: int, w: int, out_h: int, out_w: int) -> tuple[int, int]:
     return max(1, int(round(h / ratio))), max(1, int(round(w / ratio)))
 
 
+def content_size(h: int, w: int, out_h: int, out_w: int) -> tuple[int, int]:
+    """Size the image content takes inside a resize-with-pad to (out_h, out_w)."""
+    return _fit(h, w, out_h, out_w)
+
+
+def resize_uint8(img: np.ndarray, out_h: int, out_w: int) -> np.ndarray:
+    """Antialiased bilinear resize of a uint8 (H, W, 3) image, to uint8."""
+    x = to_chw_float(img)[None]
+    y = F.interpolate(x, size=(out_h, out_w), mode="bilinear", antialias=True, align_corners=False)[0]
+    return (y.clamp_(0, 1) * 255).round_().to(torch.uint8).permute(1, 2, 0).numpy()
+
+
 def resize_with_pad(img, out_h: int, out_w: int) -> torch.Tensor:
     """Aspect-preserving resize into (out_h, out_w) with centred zero padding; float (3, h, w) in [0, 1]."""
     x = to_chw_float(img)

@@ -1,0 +1,188 @@
+"""Training-loader throughput: samples/s on one core at 240x320 with action chunks, vs a naive baseline.
+
+Writes a unified dataset with the real LeRobot v3 writer (default 16 episodes x 150 frames), then
+draws the same random sample indices (the mixture sampler's) through
+
+- ``innon``: ``MixtureDataset`` (packet-indexed shared decoder, chunks, normalisation, resize-with-pad
+  to 224x224, pi0 augmentation in training mode);
+- ``naive``: the same dataset code, but each sample opens its video with PyAV, seeks to the frame
+  (nearest keyframe before it) and decodes forward, as per-sample decoders do;
+
+for uniformly random frames (group=1, evaluation and training transforms) and for the sampler's
+GOP-run option (group=4: 4 consecutive frames of one GOP per draw; the naive loader gets the
+same indices, so it reopens the file for each of them),
+
+in the same process, one thread, and prints samples/s, the ratio, and the peak RSS (plus its
+growth over the timed run, to show memory stays bounded).
+
+    .venv/bin/python benchmarks/loader.py [--episodes 16] [--frames 150] [--samples 600] [--root DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from innon.datasets.lerobot import HEAD_IMAGE, EpisodeData, LeRobotWriter
+from innon.datasets.loader import LoaderConfig, MixtureDataset
+from innon.space import layout
+
+
+def _rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _current_rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize() / 2**20
+
+
+def scene(T: int, seed: int) -> np.ndarray:
+    """A moving textured scene (camera-like content: gradients, edges, moving blobs, sensor noise)."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:240, 0:320].astype(np.float32)
+    texture = rng.normal(0, 1, (240 // 8, 320 // 8)).repeat(8, 0).repeat(8, 1).astype(np.float32)
+    frames = np.empty((T, 240, 320, 3), np.uint8)
+    for t in range(T):
+        cx, cy = 160 + 80 * np.sin(t / 15 + seed), 120 + 50 * np.cos(t / 11)
+        blob = 120 * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / 800)
+        base = 60 + 0.3 * xx + 0.2 * yy + 20 * texture + blob
+        noise = rng.normal(0, 3, (240, 320)).astype(np.float32)
+        img = np.stack([base + noise, base * 0.8 + 20 + noise, 200 - base * 0.5 + noise], -1)
+        frames[t] = np.clip(img, 0, 255).astype(np.uint8)
+    return frames
+
+
+def write(root: Path, episodes: int, frames: int) -> None:
+    if (root / "meta" / "info.json").is_file():
+        return
+    rng = np.random.default_rng(0)
+    with LeRobotWriter(root, fps=30) as w:
+        for k in range(episodes):
+            state = np.cumsum(rng.normal(0, 0.01, (frames, layout.DIM)), 0).astype(np.float32)
+            mask = np.ones((frames, layout.DIM), bool)
+            w.add_episode(
+                EpisodeData(
+                    state=state,
+                    state_mask=mask,
+                    action=np.roll(state, -1, 0),
+                    action_mask=mask.copy(),
+                    keypoints_2d=np.zeros((frames, 24), np.float32),
+                    timestamps=np.arange(frames) / 30.0,
+                    images={HEAD_IMAGE: scene(frames, k)},
+                    task=f"task {k % 4}",
+                    embodiment=("human", "g1_inspire")[k % 2],
+                    source="benchmark",
+                    original_file=f"ep{k}",
+                )
+            )
+
+
+class NaiveDataset(MixtureDataset):
+    """The same samples and code, but every image opens its video and seeks (no reuse of anything).
+
+    It gets the same swscale resize to the model's content size as innon's decoder, so the
+    comparison isolates the decoding strategy.
+    """
+
+    def __init__(self, *a, **kw):
+        super().__init__(*a, **kw)
+        shapes = {p: self.decoder.index(p) for s in self.sources for v in s.videos.values() for p in v}
+
+        class _Naive:
+            def index(self, path):  # frame size only (known from the dataset's info.json)
+                return shapes[path]
+
+            def frame(self, path, i, size=None):
+                return naive_frame(path, i, size)
+
+        self.decoder = _Naive()
+
+
+def naive_frame(path: str, i: int, size=None) -> np.ndarray:
+    import av
+
+    with av.open(path) as c:
+        s = c.streams.video[0]
+        s.thread_count = 1
+        rate = s.average_rate or s.guessed_rate
+        pts = int(round(i / float(rate) / float(s.time_base)))
+        c.seek(pts, stream=s, backward=True, any_frame=False)
+        for f in c.decode(s):
+            if f.pts is not None and f.pts >= pts:
+                if size is None:
+                    return f.to_ndarray(format="rgb24", threads=1)
+                h, w = size
+                return f.to_ndarray(width=w, height=h, format="rgb24", interpolation="AREA", threads=1)
+    raise RuntimeError(f"{path}: frame {i} not found")
+
+
+def compare(fast: MixtureDataset, naive: MixtureDataset, indices: np.ndarray, rounds: int = 6):
+    """Alternate the two loaders over slices of the same indices (the machine is shared: load
+    changes over seconds), and return the median samples/s of each plus innon's RSS growth."""
+    for i in indices[:20]:  # warm-up (first touches, allocator)
+        fast[int(i)]
+        naive[int(i)]
+    rss0 = _current_rss_mb()
+    rates: dict[str, list[float]] = {"innon": [], "naive": []}
+    for part in np.array_split(indices, rounds):
+        for name, ds in (("innon", fast), ("naive", naive)):
+            t = time.perf_counter()
+            for i in part:
+                x = ds[int(i)]
+            rates[name].append(len(part) / (time.perf_counter() - t))
+            assert x["action"].shape[0] == ds.config.action_horizon
+    return float(np.median(rates["innon"])), float(np.median(rates["naive"])), _current_rss_mb() - rss0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=16)
+    ap.add_argument("--frames", type=int, default=150)
+    ap.add_argument("--samples", type=int, default=600)
+    ap.add_argument("--horizon", type=int, default=50)
+    ap.add_argument("--root", type=Path, default=None, help="dataset folder (written if absent)")
+    args = ap.parse_args()
+    torch.set_num_threads(1)  # per-core figures: one worker = one core
+    tmp = None
+    root = args.root
+    if root is None:
+        tmp = tempfile.TemporaryDirectory()
+        root = Path(tmp.name) / "bench"
+    t = time.perf_counter()
+    write(root, args.episodes, args.frames)
+    print(
+        f"dataset: {args.episodes} episodes x {args.frames} frames at 240x320 ({time.perf_counter() - t:.1f} s)"
+    )
+    results = {}
+    for train, group in ((False, 1), (True, 1), (False, 4), (True, 4)):
+        cfg = LoaderConfig(action_horizon=args.horizon, train=train, normalization="quantile")
+        fast = MixtureDataset.from_paths([root], cfg)
+        idx = fast.sampler(seed=1, samples_per_epoch=args.samples, group=group).indices(args.samples)
+        naive = NaiveDataset(fast.recipe, cfg)
+        mode = ("train" if train else "eval") + f" group={group}"
+        f_rate, n_rate, growth = compare(fast, naive, idx)
+        results[mode] = (f_rate, n_rate)
+        print(
+            f"{mode:>15}: innon {f_rate:7.1f} samples/s   naive {n_rate:7.1f} samples/s   "
+            f"ratio {f_rate / n_rate:5.2f}x   RSS growth over the run {growth:+.1f} MB"
+        )
+        st = fast.decoder.stats
+        print(
+            f"{'':>15}  decoder: {st['indexed']} videos indexed, {st['decoded'] / max(1, len(idx) + 20):.2f} "
+            f"frames decoded per sample, {st['continued']} GOP continuations, {st['fallback']} fallbacks"
+        )
+    print(f"peak RSS {_rss_mb():.0f} MB (whole process, dataset arrays and both loaders included)")
+    print(f"goal: >= 3x naive and >= 100 samples/s per core; H={args.horizon}, 224x224 output, 1 thread")
+    if tmp is not None:
+        tmp.cleanup()
+
+
+if __name__ == "__main__":
+    main()
