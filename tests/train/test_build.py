@@ -51,7 +51,12 @@ def test_lora_trains_adapters_and_new_heads_only():
     )
     out = m.compute_loss(_batch(m))
     out["loss"].backward()
-    assert all(m.get_parameter(n).grad is not None for n in trainable if "lora_B" in n)
+    last = f"language_model.layers.{m.cfg.backbone.depth - 1}."
+    for n in trainable:
+        if "lora_B" in n:
+            # the backbone's last o_proj/MLP outputs feed nothing (pi0: only its keys/values are read)
+            unused = n.startswith(last) and ".o_proj." in n or n.startswith(last) and ".mlp." in n
+            assert (m.get_parameter(n).grad is None) == unused, n
 
 
 def test_schedule_warmup_then_cosine():

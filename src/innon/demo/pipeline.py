@@ -155,12 +155,12 @@ def predict_and_render(checkpoint: Path, data: Path, out: Path, episode_kind: st
 def run_demo(out: Path, cfg: DemoConfig = DemoConfig()) -> dict:
     """The whole demo; writes OUT/data, OUT/runs/{with,without}_discriminator, OUT/probe/*, OUT/chunk/*,
     OUT/summary.json and OUT/summary.md; returns the summary."""
-    from innon.analysis.probe import ProbeConfig, plot_probabilities, probe_checkpoint
-
     import torch
 
-    # one compute thread (the training loader has its own worker process): on a small shared
-    # machine more threads oversubscribe the cores and run many times slower, not faster
+    from innon.analysis.probe import ProbeConfig, plot_probabilities, probe_checkpoint
+
+    # one compute thread: on a small shared machine more threads oversubscribe the cores and
+    # run many times slower, not faster (measured: 8.5 s/step with 2 threads at load 7 vs 0.3 s)
     torch.set_num_threads(1)
     out = Path(out)
     t_all = time.perf_counter()
