@@ -41,7 +41,8 @@ class IKOptions:
     reach_rotation: float = np.deg2rad(5.0)
     reach_fingertip: float = 0.01
     restarts: int = 6
-    pair_weight: float = 1.0
+    pair_weight: float = 0.1  # thumb->finger vectors (x4 when the target pair pinches)
+    huber_delta: float = 0.005  # m; 0 for plain least squares
     pinch_distance: float = 0.03
     hand_regularization: float = 1e-4
     chain_jump: float = 0.5  # rad between consecutive frames that counts as a branch switch
@@ -50,6 +51,7 @@ class IKOptions:
     smooth_passes: int = 3
     smooth_iterations: int = 10
     smooth_tolerance: float = 2e-4  # m (+ rotation_weight x rad) of task error a smoothing step may cost
+    sequence_step: float = 0.05  # m: median wrist-target step below which the input is a sequence
     coarse_stride: int = 4  # warm start: levels of every 4^k-th frame, coarse to fine
 
 
@@ -105,11 +107,19 @@ class Retargeter:
                     )
             jj = [self.qjoint[k] for k in arm_q]
             plan = Plan(tree, [(h.wrist_joint, h.wrist_in_joint)], 0, jj, model=robot.model)
+            # reach: the arm's joint origins are rigidly spaced, so their summed spacing (to the
+            # wrist) bounds how far from the first arm joint the wrist can get; beyond it a target
+            # is surely unreachable and restarts are pointless (and would only jitter the output)
+            frn, jsn = plan.run(robot.nominal_q[None], batched=True)
+            pts = np.stack([j[0, :3, 3] for j in jsn] + [frn[0, 0, :3, 3]])
+            reach = np.linalg.norm(np.diff(pts, axis=0), axis=-1).sum()
             self.arm[s] = {
                 "q": arm_q,
                 "plan": plan,
                 "axes": tree.axis[jj],
                 "prism": tree.prismatic[jj],
+                "origin": pts[0],
+                "reach": reach,
             }
             if not h.tip_frames:
                 continue
@@ -261,6 +271,7 @@ class Retargeter:
 
         q, ep, er = self._arm_iterate(s, q, target, o.iterations, ref_fn)
         bad = (ep > o.tol_position * 5) | (er > o.tol_rotation * 5)
+        bad &= np.linalg.norm(target[:, :3, 3] - self.arm[s]["origin"], axis=-1) <= self.arm[s]["reach"]
         if bad.any() and o.restarts > 0:
             bi = np.nonzero(bad)[0]
             rng = np.random.default_rng(0)
@@ -373,18 +384,22 @@ class Retargeter:
             lin = np.where(prism, a[:, None], lin) * H["anc"][None, :, :, None]
             # to the canonical frame, then fold the mimic joints into the independent ones
             Jt = (lin @ Rc.T).transpose(0, 1, 3, 2) @ S  # (N, 5, 3, k)
-            res = [r.reshape(N, 15)]
-            Js = [(Jt * w_tip[..., None, None]).reshape(N, 15, k)]
+            # Huber loss per vector (robust to targets the hand cannot follow, as dex-retargeting's),
+            # minimised by iteratively reweighted least squares: rows scaled by sqrt(weight)
+            hw, cost = _huber(_norm(r), o.huber_delta)
+            res = [(r * hw[..., None]).reshape(N, 15)]
+            Js = [(Jt * (w_tip * hw)[..., None, None]).reshape(N, 15, k)]
             if pairs:
                 w = w_pair_all[act]
                 rp = ((tips[:, 1:] - tips[:, :1]) - d_all[act]) * w[..., None]
-                Jp = (Jt[:, 1:] - Jt[:, :1]) * w[..., None, None]
-                res.append(rp.reshape(N, 12))
+                hp, cp = _huber(_norm(rp), o.huber_delta)
+                cost = cost + cp
+                Jp = (Jt[:, 1:] - Jt[:, :1]) * (w * hp)[..., None, None]
+                res.append((rp * hp[..., None]).reshape(N, 12))
                 Js.append(Jp.reshape(N, 12, k))
             rr = np.concatenate(res, 1)
             JJ = np.concatenate(Js, 1)
             qi = qa[:, indep]
-            cost = (rr * rr).sum(-1)
             worse = cost > prev_cost[act]
             tips_all[act[~worse]] = tips[~worse]
             dirty[act] = False
@@ -497,8 +512,17 @@ class Retargeter:
         # warm start along the sequence, coarse to fine: solve every 64th, 16th, 4th frame, each
         # level started (and held, where a target is missing) from the joint-space interpolation of
         # the level above, so that neighbouring frames stay on the same IK branch
+        # a sequence (consecutive wrist targets close) gets the coarse-to-fine warm start, random
+        # restarts at its coarsest level only (they pick the branch; finer levels follow it);
+        # unrelated frames are solved independently, each with random restarts
+        sequence = False
+        if T >= 2:
+            wp = tg["wrist"][:, :, :3, 3]
+            ok = tg["wv"][1:] & tg["wv"][:-1]
+            if ok.any():
+                sequence = bool(np.median(np.linalg.norm(np.diff(wp, axis=0), axis=-1)[ok]) < o.sequence_step)
         strides, st_ = [], 1
-        while warm_start and o.coarse_stride > 1 and T / (st_ * o.coarse_stride) >= 8:
+        while warm_start and sequence and o.coarse_stride > 1 and T / (st_ * o.coarse_stride) >= 8:
             st_ *= o.coarse_stride
             strides.append(st_)
         q_start, q_hold = q0, q0
@@ -512,14 +536,22 @@ class Retargeter:
                 qs = rb.apply_mimic(
                     rb.clip(np.stack([np.interp(ci, prev_idx, prev_q[:, j]) for j in range(rb.nq)], 1))
                 )
-            prev_q = self._run({kk: v[ci] for kk, v in tg.items()}, qs, qs if k else q0[ci], objective)[0]
+            prev_q = self._run(
+                {kk: v[ci] for kk, v in tg.items()},
+                qs,
+                qs if k else q0[ci],
+                objective,
+                random_restarts=k == 0,
+            )[0]
             prev_idx = ci
         if prev_idx is not None:
             q_start = rb.apply_mimic(
                 rb.clip(np.stack([np.interp(t, prev_idx, prev_q[:, j]) for j in range(rb.nq)], 1))
             )
             q_hold = q_start
-        q, pe, re, tip_err, hand_valid, hand_reached = self._run(tg, q_start, q_hold, objective)
+        q, pe, re, tip_err, hand_valid, hand_reached = self._run(
+            tg, q_start, q_hold, objective, random_restarts=not strides
+        )
         q = rb.apply_mimic(rb.clip(q))
         q = np.where(np.isfinite(q), q, rb.nominal_q)
         q = np.clip(q, rb.lower, rb.upper)
@@ -583,6 +615,16 @@ def _rot_log(R):
     if far.any():
         out[far] = so3_log(R[far])
     return out
+
+
+def _huber(d, delta: float):
+    """Per-vector IRLS row scale sqrt(w) and the summed Huber loss, for distances d (N, K)."""
+    if delta <= 0:
+        return np.ones_like(d), 0.5 * (d * d).sum(-1)
+    big = d > delta
+    w = np.where(big, delta / np.maximum(d, 1e-300), 1.0)
+    loss = np.where(big, delta * (d - 0.5 * delta), 0.5 * d * d).sum(-1)
+    return np.sqrt(w), loss
 
 
 def _norm(x):
