@@ -58,6 +58,7 @@ def test_training_without_augmentation_matches_evaluation():
 def test_fused_warp_moves_content_as_crop_and_rotation_predict():
     cfg = AugmentConfig(crop_scale=0.95, max_rotation_deg=5.0)
     rng = np.random.default_rng(4)
+    rng.uniform(size=3)  # the transform draws the colour jitter first
     theta = augment_affine(240, 320, 224, 224, rng, cfg, geometric=True).numpy()
     # The output centre samples the source at theta[:, 2] (normalised): put a blob there.
     sx, sy = theta[:, 2]

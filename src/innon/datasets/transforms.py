@@ -6,7 +6,9 @@
   resize back, rotation by up to ±5°, for non-wrist cameras; colour jitter (brightness 0.3,
   contrast 0.4, saturation 0.5) for every camera. Crop, rotation, resize and padding are ONE
   affine warp (a single ``grid_sample`` from the decoded frame), so the image is resampled once
-  instead of three times; the colour jitter is one 3×3 colour matrix plus an offset.
+  instead of three times; the colour jitter is one 3×3 colour matrix plus an offset, applied to
+  the decoded content before the warp (pointwise, so equivalent up to interpolation, except that
+  the padding stays black).
 
 Randomness comes from a ``numpy.random.Generator`` the caller seeds (the loader seeds it from
 (seed, epoch, sample index)), so augmentation is reproducible and independent across workers.
@@ -132,11 +134,12 @@ class ImageTransform:
         else:
             if rng is None:
                 raise ValueError("training transforms need a random generator")
-            src = to_chw_float(img)
+            # Jitter first, on the (smaller) decoded content: it is pointwise, so it commutes with
+            # the warp up to interpolation; only the zero padding stays black instead of jittered.
+            src = color_jitter(to_chw_float(img), rng, self.augment)
             h, w = src.shape[1:]
             geometric = not wrist or self.augment.geometric_for_wrist
             theta = augment_affine(h, w, self.out_h, self.out_w, rng, self.augment, geometric)
             grid = F.affine_grid(theta[None], [1, 3, self.out_h, self.out_w], align_corners=False)
             x = F.grid_sample(src[None], grid, mode="bilinear", padding_mode="zeros", align_corners=False)[0]
-            x = color_jitter(x, rng, self.augment)
         return x.mul_(2.0).sub_(1.0)
