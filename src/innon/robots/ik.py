@@ -44,7 +44,7 @@ class IKOptions:
     pair_weight: float = 0.1  # thumb->finger vectors (x4 when the target pair pinches)
     huber_delta: float = 0.005  # m; 0 for plain least squares
     pinch_distance: float = 0.03
-    hand_regularization: float = 1e-4
+    hand_regularization: float = 1e-6  # pull toward the start posture (biases the fit: keep small)
     chain_jump: float = 0.5  # rad between consecutive frames that counts as a branch switch
     chain_budget: int = 64  # single-frame re-solves per arm and call for branch continuity
     smooth_relative: float = 0.05  # ... and relative slack (matters for unreachable targets)
@@ -74,7 +74,7 @@ class RetargetResult:
 def _rodrigues_axes(js, axes):
     """World axes and origins of joints: js list of (T, 4, 4), axes (K, 3) -> (T, K, 3), (T, K, 3)."""
     M = np.stack(js, 1)
-    a = np.einsum("tkij,kj->tki", M[..., :3, :3], axes)
+    a = (M[..., :3, :3] @ axes[..., None])[..., 0]
     return a, M[..., :3, 3]
 
 
@@ -118,6 +118,7 @@ class Retargeter:
                 "plan": plan,
                 "axes": tree.axis[jj],
                 "prism": tree.prismatic[jj],
+                "has_prism": bool(tree.prismatic[jj].any()),
                 "origin": pts[0],
                 "reach": reach,
             }
@@ -218,8 +219,11 @@ class Retargeter:
                 break
             a, org = _rodrigues_axes(js, A["axes"])
             p = P[:, None, :3, 3]
-            Jp = np.where(prism, a, _cross(a, p - org))
-            Jr = np.where(prism, 0.0, a)
+            if A["has_prism"]:
+                Jp = np.where(prism, a, _cross(a, p - org))
+                Jr = np.where(prism, 0.0, a)
+            else:
+                Jp, Jr = _cross(a, p - org), a
             J = np.concatenate([Jp, wr * Jr], -1).transpose(0, 2, 1)  # (N, 6, n)
             e = np.concatenate([ep, wr * er], -1)
             lam = o.damping + o.error_damping * np.sqrt((e * e).sum(-1))
@@ -241,9 +245,11 @@ class Retargeter:
             qn = np.clip(qa + dq, lo, hi)
             last_qa[act] = qa
             qf[np.ix_(act, idx)] = qn
-            dirty[act] = True
+            step = np.abs(qn - qa).max(-1)
+            # a step this small changes the error by well under a micrometre: no re-evaluation
+            dirty[act] = step > 1e-7
             # stalled (against the limits or at the nearest reachable pose): stop iterating it
-            act = act[np.abs(qn - qa).max(-1) > 1e-7]
+            act = act[step > 1e-7]
         if dirty.any():
             d = np.nonzero(dirty)[0]
             _, _, ep, er = self._arm_error(s, qf[d], target[d])
@@ -368,6 +374,7 @@ class Retargeter:
         prev_cost = np.full(q.shape[0], np.inf)
         last_qi = q[:, indep].copy()
         tips_all = np.zeros(target.shape)
+        step_scale = np.ones(q.shape[0])
         dirty = np.zeros(q.shape[0], dtype=bool)
         dirty[act] = True
         for _ in range(o.hand_iterations):
@@ -381,7 +388,9 @@ class Retargeter:
             a, org = _rodrigues_axes(js, H["axes"])  # in the wrist joint frame
             tips_j = (tips - H["Wc"][:3, 3]) @ RcT_inv  # canonical -> wrist joint frame
             lin = _cross(a[:, None], tips_j[:, :, None] - org[:, None])  # (N, 5, n, 3)
-            lin = np.where(prism, a[:, None], lin) * H["anc"][None, :, :, None]
+            if H["prism"].any():
+                lin = np.where(prism, a[:, None], lin)
+            lin = lin * H["anc"][None, :, :, None]
             # to the canonical frame, then fold the mimic joints into the independent ones
             Jt = (lin @ Rc.T).transpose(0, 1, 3, 2) @ S  # (N, 5, 3, k)
             # Huber loss per vector (robust to targets the hand cannot follow, as dex-retargeting's),
@@ -404,29 +413,37 @@ class Retargeter:
             tips_all[act[~worse]] = tips[~worse]
             dirty[act] = False
             if worse.any():
-                # a step that made it worse: back to the best posture, and stop there
+                # a step that made it worse: back to the best posture, retried next iteration with a
+                # quarter of the step (from there), given up once the step has shrunk 64-fold
                 back = act[worse]
                 q[np.ix_(back, indep)] = last_qi[back]
                 q[np.ix_(back, hand_q)] = last_qi[back] @ S.T + moff
+                step_scale[back] *= 0.25
+                retry = back[step_scale[back] > 1.0 / 64]
+                dirty[back] = False
                 keep = ~worse
                 act, rr, JJ, qi, cost = act[keep], rr[keep], JJ[keep], qi[keep], cost[keep]
-                if len(act) == 0:
-                    break
+            else:
+                retry = act[:0]
+            if len(act) == 0:
+                act = retry
+                continue
             prev_cost[act] = cost
             last_qi[act] = qi
             JT = JJ.transpose(0, 2, 1)
             A = JT @ JJ + (o.damping + o.hand_regularization) * eyek
             b = -(JT @ rr[..., None])[..., 0] + o.hand_regularization * (ref[act] - qi)
-            dq = np.linalg.solve(A, b[..., None])[..., 0]
+            dq = np.linalg.solve(A, b[..., None])[..., 0] * step_scale[act][:, None]
             m = np.abs(dq).max(-1, keepdims=True)
             dq = dq * np.minimum(1.0, o.max_step / np.maximum(m, 1e-12))
             qn = np.clip(qi + dq, lo, hi)
             q[np.ix_(act, indep)] = qn
             q[np.ix_(act, hand_q)] = qn @ S.T + moff
-            dirty[act] = True
-            # converged: the (clamped) step no longer moves any joint noticeably
-            moved = np.abs(qn - qi).max(-1) > 1e-5
-            act = act[moved]
+            # converged: the (clamped) step no longer moves any joint noticeably (the tips stored for
+            # the diagnostics are then those before this last step: micrometres apart)
+            moved = np.abs(qn - qi).max(-1) > 2e-5
+            dirty[act] = moved
+            act = np.concatenate([act[moved], retry])
         if dirty.any():
             d = np.nonzero(dirty)[0]
             tips_all[d] = self._hand_fk(s, q[d])[0]
