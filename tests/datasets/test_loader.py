@@ -218,3 +218,13 @@ def test_absent_statistics_are_reported_at_open(data, tmp_path):
 def test_missing_dataset_is_reported(tmp_path):
     with pytest.raises(LoaderError, match="info.json"):
         MixtureDataset(MixtureRecipe("r", (MixtureSource(str(tmp_path / "nope")),)), EVAL)
+
+
+def test_dataset_pickles_for_spawned_workers(data):
+    import pickle
+
+    ds = MixtureDataset(_recipe(data), EVAL)
+    before = ds[3]
+    clone = pickle.loads(pickle.dumps(ds))  # after decoding: FFmpeg objects must not travel
+    torch.testing.assert_close(clone[3]["observation.images.head"], before["observation.images.head"])
+    assert clone.decoder.stats["indexed"] == ds.decoder.stats["indexed"]  # indices travelled

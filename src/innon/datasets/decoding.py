@@ -106,6 +106,12 @@ class FrameDecoder:
         self._reformatter = None  # our own swscale context: PyAV's shared one may own threads
         self.stats = {"indexed": 0, "decoded": 0, "continued": 0, "fallback": 0}
 
+    def __getstate__(self) -> dict:
+        # Picklable for spawn-started DataLoader workers: indices travel, FFmpeg objects do not.
+        state = self.__dict__.copy()
+        state.update(_contexts=OrderedDict(), _fallback=OrderedDict(), _reformatter=None, _forked=[], _pid=-1)
+        return state
+
     def _check_fork(self) -> None:
         # Decoder contexts must not be shared across a fork (DataLoader workers): start afresh.
         # Packet indices are plain arrays and stay (copy-on-write shared with the parent).
