@@ -66,8 +66,9 @@ def test_two_process_ddp_equals_one_process(mixed_dataset, tmp_path):
 def test_sigkill_then_resume_equals_uninterrupted(mixed_dataset, tmp_path):
     ref, cut = tmp_path / "ref", tmp_path / "cut"
     steps = 8
-    _run(_args(mixed_dataset, ref, steps, 4, "--save-every", "2"))
-    cmd = [sys.executable, "-m", "innon.cli", *_args(mixed_dataset, cut, steps, 4, "--save-every", "2")]
+    ema = ("optim.ema_decay=0.9",)
+    _run(_args(mixed_dataset, ref, steps, 4, "--save-every", "2", *ema))
+    cmd = [sys.executable, "-m", "innon.cli", *_args(mixed_dataset, cut, steps, 4, "--save-every", "2", *ema)]
     p = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.time() + 240
@@ -82,12 +83,13 @@ def test_sigkill_then_resume_equals_uninterrupted(mixed_dataset, tmp_path):
             p.kill()
     done = [s for s, _ in list_checkpoints(cut / "checkpoints")]
     assert done and max(done) < steps, f"killed too late: {done}"
-    res = _run(_args(mixed_dataset, cut, steps, 4, "--save-every", "2", "--resume"))
+    res = _run(_args(mixed_dataset, cut, steps, 4, "--save-every", "2", "--resume", *ema))
     assert "resumed from" in res.stdout
     a = latest_checkpoint(ref / "checkpoints")
     b = latest_checkpoint(cut / "checkpoints")
     assert a.name == b.name == f"step_{steps:08d}"
-    assert _max_diff(load_weights(a / "model.safetensors"), load_weights(b / "model.safetensors")) == 0.0
+    for f in ("model.safetensors", "ema.safetensors"):
+        assert _max_diff(load_weights(a / f), load_weights(b / f)) == 0.0, f
     sa = torch.load(a / "optimizer.pt", weights_only=False)
     sb = torch.load(b / "optimizer.pt", weights_only=False)
     assert all(torch.equal(sa["state"][k]["exp_avg"], sb["state"][k]["exp_avg"]) for k in sa["state"])
@@ -110,3 +112,16 @@ def test_sigkill_then_resume_equals_uninterrupted(mixed_dataset, tmp_path):
     m = Human0.from_pretrained(b)
     assert m.cfg.name == "tiny" and m.tokenizer is not None
     assert len(list_checkpoints(cut / "checkpoints")) == 2  # demo keeps the last 2
+
+
+def test_two_process_fsdp2_matches_one_process(mixed_dataset, tmp_path):
+    one, two = tmp_path / "one", tmp_path / "fsdp"
+    _run(_args(mixed_dataset, one, 2, 4))
+    _run(_args(mixed_dataset, two, 2, 4, "--parallel", "fsdp"), nproc=2)
+    assert _losses(one) == pytest.approx(_losses(two), rel=1e-4, abs=1e-5)
+    b = latest_checkpoint(two / "checkpoints")
+    w1 = load_weights(latest_checkpoint(one / "checkpoints") / "model.safetensors")
+    assert _max_diff(w1, load_weights(b / "model.safetensors")) < 1e-5
+    from innon.model import Human0
+
+    assert Human0.from_pretrained(b).tokenizer is not None  # gathered weights + config + tokenizer

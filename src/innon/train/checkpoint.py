@@ -135,10 +135,10 @@ def write_checkpoint(
     barrier()
     torch.save(rng_state(), tmp / "rng" / f"rank_{rank:05d}.pt")
     if rank == 0:
+        if model_state is not None:
+            save_weights(model_state, tmp / "model.safetensors")
         if write_model is not None:  # the model's own files (save_pretrained: weights, config, tokenizer)
             write_model(tmp)
-        elif model_state is not None:
-            save_weights(model_state, tmp / "model.safetensors")
         if ema_state is not None:
             save_weights(ema_state, tmp / "ema.safetensors")
         if optimizer_state is not None:

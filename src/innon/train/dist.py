@@ -76,9 +76,25 @@ def shutdown(info: DistInfo) -> None:
 
 
 def _layer_modules(model: nn.Module) -> list[nn.Module]:
-    """Transformer blocks to shard one by one (SigLIP encoder layers, Gemma decoder layers)."""
-    names = ("DecoderLayer", "EncoderLayer", "Block")
-    return [m for m in model.modules() if any(type(m).__name__.endswith(n) for n in names)]
+    """The units to shard one by one: FSDP2 gathers a unit's parameters in its forward pre-hook,
+    so a unit must be a module that is CALLED. SigLIP encoder layers are; Human0 runs the Gemma
+    decoder layers of its two experts by hand (shared attention), calling their norms, q/k/v/o
+    projections and MLPs, so those are the units there."""
+    units: list[nn.Module] = []
+    for m in model.modules():
+        name = type(m).__name__
+        if name.endswith("EncoderLayer"):
+            units.append(m)
+        elif name.endswith("DecoderLayer"):
+            attn = getattr(m, "self_attn", None)
+            for child in ("input_layernorm", "post_attention_layernorm", "mlp"):
+                if hasattr(m, child):
+                    units.append(getattr(m, child))
+            if attn is not None:
+                units += [
+                    getattr(attn, p) for p in ("q_proj", "k_proj", "v_proj", "o_proj") if hasattr(attn, p)
+                ]
+    return units
 
 
 def wrap_model(model: nn.Module, info: DistInfo, parallel: str, bf16: bool) -> nn.Module:

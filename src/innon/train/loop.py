@@ -176,9 +176,12 @@ def _loss_kwargs(model: nn.Module) -> set[str]:
         return set()
 
 
-def _call_loss(model: nn.Module, wrapped: nn.Module, batch: dict, kwargs: dict) -> dict[str, torch.Tensor]:
-    if wrapped is not model:
-        # DDP/FSDP hooks run in forward(): route compute_loss through it
+def _call_loss(
+    model: nn.Module, wrapped: nn.Module, batch: dict, kwargs: dict, via_forward: bool
+) -> dict[str, torch.Tensor]:
+    if via_forward:
+        # DDP's and FSDP2's hooks (gradient sync, parameter unsharding) run around forward():
+        # route compute_loss through it (FSDP2 shards the model in place, so wrapped is model)
         return wrapped(batch, _innon_loss_kwargs=kwargs)
     return model.compute_loss(batch, **kwargs)
 
@@ -330,6 +333,7 @@ def train(
     opt = build_optimizer(wrapped, recipe.optim)
     ema = EMA(model, recipe.optim.ema_decay) if recipe.optim.ema_decay > 0 else None
     loss_kw = _loss_kwargs(model)
+    via_forward = wrapped is not model or recipe.parallel == "fsdp"
     mcfg = getattr(model, "cfg", None) or getattr(model, "config", None)
     horizon = getattr(mcfg, "action_horizon", None)
     adim = getattr(mcfg, "action_dim", None)
@@ -403,7 +407,7 @@ def train(
             elif hasattr(model, "set_step"):  # the GRL coefficient's ramp
                 model.set_step(step)
             with no_sync(wrapped, recipe.parallel, a < len(micro) - 1), autocast:
-                out_d = dict(_call_loss(model, wrapped, batch, kw))
+                out_d = dict(_call_loss(model, wrapped, batch, kw, via_forward))
                 if "fm_loss" in out_d and total > 0:
                     scale = counts[a] * parts / total
                     out_d["loss"] = out_d["loss"] + out_d["fm_loss"] * (scale - 1.0)
@@ -452,7 +456,9 @@ def train(
                 cur,
                 rank=info.rank,
                 model_state=_model_state(wrapped, info, recipe.parallel) if not can_save else None,
-                write_model=(lambda d: model.save_pretrained(d)) if can_save else None,
+                write_model=(lambda d: model.save_pretrained(d))
+                if can_save
+                else (lambda d: _tokenizer_files(model, d)),
                 ema_state=ema.state_dict() if ema is not None else None,
                 optimizer_state=_optim_state(wrapped, opt, recipe.parallel),
                 trainer_state={
@@ -485,6 +491,16 @@ def train(
         samples_per_s=done * recipe.batch_size / el if el > 0 else 0.0,
         peak_memory_gb=peak,
     )
+
+
+def _tokenizer_files(model: nn.Module, d: Path) -> None:
+    """The tokenizer files save_pretrained would write (FSDP/LoRA checkpoints write weights themselves)."""
+    tok = getattr(model, "tokenizer", None)
+    if tok is None or not hasattr(tok, "tokenizer"):
+        return
+    tok.tokenizer.save(str(d / "tokenizer.json"))
+    meta = {"max_len": tok.max_len, "bos_id": tok.bos_id, "pad_id": tok.pad_id}
+    (d / "tokenizer_config.json").write_text(json.dumps(meta))
 
 
 def _config_json(cfg) -> str | None:
