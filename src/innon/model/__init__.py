@@ -10,24 +10,21 @@ Public API::
 See docs/MODEL.md.
 """
 
-from .config import DiscriminatorConfig, GemmaSpec, Human0Config, VisionSpec, get_config, list_configs
-from .human0 import Human0, PrefixCache, make_attention_mask, sincos_time_embedding
-from .pi0_weights import LoadReport, load_pi0_checkpoint
-from .tokenizer import PromptTokenizer, byte_tokenizer
+from innon._lazy import lazy_exports
 
-__all__ = [
-    "DiscriminatorConfig",
-    "GemmaSpec",
-    "Human0",
-    "Human0Config",
-    "LoadReport",
-    "PrefixCache",
-    "PromptTokenizer",
-    "VisionSpec",
-    "byte_tokenizer",
-    "get_config",
-    "list_configs",
-    "load_pi0_checkpoint",
-    "make_attention_mask",
-    "sincos_time_embedding",
-]
+__getattr__, __all__ = lazy_exports(
+    __name__,
+    {
+        "config": (
+            "DiscriminatorConfig",
+            "GemmaSpec",
+            "Human0Config",
+            "VisionSpec",
+            "get_config",
+            "list_configs",
+        ),
+        "human0": ("Human0", "PrefixCache", "make_attention_mask", "sincos_time_embedding"),
+        "pi0_weights": ("LoadReport", "load_pi0_checkpoint"),
+        "tokenizer": ("PromptTokenizer", "byte_tokenizer"),
+    },
+)
