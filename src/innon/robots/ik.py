@@ -72,8 +72,8 @@ class RetargetResult:
 
 
 def _rodrigues_axes(js, axes):
-    """World axes and origins of joints: js list of (T, 4, 4), axes (K, 3) -> (T, K, 3), (T, K, 3)."""
-    M = np.stack(js, 1)
+    """World axes and origins of joints: js (T, K, 4, 4), axes (K, 3) -> (T, K, 3), (T, K, 3)."""
+    M = js
     a = (M[..., :3, :3] @ axes[..., None])[..., 0]
     return a, M[..., :3, 3]
 
@@ -111,7 +111,7 @@ class Retargeter:
             # wrist) bounds how far from the first arm joint the wrist can get; beyond it a target
             # is surely unreachable and restarts are pointless (and would only jitter the output)
             frn, jsn = plan.run(robot.nominal_q[None], batched=True)
-            pts = np.stack([j[0, :3, 3] for j in jsn] + [frn[0, 0, :3, 3]])
+            pts = np.concatenate([jsn[0, :, :3, 3], frn[0, :1, :3, 3]])
             reach = np.linalg.norm(np.diff(pts, axis=0), axis=-1).sum()
             self.arm[s] = {
                 "q": arm_q,
@@ -208,13 +208,13 @@ class Retargeter:
             pe_all[better], re_all[better] = pe[~worse], re[~worse]
             dirty[act] = False
             if worse.any():
-                qf[np.ix_(act[worse], idx)] = last_qa[act[worse]]
+                qf[act[worse][:, None], idx] = last_qa[act[worse]]
             done |= cost > 0.999 * prev_cost[act]
             prev_cost[act] = np.minimum(cost, prev_cost[act])
             if done.any():
                 keep = ~done
                 act, P, ep, er, qa_full = act[keep], P[keep], ep[keep], er[keep], qa_full[keep]
-                js = [j[keep] for j in js]
+                js = js[keep]
             if len(act) == 0:
                 break
             a, org = _rodrigues_axes(js, A["axes"])
@@ -242,9 +242,9 @@ class Retargeter:
                 J = J * ~blocked[:, None, :]
             m = np.abs(dq).max(-1, keepdims=True)
             dq = dq * np.minimum(1.0, o.max_step / np.maximum(m, 1e-12))
-            qn = np.clip(qa + dq, lo, hi)
+            qn = np.minimum(np.maximum(qa + dq, lo), hi)
             last_qa[act] = qa
-            qf[np.ix_(act, idx)] = qn
+            qf[act[:, None], idx] = qn
             step = np.abs(qn - qa).max(-1)
             # a step this small changes the error by well under a micrometre: no re-evaluation
             dirty[act] = step > 1e-7
@@ -416,8 +416,8 @@ class Retargeter:
                 # a step that made it worse: back to the best posture, retried next iteration with a
                 # quarter of the step (from there), given up once the step has shrunk 64-fold
                 back = act[worse]
-                q[np.ix_(back, indep)] = last_qi[back]
-                q[np.ix_(back, hand_q)] = last_qi[back] @ S.T + moff
+                q[back[:, None], indep] = last_qi[back]
+                q[back[:, None], hand_q] = last_qi[back] @ S.T + moff
                 step_scale[back] *= 0.25
                 retry = back[step_scale[back] > 1.0 / 64]
                 dirty[back] = False
@@ -436,9 +436,9 @@ class Retargeter:
             dq = np.linalg.solve(A, b[..., None])[..., 0] * step_scale[act][:, None]
             m = np.abs(dq).max(-1, keepdims=True)
             dq = dq * np.minimum(1.0, o.max_step / np.maximum(m, 1e-12))
-            qn = np.clip(qi + dq, lo, hi)
-            q[np.ix_(act, indep)] = qn
-            q[np.ix_(act, hand_q)] = qn @ S.T + moff
+            qn = np.minimum(np.maximum(qi + dq, lo), hi)
+            q[act[:, None], indep] = qn
+            q[act[:, None], hand_q] = qn @ S.T + moff
             # converged: the (clamped) step no longer moves any joint noticeably (the tips stored for
             # the diagnostics are then those before this last step: micrometres apart)
             moved = np.abs(qn - qi).max(-1) > 2e-5
@@ -649,9 +649,14 @@ def _norm(x):
 
 
 def _cross(a, b):
+    a, b = np.broadcast_arrays(a, b)
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
+    out = np.empty(a.shape)
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
 
 
 def _mimic_offsets(robot, hand_q) -> np.ndarray:

@@ -177,7 +177,7 @@ class Plan:
         m, d = self._model, self._data
         T = q.shape[0]
         fr = np.empty((T, len(self._frames_joint), 4, 4))
-        js = [np.empty((T, 4, 4)) for _ in self.jac_joints]
+        jst = np.empty((T, len(self.jac_joints), 4, 4))
         for t in range(T):
             pin.forwardKinematics(m, d, q[t])
             oMi = d.oMi
@@ -186,11 +186,11 @@ class Plan:
                 M = oMi[j] if rinv is None else rinv * oMi[j]
                 fr[t, f] = M.homogeneous @ P
             for k, j in enumerate(self.jac_joints):
-                js[k][t] = (oMi[j] if rinv is None else rinv * oMi[j]).homogeneous
-        return fr, js
+                jst[t, k] = (oMi[j] if rinv is None else rinv * oMi[j]).homogeneous
+        return fr, jst
 
     def run(self, q, batched: bool | None = None):
-        """-> (frame poses (T, F, 4, 4), [joint poses (T, 4, 4) for jac_joints])."""
+        """-> (frame poses (T, F, 4, 4), joint poses of jac_joints: numpy (T, K, 4, 4) / torch list of (T, 4, 4))."""
         is_t = torch is not None and isinstance(q, torch.Tensor)
         if (
             not is_t
@@ -230,4 +230,6 @@ class Plan:
         for j in self.jac_joints:
             lev, i = self.where[j]
             js.append(world[lev + 1][:, i])
+        if not is_t:
+            js = np.stack(js, 1) if js else np.zeros((T, 0, 4, 4))
         return fr, js
