@@ -194,7 +194,7 @@ def plot_probabilities(results: dict[str, ProbeResult], png: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(1.8 + 2.2 * len(results), 3.8))
+    fig, ax = plt.subplots(figsize=(2.0 + 3.2 * len(results), 3.8))
     data, ticks, pos = [], [], []
     for k, (name, r) in enumerate(results.items()):
         p, y = np.asarray(r.p_human), np.asarray(r.labels)

@@ -23,8 +23,8 @@ class Demo:
 
     out: Path = arg(Path("demo_out"), help="output folder")
     frames: int = arg(90, help="length of the built-in sequence (frames at 30 Hz)")
-    human_episodes: int = arg(6, help="rendered human episodes")
-    robot_episodes: int = arg(6, help="rendered robot episodes")
+    human_episodes: int = arg(8, help="rendered human episodes")
+    robot_episodes: int = arg(8, help="rendered robot episodes")
     episode_frames: int = arg(30, help="frames per rendered episode")
     steps: int = arg(0, help="training steps per model (0: the demo recipe's)")
     batch_size: int = arg(0, help="global batch (0: the demo recipe's)")

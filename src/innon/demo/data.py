@@ -22,8 +22,8 @@ TASKS = ("reach for the red cube", "reach for the green can")
 
 @dataclass(frozen=True)
 class DemoDataConfig:
-    human_episodes: int = 6
-    robot_episodes: int = 6
+    human_episodes: int = 8
+    robot_episodes: int = 8
     frames: int = 30  # per episode, at 30 Hz
     seed: int = 0
 

@@ -62,7 +62,7 @@ def _train(recipe_name: str, data: Path, out: Path, discriminator: bool, cfg: De
 
 
 def format_table(rows: list[RunSummary]) -> str:
-    head = ("model", "final loss", "FM loss", "disc. accuracy", "probe accuracy (held out)")
+    head = ("model", "final loss", "FM loss", "disc. accuracy", "probe accuracy (held-out episodes)")
     body = [
         (
             r.name,
@@ -194,7 +194,9 @@ def run_demo(out: Path, cfg: DemoConfig = DemoConfig()) -> dict:
         )
         timings[f"probe_{tag}_s"] = time.perf_counter() - t0
         probes[name] = pr
-        m = res.metrics
+        # the last log window is noisy (the adversarial game oscillates): average the final 10 %
+        tail = [h for h in res.history if h["step"] > res.step - max(res.step // 10, 1)] or [res.metrics]
+        m = {k: float(np.mean([h[k] for h in tail if k in h])) for k in ("loss", "fm_loss", "disc_acc")}
         rows.append(
             RunSummary(
                 name=name,
@@ -229,6 +231,8 @@ def run_demo(out: Path, cfg: DemoConfig = DemoConfig()) -> dict:
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     md = [
         "# innon demo",
+        "",
+        "Losses and discriminator accuracy: mean over the last 10 % of training steps.",
         "",
         table,
         "",

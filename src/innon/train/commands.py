@@ -60,6 +60,14 @@ class Train:
         info = init_distributed()
         try:
             res = train(recipe, info=info)
+        except RecipeError as e:  # e.g. missing pi0 weights or data: a message, not a traceback
+            print(f"innon train {recipe.name}: {e}")
+            return 2
+        except (FileNotFoundError, ValueError) as e:
+            if type(e).__name__ not in ("LoaderError", "MixtureError", "DatasetError", "FileNotFoundError"):
+                raise
+            print(f"innon train {recipe.name}: {e}")
+            return 2
         finally:
             shutdown(info)
         if info.is_main:

@@ -203,7 +203,7 @@ _register(
         # loading in the main process: a forked loader worker can deadlock in PyAV once the parent has decoded
         data=DataSpec(mixture="", path="demo_out/data", human_fraction=0.5, augment=False, num_workers=0),
         optim=OptimSpec(lr=1e-3, min_lr=1e-4, warmup_steps=20, ema_decay=0.0),
-        steps=300,
+        steps=500,
         batch_size=16,
         save_every=100,
         keep_last=2,
