@@ -8,6 +8,8 @@
 3. With CUDA: the full `human0` post-training step (batch 10, bf16 autocast, gradient
    checkpointing), peak memory and steps/s. Without a GPU this prints that none was available.
 
+Both CPU measurements use the recipe's `cpu_threads` (1 for `demo`).
+
 Run: .venv/bin/python benchmarks/train.py [--steps 20] [--batch-size 16]
 """
 
@@ -86,12 +88,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--batch-size", type=int, default=16)
-    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = ap.parse_args()
     import torch
-
-    if args.threads:
-        torch.set_num_threads(args.threads)
     from tests.train.synth import write_mixed
 
     from innon.train import resolve, train
