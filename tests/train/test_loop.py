@@ -114,14 +114,18 @@ def test_sigkill_then_resume_equals_uninterrupted(mixed_dataset, tmp_path):
     assert len(list_checkpoints(cut / "checkpoints")) == 2  # demo keeps the last 2
 
 
-def test_two_process_fsdp2_matches_one_process(mixed_dataset, tmp_path):
+def test_two_process_fsdp2_matches_one_process_and_resumes(mixed_dataset, tmp_path):
     one, two = tmp_path / "one", tmp_path / "fsdp"
-    _run(_args(mixed_dataset, one, 2, 4))
-    _run(_args(mixed_dataset, two, 2, 4, "--parallel", "fsdp"), nproc=2)
-    assert _losses(one) == pytest.approx(_losses(two), rel=1e-4, abs=1e-5)
-    b = latest_checkpoint(two / "checkpoints")
-    w1 = load_weights(latest_checkpoint(one / "checkpoints") / "model.safetensors")
-    assert _max_diff(w1, load_weights(b / "model.safetensors")) < 1e-5
+    ema = ("optim.ema_decay=0.9",)
+    _run(_args(mixed_dataset, one, 3, 4, *ema))
+    _run(_args(mixed_dataset, two, 2, 4, "--parallel", "fsdp", *ema), nproc=2)
+    assert _losses(one)[:2] == pytest.approx(_losses(two), rel=1e-4, abs=1e-5)
+    # resume the sharded run for its third step (full state dicts gathered / re-sharded)
+    _run(_args(mixed_dataset, two, 3, 4, "--parallel", "fsdp", "--resume", *ema), nproc=2)
+    a, b = latest_checkpoint(one / "checkpoints"), latest_checkpoint(two / "checkpoints")
+    assert a.name == b.name == "step_00000003"
+    for f in ("model.safetensors", "ema.safetensors"):
+        assert _max_diff(load_weights(a / f), load_weights(b / f)) < 1e-5, f
     from innon.model import Human0
 
     assert Human0.from_pretrained(b).tokenizer is not None  # gathered weights + config + tokenizer

@@ -225,9 +225,10 @@ def _load_states(wrapped: nn.Module, opt, path: Path, optim_sd: dict | None, par
             set_optimizer_state_dict,
         )
 
-        opts = StateDictOptions(full_state_dict=True)
-        set_model_state_dict(wrapped, weights, options=opts)
+        set_model_state_dict(wrapped, weights, options=StateDictOptions(full_state_dict=True))
         if optim_sd is not None:
+            # parameters that never get a gradient (the backbone's last o_proj/MLP) have no state
+            opts = StateDictOptions(full_state_dict=True, strict=False)
             set_optimizer_state_dict(wrapped, opt, optim_sd, options=opts)
         return
     unwrap(wrapped).load_state_dict(weights, strict=True)
