@@ -76,4 +76,5 @@ def test_ema_tracks_the_weights():
         lin.weight.add_(1.0)
     before = ema.state_dict()["weight"].clone()
     ema.update(lin)
-    assert torch.allclose(ema.state_dict()["weight"], before + 0.5)
+    # w + 1 rounds in float32, so compare with an absolute tolerance
+    assert torch.allclose(ema.state_dict()["weight"], before + 0.5, atol=1e-6)
