@@ -128,7 +128,12 @@ def project_keypoints(
     cam_W = head_W @ cam.head_from_camera  # (T,4,4)
     R, p = cam_W[:, :3, :3], cam_W[:, :3, 3]
     rel = points_W - p[:, None, None, :]
-    x = np.einsum("tji,tskj->tski", R, rel)  # R^T (X - p)
+    return pinhole_keypoints(np.einsum("tji,tskj->tski", R, rel), valid, cam)  # R^T (X - p)
+
+
+def pinhole_keypoints(x: np.ndarray, valid: np.ndarray, cam: Camera) -> np.ndarray:
+    """Camera-frame points (T,2,6,3) -> keypoints_2d (T,24); NaN behind the camera or off the image."""
+    T = x.shape[0]
     z = x[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         u = cam.K[0, 0] * x[..., 0] / z + cam.K[0, 1] * x[..., 1] / z + cam.K[0, 2]

@@ -9,7 +9,7 @@ import numpy as np
 
 from innon.space import HumanCentricState, episode_world_frame
 
-from ..common import KEYPOINT_DIM, Camera, EpisodeError, Sync, assemble
+from ..common import KEYPOINT_DIM, Camera, EpisodeError, Sync, assemble, pinhole_keypoints
 
 
 @lru_cache(maxsize=8)
@@ -44,14 +44,7 @@ def project_state(st: HumanCentricState, cam: Camera | None) -> np.ndarray:
     tv = np.stack([mask[:, layout.FINGERTIPS[s]].reshape(T, 5, 3).all(-1) for s in layout.SIDES], 1)
     valid = np.concatenate([wv[..., None], tv & wv[..., None]], axis=2)
     C = np.linalg.inv(cam.head_from_camera)
-    x = pts @ C[:3, :3].T + C[:3, 3]
-    z = x[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = cam.K[0, 0] * x[..., 0] / z + cam.K[0, 1] * x[..., 1] / z + cam.K[0, 2]
-        v = cam.K[1, 1] * x[..., 1] / z + cam.K[1, 2]
-    vis = valid & (z > 1e-6) & (u >= -0.5) & (u <= cam.width - 0.5) & (v >= -0.5) & (v <= cam.height - 0.5)
-    uv = np.stack([np.where(vis, u, np.nan), np.where(vis, v, np.nan)], -1)
-    return uv.reshape(T, KEYPOINT_DIM).astype(np.float32)
+    return pinhole_keypoints(pts @ C[:3, :3].T + C[:3, 3], valid, cam)
 
 
 def robot_episode(
