@@ -78,3 +78,26 @@ def test_ema_tracks_the_weights():
     ema.update(lin)
     # w + 1 rounds in float32, so compare with an absolute tolerance
     assert torch.allclose(ema.state_dict()["weight"], before + 0.5, atol=1e-6)
+
+
+def test_pi0_baseline_takes_the_unified_vectors_through_pi0_projections():
+    import dataclasses
+
+    from innon.model import Human0, get_config
+    from innon.space.layout import DIM
+    from innon.train import get_recipe
+    from innon.train.build import model_config
+
+    spec = get_recipe("posttrain-pi0").model
+    cfg = model_config(spec)
+    assert cfg.projections == "pi0" and not cfg.discriminator.enabled
+    assert cfg.state_dim == cfg.action_dim == DIM  # stock pi0 is 32-wide: these are re-initialised
+    # the same recipe at tiny sizes trains on 59-d batches
+    tiny = model_config(dataclasses.replace(spec, config="tiny", init=""))
+    tiny = tiny.replace(projections="pi0")
+    model = Human0(tiny)
+    assert model.action_out_proj.out_features == DIM
+    out = model.compute_loss(_batch(model))
+    out["loss"].backward()
+    assert torch.isfinite(out["loss"]) and torch.equal(out["loss"], out["fm_loss"])  # no discriminator term
+    assert get_config("pi0").state_dim == 32

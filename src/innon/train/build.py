@@ -27,6 +27,8 @@ def model_config(spec: ModelSpec):
     kw: dict[str, Any] = {"discriminator": disc}
     if spec.action_horizon:
         kw["action_horizon"] = spec.action_horizon
+    if spec.vector_dim:
+        kw["state_dim"] = kw["action_dim"] = spec.vector_dim
     return cfg.replace(**kw)
 
 

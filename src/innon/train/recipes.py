@@ -14,6 +14,8 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args, get_origin
 
+from innon.space.layout import DIM
+
 
 class RecipeError(ValueError):
     """Unknown recipe, unknown override key or a value of the wrong type."""
@@ -33,6 +35,9 @@ class ModelSpec:
     grl_schedule: Literal["constant", "ganin"] = "constant"
     grl_ramp_steps: int = 10000  # ganin schedule: steps to ramp the GRL coefficient up
     action_horizon: int = 0  # 0: the model config's
+    # state/action width, 0 = the model config's. The stock-pi0 baseline takes the unified 59-d
+    # vectors through pi0's own linear projections, re-initialised at that width (32 in pi0).
+    vector_dim: int = 0
     gradient_checkpointing: bool = False
     freeze_vision: bool = False
     lora_rank: int = 0  # >0: LoRA adapters (peft) on the backbone's attention/MLP projections
@@ -191,7 +196,9 @@ _register(
     _POST.replace(
         name="posttrain-pi0",
         description="baseline: stock pi0 (32-d padded projections, no discriminator) fine-tuned on the robot data",
-        model=ModelSpec(config="pi0", init=_PI0_INIT, discriminator=False, gradient_checkpointing=True),
+        model=ModelSpec(
+            config="pi0", init=_PI0_INIT, discriminator=False, vector_dim=DIM, gradient_checkpointing=True
+        ),
         data=DataSpec(mixture="posttrain_ontask", root="data", human_fraction=0.0),
     )
 )
