@@ -53,6 +53,7 @@ class IKOptions:
     smooth_tolerance: float = 2e-4  # m (+ rotation_weight x rad) of task error a smoothing step may cost
     sequence_step: float = 0.05  # m: median wrist-target step below which the input is a sequence
     coarse_stride: int = 4  # warm start: levels of every 4^k-th frame, coarse to fine
+    single_frame: bool = True  # one frame: the Pinocchio single-frame solver (`single.py`)
 
 
 @dataclass(frozen=True)
@@ -82,6 +83,7 @@ class Retargeter:
     def __init__(self, robot, options: IKOptions | None = None):
         self.robot = robot
         self.opt = options or IKOptions()
+        self._single = None
         tree = robot.tree
         self.qjoint = {int(tree.q_index[j]): j for j in range(1, len(tree.names))}
         mimic_set = set(robot.mimic_joint.tolist())
@@ -301,7 +303,9 @@ class Retargeter:
             q[bi[better]] = pick[better]
             _, _, ep_b, er_b = self._arm_error(s, q[bi], target[bi])
             ep[bi], er[bi] = np.linalg.norm(ep_b, axis=-1), np.linalg.norm(er_b, axis=-1)
-        q[~valid] = np.where(np.isfinite(held[~valid]), held[~valid], q[~valid])
+        # only this arm's joints (the other side, solved earlier, keeps its solution)
+        inv = np.nonzero(~valid)[0][:, None]
+        q[inv, idx] = np.where(np.isfinite(held[inv, idx]), held[inv, idx], q[inv, idx])
         # branch continuity: where consecutive frames jump (another IK branch), re-solve the later
         # frame from the earlier one's posture and keep that if it is as good; this walks along
         # the jump's segment, so it is capped per call
@@ -538,6 +542,14 @@ class Retargeter:
             ok = tg["wv"][1:] & tg["wv"][:-1]
             if ok.any():
                 sequence = bool(np.median(np.linalg.norm(np.diff(wp, axis=0), axis=-1)[ok]) < o.sequence_step)
+        if T == 1 and o.single_frame:
+            if self._single is None:
+                from .single import SingleFrame
+
+                self._single = SingleFrame(self)
+            out = self._single.solve(tg, q0, objective)
+            if out is not None:
+                return self._result(*out, wv)
         strides, st_ = [], 1
         while warm_start and sequence and o.coarse_stride > 1 and T / (st_ * o.coarse_stride) >= 8:
             st_ *= o.coarse_stride
@@ -566,9 +578,11 @@ class Retargeter:
                 rb.clip(np.stack([np.interp(t, prev_idx, prev_q[:, j]) for j in range(rb.nq)], 1))
             )
             q_hold = q_start
-        q, pe, re, tip_err, hand_valid, hand_reached = self._run(
-            tg, q_start, q_hold, objective, random_restarts=not strides
-        )
+        out = self._run(tg, q_start, q_hold, objective, random_restarts=not strides)
+        return self._result(*out, wv)
+
+    def _result(self, q, pe, re, tip_err, hand_valid, hand_reached, wv):
+        rb, o = self.robot, self.opt
         q = rb.apply_mimic(rb.clip(q))
         q = np.where(np.isfinite(q), q, rb.nominal_q)
         q = np.clip(q, rb.lower, rb.upper)
