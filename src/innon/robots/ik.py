@@ -41,7 +41,9 @@ class IKOptions:
     reach_rotation: float = np.deg2rad(5.0)
     reach_fingertip: float = 0.01
     restarts: int = 6
-    pair_weight: float = 0.1  # thumb->finger vectors (x4 when the target pair pinches)
+    # thumb->finger vectors (x4 when the target pair pinches); dex-retargeting weighs a finger pair 1/15
+    # of a wrist vector (Huber, mostly linear here): 1/15 and 0.05 both measured in docs/ROBOTS.md
+    pair_weight: float = 0.05
     huber_delta: float = 0.005  # m; 0 for plain least squares
     pinch_distance: float = 0.03
     hand_regularization: float = 1e-6  # pull toward the start posture (biases the fit: keep small)
