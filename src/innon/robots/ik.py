@@ -280,17 +280,23 @@ class Retargeter:
             return (1 - o.smooth) * nom + o.smooth * nb
 
         q, ep, er = self._arm_iterate(s, q, target, o.iterations, ref_fn)
-        bad = (ep > o.tol_position * 5) | (er > o.tol_rotation * 5)
-        bad &= np.linalg.norm(target[:, :3, 3] - self.arm[s]["origin"], axis=-1) <= self.arm[s]["reach"]
-        if bad.any() and o.restarts > 0:
+        near = np.linalg.norm(target[:, :3, 3] - self.arm[s]["origin"], axis=-1) <= self.arm[s]["reach"]
+        rng = np.random.default_rng(0)
+        # round 0: the neighbouring frames' solutions and a few random in-limit seeds; round 1 (random
+        # restarts only, for frames still off target: local minima of wide-range arms such as G1's)
+        # the nominal posture and twice as many random seeds
+        for rnd in range(2 if random_restarts else 1):
+            bad = near & ((ep > o.tol_position * 5) | (er > o.tol_rotation * 5))
+            if not bad.any() or o.restarts <= 0:
+                break
             bi = np.nonzero(bad)[0]
-            rng = np.random.default_rng(0)
-            seeds = []
-            # warm starts from the neighbouring frames' solutions, then random in-limit seeds
-            seeds.append(q[np.clip(bi - 1, 0, T - 1)][:, idx])
-            seeds.append(q[np.clip(bi + 1, 0, T - 1)][:, idx])
-            for _ in range(o.restarts if random_restarts else 0):
-                seeds.append(lo + (hi - lo) * rng.random((len(bi), len(idx))))
+            if rnd == 0:
+                seeds = [q[np.clip(bi - 1, 0, T - 1)][:, idx], q[np.clip(bi + 1, 0, T - 1)][:, idx]]
+                n_rand = o.restarts if random_restarts else 0
+            else:
+                seeds = [np.broadcast_to(nom, (len(bi), len(idx)))]
+                n_rand = 2 * o.restarts
+            seeds += [lo + (hi - lo) * rng.random((len(bi), len(idx))) for _ in range(n_rand)]
             K = len(seeds)
             qs = np.tile(q[bi], (K, 1))
             qs[:, idx] = np.concatenate(seeds, 0)
