@@ -1,26 +1,28 @@
 """Training-loader throughput: samples/s on one core at 240x320 with action chunks, vs a naive baseline.
 
-Writes a unified dataset with the real LeRobot v3 writer (default 16 episodes x 150 frames), then
-draws the same random sample indices (the mixture sampler's) through
+Writes a unified dataset with the real LeRobot v3 writer (default 16 episodes x 150 frames, the
+writer's default video encoding: all-intra GOP 1; ``--gop 4`` for the former default), then draws the same random sample indices (the mixture sampler's) through
 
 - ``innon``: ``MixtureDataset`` (packet-indexed shared decoder, chunks, normalisation, resize-with-pad
   to 224x224, pi0 augmentation in training mode);
 - ``naive``: the same dataset code, but each sample opens its video with PyAV, seeks to the frame
   (nearest keyframe before it) and decodes forward, as per-sample decoders do;
 
-for uniformly random frames (group=1, evaluation and training transforms) and for the sampler's
-GOP-run option (group=4: 4 consecutive frames of one GOP per draw; the naive loader gets the
-same indices, so it reopens the file for each of them),
+for uniformly random frames (group=1, evaluation and training transforms) and, when the GOP is
+longer than 1, for the sampler's GOP-run option (group=4: 4 consecutive frames of one GOP per draw;
+the naive loader gets the same indices, so it reopens the file for each of them),
 
 in the same process, one thread, and prints samples/s, the ratio, and the peak RSS (plus its
 growth over the timed run, to show memory stays bounded).
 
-    .venv/bin/python benchmarks/loader.py [--episodes 16] [--frames 150] [--samples 600] [--root DIR]
+    .venv/bin/python benchmarks/loader.py [--episodes 16] [--frames 150] [--samples 600] [--gop G] [--root DIR]
+    .venv/bin/python benchmarks/loader.py --gop-sweep 1,2,4,8   # size / quality / speed per GOP
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import resource
 import tempfile
 import time
@@ -31,6 +33,7 @@ import torch
 
 from innon.datasets.lerobot import HEAD_IMAGE, EpisodeData, LeRobotWriter
 from innon.datasets.loader import LoaderConfig, MixtureDataset
+from innon.datasets.video import DEFAULT_SPEC, VideoSpec
 from innon.space import layout
 
 
@@ -59,11 +62,11 @@ def scene(T: int, seed: int) -> np.ndarray:
     return frames
 
 
-def write(root: Path, episodes: int, frames: int) -> None:
+def write(root: Path, episodes: int, frames: int, spec: VideoSpec = DEFAULT_SPEC) -> None:
     if (root / "meta" / "info.json").is_file():
         return
     rng = np.random.default_rng(0)
-    with LeRobotWriter(root, fps=30) as w:
+    with LeRobotWriter(root, fps=30, video_spec=spec) as w:
         for k in range(episodes):
             state = np.cumsum(rng.normal(0, 0.01, (frames, layout.DIM)), 0).astype(np.float32)
             mask = np.ones((frames, layout.DIM), bool)
@@ -141,27 +144,76 @@ def compare(fast: MixtureDataset, naive: MixtureDataset, indices: np.ndarray, ro
     return float(np.median(rates["innon"])), float(np.median(rates["naive"])), _current_rss_mb() - rss0
 
 
+def gop_sweep(gops: list[int], reads: int = 300, rounds: int = 5) -> None:
+    """Per GOP: video bytes, PSNR against the source frames, and the cost of one random frame
+    (decoded and converted to the 168x224 content size) through the indexed decoder and through
+    open + seek + decode, on one 150-frame episode of the benchmark scene, at the writer's crf."""
+    from innon.datasets.decoding import FrameDecoder
+    from innon.datasets.video import encode_video, read_all
+
+    frames = scene(150, 3)
+    idx = np.random.default_rng(0).integers(0, len(frames), reads)
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = []
+        for g in gops:
+            path = str(Path(tmp) / f"g{g}.mp4")
+            encode_video(path, frames, fps=30, spec=VideoSpec(gop=g))
+            err = read_all(path).astype(np.float64) - frames
+            psnr = 10 * np.log10(255**2 / np.mean(err**2))
+            rows.append((g, path, Path(path).stat().st_size / len(frames), psnr, FrameDecoder()))
+        times: dict[int, dict[str, list[float]]] = {g: {"indexed": [], "open+seek": []} for g in gops}
+        for _ in range(rounds):  # interleaved rounds: the shared machine's load drifts
+            for g, path, _, _, dec in rows:
+                t = time.perf_counter()
+                for i in idx:
+                    dec.frame(path, int(i), size=(168, 224))
+                times[g]["indexed"].append((time.perf_counter() - t) / reads)
+                t = time.perf_counter()
+                for i in idx[: reads // 3]:
+                    naive_frame(path, int(i), (168, 224))
+                times[g]["open+seek"].append((time.perf_counter() - t) / (reads // 3))
+    print(
+        f"GOP sweep (one episode, 150 frames, crf {DEFAULT_SPEC.crf}; ms per random frame, median of {rounds}):"
+    )
+    for g, _, size, psnr, _ in rows:
+        fast, naive = (float(np.median(times[g][k])) * 1e3 for k in ("indexed", "open+seek"))
+        print(
+            f"  GOP {g:2d}: {size / 1e3:5.2f} kB/frame  PSNR {psnr:5.2f} dB  indexed decoder {fast:5.2f} ms  "
+            f"open+seek {naive:5.2f} ms"
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=16)
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--samples", type=int, default=600)
     ap.add_argument("--horizon", type=int, default=50)
+    ap.add_argument("--gop", type=int, default=DEFAULT_SPEC.gop, help="GOP of the written videos")
     ap.add_argument("--root", type=Path, default=None, help="dataset folder (written if absent)")
+    ap.add_argument("--gop-sweep", default="", help="e.g. 1,2,4,8: only compare GOPs (size, PSNR, speed)")
     args = ap.parse_args()
     torch.set_num_threads(1)  # per-core figures: one worker = one core
+    if args.gop_sweep:
+        gop_sweep([int(g) for g in args.gop_sweep.split(",")])
+        return
     tmp = None
     root = args.root
     if root is None:
         tmp = tempfile.TemporaryDirectory()
         root = Path(tmp.name) / "bench"
     t = time.perf_counter()
-    write(root, args.episodes, args.frames)
+    write(root, args.episodes, args.frames, VideoSpec(gop=args.gop))
+    info = json.loads((root / "meta" / "info.json").read_text())
+    gop = info["features"][HEAD_IMAGE]["info"]["video.g"]
+    mp4 = sum(p.stat().st_size for p in root.rglob("*.mp4"))
     print(
-        f"dataset: {args.episodes} episodes x {args.frames} frames at 240x320 ({time.perf_counter() - t:.1f} s)"
+        f"dataset: {info['total_episodes']} episodes, {info['total_frames']} frames at 240x320, GOP {gop}, "
+        f"{mp4 / info['total_frames'] / 1e3:.2f} kB/frame of video ({time.perf_counter() - t:.1f} s)"
     )
     results = {}
-    for train, group in ((False, 1), (True, 1), (False, 4), (True, 4)):
+    runs = ((False, 1), (True, 1), (False, 4), (True, 4)) if gop > 1 else ((False, 1), (True, 1))
+    for train, group in runs:
         cfg = LoaderConfig(action_horizon=args.horizon, train=train, normalization="quantile")
         fast = MixtureDataset.from_paths([root], cfg)
         idx = fast.sampler(seed=1, samples_per_epoch=args.samples, group=group).indices(args.samples)

@@ -15,6 +15,7 @@ from innon.datasets.video import (
     crop_resize,
     encode_video,
     read_all,
+    read_frames,
 )
 
 
@@ -103,3 +104,39 @@ def test_decode_resized_matches_exact_path(tmp_path):
     assert np.abs(left.astype(int) - crop_resize(dec[1:2, :, :640])).mean() < 2.0
     with pytest.raises(VideoError, match="frame 9 requested"):
         decode_resized(p, [9])
+
+
+def _decode_in_forked_child(path, index: int, conn) -> None:
+    conn.send(read_frames(path, [index])[0])
+    conn.close()
+
+
+def test_reader_decodes_in_a_forked_worker_after_the_parent_decoded(tmp_path):
+    # A forked DataLoader worker must not inherit a threaded swscale context from the parent
+    # (PyAV's shared one): the child would block forever on its first RGB conversion.
+    import multiprocessing as mp
+
+    frames = np.random.default_rng(0).integers(0, 255, (8, 240, 320, 3), np.uint8)
+    p = tmp_path / "v.mp4"
+    encode_video(p, frames)
+    seq = read_all(p)  # the parent converts frames first
+    ctx = mp.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+    child = ctx.Process(target=_decode_in_forked_child, args=(p, 5, send))
+    child.start()
+    try:
+        assert recv.poll(60), "forked worker hung decoding a frame"
+        np.testing.assert_array_equal(recv.recv(), seq[5])
+    finally:
+        child.join(5)
+        if child.is_alive():
+            child.kill()
+    assert child.exitcode == 0
+
+
+def test_default_encoding_is_all_intra(tmp_path):
+    p = tmp_path / "v.mp4"
+    encode_video(p, moving_frames(9))
+    with VideoReader(p) as r:
+        assert list(r.info.keyframes) == list(range(9))
+        assert list(r.read([8, 0, 4])[:, 0, 0, 0]) == list(read_all(p)[[8, 0, 4], 0, 0, 0])

@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-_GRAY = torch.tensor([0.299, 0.587, 0.114])
+_GRAY_NP = np.array([0.299, 0.587, 0.114])
+_GRAY = torch.tensor(_GRAY_NP, dtype=torch.float32)
 
 
 @dataclass(frozen=True)
@@ -107,16 +109,44 @@ def augment_affine(
     return torch.tensor(np.concatenate([lin, off[:, None]], 1), dtype=torch.float32)
 
 
-def color_jitter(x: torch.Tensor, rng: np.random.Generator, cfg: AugmentConfig) -> torch.Tensor:
-    """Brightness, saturation and contrast jitter of float (3, H, W) in [0, 1], as one colour matrix."""
+def jitter_params(rng: np.random.Generator, cfg: AugmentConfig) -> tuple[np.ndarray, float]:
+    """Random brightness/contrast/saturation as ``y = A x + k * mean(gray(x))`` (``A`` 3×3)."""
     b = rng.uniform(max(0.0, 1 - cfg.brightness), 1 + cfg.brightness)
     c = rng.uniform(max(0.0, 1 - cfg.contrast), 1 + cfg.contrast)
     s = rng.uniform(max(0.0, 1 - cfg.saturation), 1 + cfg.saturation)
-    # Saturation: y = s x + (1 - s) gray(x); brightness scales; contrast pulls towards the mean gray.
-    m = b * (s * torch.eye(3) + (1 - s) * torch.ones(3, 1) * _GRAY[None])
-    gray_mean = float((_GRAY @ x.reshape(3, -1)).mean()) * b
-    y = torch.einsum("ij,jhw->ihw", c * m, x).add_((1 - c) * gray_mean)
-    return y.clamp_(0.0, 1.0)
+    # Saturation: y = s x + (1 - s) gray(x); brightness scales; contrast pulls towards the mean gray
+    # (the saturation step keeps gray(x), so the mean gray after it is b * mean gray(x)).
+    m = b * (s * np.eye(3) + (1 - s) * np.ones((3, 1)) * _GRAY_NP[None])
+    return c * m, (1 - c) * b
+
+
+def color_jitter(x: torch.Tensor, rng: np.random.Generator, cfg: AugmentConfig) -> torch.Tensor:
+    """Brightness, saturation and contrast jitter of float (3, H, W) in [0, 1], as one colour matrix."""
+    a, k = jitter_params(rng, cfg)
+    flat = x.reshape(3, -1)
+    gray_mean = float(_GRAY @ flat.mean(1))
+    y = torch.mm(torch.from_numpy(a).float(), flat).add_(k * gray_mean)
+    return y.clamp_(0.0, 1.0).reshape(x.shape)
+
+
+@lru_cache(maxsize=8)
+def _base_grid(out_h: int, out_w: int) -> torch.Tensor:
+    """(out_h * out_w, 3) normalised pixel centres (x, y, 1), as ``affine_grid(align_corners=False)``."""
+    xs = (torch.arange(out_w, dtype=torch.float32) * 2 + 1) / out_w - 1
+    ys = (torch.arange(out_h, dtype=torch.float32) * 2 + 1) / out_h - 1
+    gy, gx = torch.meshgrid(ys, xs, indexing="ij")
+    return torch.stack([gx, gy, torch.ones_like(gx)], -1).reshape(-1, 3)
+
+
+def _chw_float(img) -> torch.Tensor:
+    """uint8 (H, W, 3) -> float32 (3, H, W) in 0..255, one conversion pass (no [0, 1] scaling)."""
+    t = torch.as_tensor(np.ascontiguousarray(img) if isinstance(img, np.ndarray) else img)
+    if t.ndim != 3 or t.shape[-1] != 3:
+        raise ValueError(f"expected an (H, W, 3) image, got {tuple(t.shape)}")
+    if t.dtype != torch.uint8:
+        return t.permute(2, 0, 1).float().mul(255.0).contiguous()
+    out = torch.empty(3, t.shape[0], t.shape[1])
+    return out.copy_(t.permute(2, 0, 1))
 
 
 @dataclass(frozen=True)
@@ -130,16 +160,36 @@ class ImageTransform:
 
     def __call__(self, img, rng: np.random.Generator | None = None, wrist: bool = False) -> torch.Tensor:
         if not self.train:
-            x = resize_with_pad(img, self.out_h, self.out_w)
-        else:
-            if rng is None:
-                raise ValueError("training transforms need a random generator")
-            # Jitter first, on the (smaller) decoded content: it is pointwise, so it commutes with
-            # the warp up to interpolation; only the zero padding stays black instead of jittered.
-            src = color_jitter(to_chw_float(img), rng, self.augment)
-            h, w = src.shape[1:]
-            geometric = not wrist or self.augment.geometric_for_wrist
-            theta = augment_affine(h, w, self.out_h, self.out_w, rng, self.augment, geometric)
-            grid = F.affine_grid(theta[None], [1, 3, self.out_h, self.out_w], align_corners=False)
-            x = F.grid_sample(src[None], grid, mode="bilinear", padding_mode="zeros", align_corners=False)[0]
-        return x.mul_(2.0).sub_(1.0)
+            return self._evaluate(img)
+        if rng is None:
+            raise ValueError("training transforms need a random generator")
+        # Jitter first, on the (smaller) decoded content: it is pointwise, so it commutes with the
+        # warp up to interpolation; only the zero padding stays black instead of jittered. The
+        # uint8 -> [0, 2] scaling is folded into the colour matrix and the final -1 comes after the
+        # warp (bilinear sampling is linear and pads with 0 -> -1): one pass per step.
+        x = _chw_float(img)
+        h, w = x.shape[1:]
+        a, k = jitter_params(rng, self.augment)
+        flat = x.view(3, -1)
+        gray_mean = float(_GRAY @ flat.mean(1)) / 255.0
+        src = torch.mm(torch.from_numpy(a * (2.0 / 255.0)).float(), flat)
+        src = src.add_(2.0 * k * gray_mean).clamp_(0.0, 2.0).view(1, 3, h, w)
+        geometric = not wrist or self.augment.geometric_for_wrist
+        theta = augment_affine(h, w, self.out_h, self.out_w, rng, self.augment, geometric)
+        # affine_grid, from a cached base grid (affine_grid rebuilds it every call: 2x slower).
+        grid = (_base_grid(self.out_h, self.out_w) @ theta.T).view(1, self.out_h, self.out_w, 2)
+        x = F.grid_sample(src, grid, mode="bilinear", padding_mode="zeros", align_corners=False)[0]
+        return x.sub_(1.0)
+
+    def _evaluate(self, img) -> torch.Tensor:
+        h, w = np.shape(img)[:2]
+        rh, rw = _fit(h, w, self.out_h, self.out_w)
+        if (rh, rw) != (h, w) or not isinstance(img, np.ndarray) or img.dtype != np.uint8:
+            return resize_with_pad(img, self.out_h, self.out_w).mul_(2.0).sub_(1.0)
+        # Already at the content size (the decoder resized it): pad and scale in place.
+        out = torch.full((3, self.out_h, self.out_w), -1.0)
+        top, left = (self.out_h - rh) // 2, (self.out_w - rw) // 2
+        view = out[:, top : top + rh, left : left + rw]
+        view.copy_(torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1))
+        view.mul_(2.0 / 255.0).sub_(1.0)
+        return out

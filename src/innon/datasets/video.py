@@ -1,10 +1,16 @@
 """Video I/O for the unified dataset: encode uint8 RGB frames to mp4, decode arbitrary frames, resize.
 
-Encoding: H.264 (libx264), yuv420p, a short fixed GOP (`VideoSpec.gop`, default 4) and no B-frames, so a
-random frame costs at most `gop - 1` extra decoded frames (see benchmarks/convert.py for the measured
-random-access speed against a default-GOP encoding). One encoder thread by default: the converters
+Encoding: H.264 (libx264), yuv420p, a short fixed GOP (`VideoSpec.gop`) and no B-frames, so a random
+frame costs at most `gop - 1` extra decoded frames. The default is GOP 1 (all-intra): training reads
+frames at random, and a random frame of a GOP-g video costs (g + 1) / 2 decoded frames on average;
+all-intra halves the decoding cost of the loader against GOP 4 for ~20 % more bytes at the same crf
+(measured in docs/PIPELINE.md, "Choosing the GOP"). One encoder thread by default: the converters
 scale with worker processes, and a fixed thread count keeps the bitstream deterministic across
 machines (x264's output depends on its thread count).
+
+Fork safety: RGB conversion goes through a single-threaded swscale context owned by each reader
+(`_RGB`), never PyAV's shared, threaded default one, whose worker threads do not survive a fork
+(forked DataLoader workers hang on their first conversion).
 
 Timestamps: frame i has pts = i / fps exactly (time base 1/fps), which is what LeRobot's
 timestamp-based decoders expect.
@@ -42,7 +48,7 @@ class VideoSpec:
 
     codec: str = "libx264"
     pix_fmt: str = "yuv420p"
-    gop: int = 4
+    gop: int = 1  # all-intra: the fastest random access (see the module docstring)
     crf: int = 20
     preset: str = "veryfast"
     threads: int = 1
@@ -79,6 +85,26 @@ class VideoSpec:
 
 
 DEFAULT_SPEC = VideoSpec()
+
+
+class _RGB:
+    """Frame -> uint8 RGB through this process's own single-threaded swscale context.
+
+    ``frame.to_ndarray(format="rgb24")`` uses PyAV's shared reformatter with swscale threads; after a
+    fork those threads are gone and the child blocks forever. A context created in another process
+    (before a fork) is never reused: it is replaced on first use in the child.
+    """
+
+    def __init__(self):
+        self._pid = -1
+        self._ctx = None
+
+    def __call__(self, frame) -> np.ndarray:
+        if self._pid != os.getpid():
+            from av.video.reformatter import VideoReformatter
+
+            self._ctx, self._pid = VideoReformatter(), os.getpid()
+        return self._ctx.reformat(frame, format="rgb24", threads=1).to_ndarray()
 
 
 def _fps_fraction(fps: float) -> Fraction:
@@ -196,6 +222,7 @@ class VideoReader:
             keyframes=np.flatnonzero(self._key),
         )
         self._time_base = float(s.time_base)
+        self._rgb = _RGB()
 
     def __len__(self) -> int:
         return self.info.num_frames
@@ -261,7 +288,7 @@ class VideoReader:
             if self._pos != target:
                 raise VideoError(self.path, f"frame {target} missing from the stream")
             self._pos += 1
-            last, last_img = target, frame.to_ndarray(format="rgb24")
+            last, last_img = target, self._rgb(frame)
             out[j] = last_img
         return out
 
@@ -273,7 +300,7 @@ class VideoReader:
         buf = []
         try:
             for frame in self._container.decode(self._stream):
-                buf.append(frame.to_ndarray(format="rgb24"))
+                buf.append(self._rgb(frame))
                 if len(buf) == block:
                     yield np.stack(buf)
                     buf = []
