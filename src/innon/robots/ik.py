@@ -51,6 +51,7 @@ class IKOptions:
     chain_budget: int = 64  # single-frame re-solves per arm and call for branch continuity
     smooth_relative: float = 0.05  # ... and relative slack (matters for unreachable targets)
     smooth_passes: int = 3
+    smooth_skip: float = 0.01  # rad: a smoothing pass skips frames its averaging moves less than this
     smooth_iterations: int = 10
     smooth_tolerance: float = 2e-4  # m (+ rotation_weight x rad) of task error a smoothing step may cost
     sequence_step: float = 0.05  # m: median wrist-target step below which the input is a sequence
@@ -260,7 +261,7 @@ class Retargeter:
             pe_all[d], re_all[d] = _norm(ep), _norm(er)
         return qf, pe_all, re_all
 
-    def _solve_arm(self, s, q, target, valid, q0, random_restarts=True):
+    def _solve_arm(self, s, q, target, valid, q0, random_restarts=True, thorough=False):
         o = self.opt
         idx = self.arm[s]["q"]
         T = q.shape[0]
@@ -282,10 +283,11 @@ class Retargeter:
         q, ep, er = self._arm_iterate(s, q, target, o.iterations, ref_fn)
         near = np.linalg.norm(target[:, :3, 3] - self.arm[s]["origin"], axis=-1) <= self.arm[s]["reach"]
         rng = np.random.default_rng(0)
-        # round 0: the neighbouring frames' solutions and a few random in-limit seeds; round 1 (random
-        # restarts only, for frames still off target: local minima of wide-range arms such as G1's)
-        # the nominal posture and twice as many random seeds
-        for rnd in range(2 if random_restarts else 1):
+        # round 0: the neighbouring frames' solutions and a few random in-limit seeds; round 1 (unrelated
+        # frames only, still off target: local minima of wide-range arms such as G1's) the nominal
+        # posture and twice as many random seeds. Not in sequences: there the coarsest level's round 0
+        # picks the branch, and human targets beyond reach would pay for it at every call.
+        for rnd in range(2 if thorough and random_restarts else 1):
             bad = near & ((ep > o.tol_position * 5) | (er > o.tol_rotation * 5))
             if not bad.any() or o.restarts <= 0:
                 break
@@ -343,14 +345,25 @@ class Retargeter:
         if T >= 3 and o.smooth_passes > 0:
             cost = ep + o.rotation_weight * er
             for _ in range(o.smooth_passes):
-                qs = q.copy()
                 qa = q[:, idx]
-                qs[1:-1, idx] = 0.25 * qa[:-2] + 0.5 * qa[1:-1] + 0.25 * qa[2:]
-                qs, ep2, er2 = self._arm_iterate(s, qs, target, o.smooth_iterations, ref_fn)
+                start = qa.copy()
+                start[1:-1] = 0.25 * qa[:-2] + 0.5 * qa[1:-1] + 0.25 * qa[2:]
+                # only frames the averaging moves noticeably (elsewhere the pass would come back to
+                # where it started): on smooth reachable motion that is almost none
+                sel = np.nonzero(valid & (np.abs(start - qa).max(-1) > o.smooth_skip))[0]
+                if len(sel) == 0:
+                    break
+                ref_sel = ref_fn(qa)[sel]  # the neighbours' reference at the start of the pass
+                qs = q[sel].copy()
+                qs[:, idx] = start[sel]
+                qs, ep2, er2 = self._arm_iterate(
+                    s, qs, target[sel], o.smooth_iterations, lambda _qa, r=ref_sel: r
+                )
                 c2 = ep2 + o.rotation_weight * er2
-                ok = valid & (c2 <= cost * (1 + o.smooth_relative) + o.smooth_tolerance)
-                q[ok] = qs[ok]
-                ep[ok], er[ok], cost[ok] = ep2[ok], er2[ok], c2[ok]
+                ok = c2 <= cost[sel] * (1 + o.smooth_relative) + o.smooth_tolerance
+                k = sel[ok]
+                q[k] = qs[ok]
+                ep[k], er[k], cost[k] = ep2[ok], er2[ok], c2[ok]
         return q, ep, er
 
     # -- hands ----------------------------------------------------------------------------------
@@ -586,7 +599,7 @@ class Retargeter:
                 rb.clip(np.stack([np.interp(t, prev_idx, prev_q[:, j]) for j in range(rb.nq)], 1))
             )
             q_hold = q_start
-        out = self._run(tg, q_start, q_hold, objective, random_restarts=not strides)
+        out = self._run(tg, q_start, q_hold, objective, random_restarts=not strides, thorough=not sequence)
         return self._result(*out, wv)
 
     def _result(self, q, pe, re, tip_err, hand_valid, hand_reached, wv):
@@ -610,7 +623,7 @@ class Retargeter:
     def _scale(self, s):
         return self.hand[s]["scale"] if s in self.hand else np.ones(5)
 
-    def _run(self, tg, q_start, q_hold, objective, random_restarts=True):
+    def _run(self, tg, q_start, q_hold, objective, random_restarts=True, thorough=False):
         rb, o = self.robot, self.opt
         T = q_start.shape[0]
         q = q_start.copy()
@@ -621,7 +634,7 @@ class Retargeter:
         hand_reached = np.ones((T, 2), dtype=bool)
         for i, s in enumerate(SIDES):
             wv = tg["wv"][:, i]
-            q, pe, re = self._solve_arm(s, q, tg["wrist"][:, i], wv, q_hold, random_restarts)
+            q, pe, re = self._solve_arm(s, q, tg["wrist"][:, i], wv, q_hold, random_restarts, thorough)
             wrist_pe[:, i], wrist_re[:, i] = np.where(wv, pe, 0), np.where(wv, re, 0)
             g = rb.config.hands[s].gripper
             if g is not None:
