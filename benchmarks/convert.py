@@ -123,7 +123,10 @@ def main() -> int:
         idx = rng.integers(0, len(small), args.reads)
         print(f"random single-frame access, 320x240, {len(small)}-frame clip, {args.reads} reads:")
         res = {}
-        for name, path in (("ours (gop 4, no B)", ours), ("x264 default (gop 250)", default)):
+        for name, path in (
+            (f"ours (gop {VideoSpec().gop}, no B)", ours),
+            ("x264 default (gop 250)", default),
+        ):
             with VideoReader(path) as r:
                 keyint = int(np.diff(r.info.keyframes).max()) if len(r.info.keyframes) > 1 else len(r)
                 t0 = time.perf_counter()

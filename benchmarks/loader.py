@@ -144,7 +144,7 @@ def compare(fast: MixtureDataset, naive: MixtureDataset, indices: np.ndarray, ro
     return float(np.median(rates["innon"])), float(np.median(rates["naive"])), _current_rss_mb() - rss0
 
 
-def gop_sweep(gops: list[int], reads: int = 300, rounds: int = 5) -> None:
+def gop_sweep(gops: list[int], crf: int = DEFAULT_SPEC.crf, reads: int = 300, rounds: int = 5) -> None:
     """Per GOP: video bytes, PSNR against the source frames, and the cost of one random frame
     (decoded and converted to the 168x224 content size) through the indexed decoder and through
     open + seek + decode, on one 150-frame episode of the benchmark scene, at the writer's crf."""
@@ -157,7 +157,7 @@ def gop_sweep(gops: list[int], reads: int = 300, rounds: int = 5) -> None:
         rows = []
         for g in gops:
             path = str(Path(tmp) / f"g{g}.mp4")
-            encode_video(path, frames, fps=30, spec=VideoSpec(gop=g))
+            encode_video(path, frames, fps=30, spec=VideoSpec(gop=g, crf=crf))
             err = read_all(path).astype(np.float64) - frames
             psnr = 10 * np.log10(255**2 / np.mean(err**2))
             rows.append((g, path, Path(path).stat().st_size / len(frames), psnr, FrameDecoder()))
@@ -172,9 +172,7 @@ def gop_sweep(gops: list[int], reads: int = 300, rounds: int = 5) -> None:
                 for i in idx[: reads // 3]:
                     naive_frame(path, int(i), (168, 224))
                 times[g]["open+seek"].append((time.perf_counter() - t) / (reads // 3))
-    print(
-        f"GOP sweep (one episode, 150 frames, crf {DEFAULT_SPEC.crf}; ms per random frame, median of {rounds}):"
-    )
+    print(f"GOP sweep (one episode, 150 frames, crf {crf}; ms per random frame, median of {rounds}):")
     for g, _, size, psnr, _ in rows:
         fast, naive = (float(np.median(times[g][k])) * 1e3 for k in ("indexed", "open+seek"))
         print(
@@ -192,10 +190,11 @@ def main() -> None:
     ap.add_argument("--gop", type=int, default=DEFAULT_SPEC.gop, help="GOP of the written videos")
     ap.add_argument("--root", type=Path, default=None, help="dataset folder (written if absent)")
     ap.add_argument("--gop-sweep", default="", help="e.g. 1,2,4,8: only compare GOPs (size, PSNR, speed)")
+    ap.add_argument("--crf", type=int, default=DEFAULT_SPEC.crf, help="x264 crf of the GOP sweep")
     args = ap.parse_args()
     torch.set_num_threads(1)  # per-core figures: one worker = one core
     if args.gop_sweep:
-        gop_sweep([int(g) for g in args.gop_sweep.split(",")])
+        gop_sweep([int(g) for g in args.gop_sweep.split(",")], args.crf)
         return
     tmp = None
     root = args.root
