@@ -55,7 +55,7 @@ class IKOptions:
     smooth_iterations: int = 10
     smooth_tolerance: float = 2e-4  # m (+ rotation_weight x rad) of task error a smoothing step may cost
     sequence_step: float = 0.05  # m: median wrist-target step below which the input is a sequence
-    coarse_stride: int = 4  # warm start: levels of every 4^k-th frame, coarse to fine
+    coarse_stride: int = 8  # warm start: levels of every 8^k-th frame, coarse to fine
     single_frame: bool = True  # one frame: the Pinocchio single-frame solver (`single.py`)
 
 
@@ -551,7 +551,7 @@ class Retargeter:
             "grip": vec[:, [layout.GRIPPER[s] for s in SIDES]],
             "gv": mask[:, [layout.GRIPPER[s] for s in SIDES]],
         }
-        # warm start along the sequence, coarse to fine: solve every 64th, 16th, 4th frame, each
+        # warm start along the sequence, coarse to fine: solve every 512th, 64th, 8th frame (as many as the length allows), each
         # level started (and held, where a target is missing) from the joint-space interpolation of
         # the level above, so that neighbouring frames stay on the same IK branch
         # a sequence (consecutive wrist targets close) gets the coarse-to-fine warm start, random
