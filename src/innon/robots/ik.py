@@ -322,23 +322,27 @@ class Retargeter:
         if T > 1 and o.chain_budget > 0:
             cost = ep + o.rotation_weight * er
             budget = o.chain_budget
-            i = 1
-            while budget > 0 and i < T:
-                # next valid frame that jumps away from its predecessor
-                rest = (np.abs(np.diff(q[i - 1 :, idx], axis=0)).max(-1) > o.chain_jump) & valid[i:]
-                if not rest.any():
+            tried = np.zeros(T, dtype=bool)  # re-solved from its predecessor's current posture
+            # all jumping frames at once, in rounds: a frame whose predecessor was replaced is tried again
+            # (from the new posture), so a jump's segment is walked as the one-by-one version did
+            while budget > 0:
+                jump = np.zeros(T, dtype=bool)
+                jump[1:] = (np.abs(np.diff(q[:, idx], axis=0)).max(-1) > o.chain_jump) & valid[1:]
+                ci = np.nonzero(jump & ~tried)[0][:budget]
+                if len(ci) == 0:
                     break
-                i += int(np.argmax(rest))
-                budget -= 1
-                cand = q[i : i + 1].copy()
-                cand[:, idx] = q[i - 1, idx]
-                cand, e1, e2 = self._arm_iterate(s, cand, target[i : i + 1], o.iterations)
-                c1 = e1[0] + o.rotation_weight * e2[0]
+                budget -= len(ci)
+                cand = q[ci].copy()
+                cand[:, idx] = q[ci - 1][:, idx]
+                cand, e1, e2 = self._arm_iterate(s, cand, target[ci], o.iterations)
+                c1 = e1 + o.rotation_weight * e2
                 # as good, up to a small absolute and (for unreachable targets) relative slack
-                if c1 <= cost[i] * (1 + o.smooth_relative) + o.smooth_tolerance:
-                    q[i] = cand[0]
-                    ep[i], er[i], cost[i] = e1[0], e2[0], c1
-                i += 1
+                ok = c1 <= cost[ci] * (1 + o.smooth_relative) + o.smooth_tolerance
+                tried[ci] = True
+                k = ci[ok]
+                q[k] = cand[ok]
+                ep[k], er[k], cost[k] = e1[ok], e2[ok], c1[ok]
+                tried[k[k + 1 < T] + 1] = False
         # smoothing passes: start every frame from the mean of itself and its neighbours and keep the
         # result wherever the task error does not grow (redundant or unreachable frames settle on
         # their neighbours' posture; reachable ones come back to an exact solution on the same branch)
