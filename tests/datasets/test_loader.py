@@ -107,6 +107,21 @@ def test_training_augmentation_is_seeded_and_off_at_evaluation(data):
     assert (ev[5]["observation.images.head"] - x1).abs().mean() > 0.01
 
 
+def test_augmentation_deferred_to_the_batch_leaves_the_evaluation_images(data):
+    cfg = LoaderConfig(action_horizon=4, train=True, normalization="none", augment_in="batch")
+    ds = MixtureDataset(_recipe(data), cfg)
+    assert ds.batch_augment == cfg.augment and ds.wrist_cameras == (False,)
+    ev = MixtureDataset(_recipe(data), EVAL)
+    x = ds[5]
+    torch.testing.assert_close(x["observation.images.head"], ev[5]["observation.images.head"])
+    assert x["augment_wrist"].tolist() == [False]
+    assert ev.batch_augment is None and "augment_wrist" not in ev[5]
+    off = MixtureDataset(_recipe(data), dataclasses.replace(cfg, train=False))
+    assert off.batch_augment is None  # off at evaluation
+    with pytest.raises(LoaderError, match="augment_in"):
+        MixtureDataset(_recipe(data), dataclasses.replace(cfg, augment_in="gpu"))
+
+
 def test_normalised_outputs_use_merged_per_embodiment_stats(data):
     cfg = LoaderConfig(action_horizon=4, train=False, normalization="zscore")
     ds = MixtureDataset(_recipe(data), cfg)

@@ -8,9 +8,13 @@ import torch
 
 from innon.datasets.transforms import (
     AugmentConfig,
+    AugmentParams,
     ImageTransform,
     augment_affine,
+    augment_batch,
+    augment_params_for,
     color_jitter,
+    draw_augment_params,
     resize_with_pad,
 )
 
@@ -107,3 +111,104 @@ def test_color_jitter_identity_ranges_and_grayscale():
 def test_training_transform_needs_a_generator():
     with pytest.raises(ValueError, match="random generator"):
         ImageTransform(train=True)(_smooth())
+
+
+# ------------------------------------------------------------------ batched augmentation
+
+NO_COLOR = AugmentConfig(brightness=0, contrast=0, saturation=0)
+
+
+def _batch(B=3, ncam=2, h=224, w=224):
+    img = ImageTransform(h, w, train=False)(_smooth())
+    return img.expand(B, ncam, 3, h, w).clone()
+
+
+def test_batched_augmentation_is_seeded_and_shape_range_dtype_preserving():
+    x = _batch()
+    a = augment_batch(x, torch.Generator().manual_seed(0))
+    b = augment_batch(x, torch.Generator().manual_seed(0))
+    c = augment_batch(x, torch.Generator().manual_seed(1))
+    torch.testing.assert_close(a, b)
+    assert (a - c).abs().mean() > 0.01
+    assert a.shape == x.shape and a.dtype == x.dtype and a.min() >= -1 and a.max() <= 1
+    assert (a[0, 0] - a[1, 0]).abs().mean() > 0.01  # independent draws per sample and camera
+    assert (a[0, 0] - a[0, 1]).abs().mean() > 0.01
+    for dt in (torch.float64, torch.bfloat16):
+        y = augment_batch(x.to(dt), torch.Generator().manual_seed(0))
+        assert y.dtype == dt
+        torch.testing.assert_close(y.float(), a, atol=0.02, rtol=0)
+    off = AugmentConfig(crop_scale=1.0, max_rotation_deg=0.0, brightness=0.0, contrast=0.0, saturation=0.0)
+    torch.testing.assert_close(augment_batch(x, torch.Generator(), off), x, atol=1e-4, rtol=0)
+    with pytest.raises(ValueError, match="parameters"):
+        augment_batch(x, params=draw_augment_params((2, 2)))
+
+
+def test_per_sample_seeding_does_not_depend_on_the_batch():
+    full = augment_params_for(5, 7, [0, 1, 2, 3], ncam=2)
+    part = augment_params_for(5, 7, [2, 3], ncam=2)
+    for f in ("center", "angle", "brightness", "contrast", "saturation"):
+        torch.testing.assert_close(getattr(full, f)[2:], getattr(part, f))
+    assert not torch.equal(augment_params_for(5, 8, [2, 3], 2).angle, part.angle)
+
+
+def test_batched_parameters_stay_in_the_per_sample_ranges():
+    cfg = AugmentConfig()
+    p = draw_augment_params((4000,), cfg, torch.Generator().manual_seed(0))
+    m = 1 - cfg.crop_scale
+    assert p.center.abs().max() <= m and p.center.abs().max() > 0.9 * m
+    deg = p.angle * 180 / np.pi
+    assert deg.abs().max() <= 5.0 and deg.abs().max() > 4.9
+    for v, f in ((p.brightness, 0.3), (p.contrast, 0.4), (p.saturation, 0.5)):
+        assert v.min() >= 1 - f and v.max() <= 1 + f
+        assert v.min() < 1 - 0.95 * f and v.max() > 1 + 0.95 * f
+    # the same ranges as the per-sample transform's draws
+    rng = np.random.default_rng(0)
+    ref = np.array([augment_affine(224, 224, 224, 224, rng, cfg, True).numpy()[:, 2] for _ in range(500)])
+    assert np.abs(ref).max() <= m and abs(ref.std() - p.center.std().item()) < 0.004
+
+
+def test_a_known_image_is_cropped_and_rotated_as_the_parameters_say():
+    # Channels 0/1 hold each pixel's normalised x/y: after the warp every output pixel holds the
+    # source coordinates it sampled, so a least-squares fit recovers the affine map exactly.
+    h, w = 160, 224
+    xs = (torch.arange(w) * 2 + 1) / w - 1
+    ys = (torch.arange(h) * 2 + 1) / h - 1
+    gy, gx = torch.meshgrid(ys, xs, indexing="ij")
+    img = torch.stack([gx, gy, torch.zeros_like(gx)])[None, None].repeat(2, 1, 1, 1, 1)
+    params = draw_augment_params((2, 1), NO_COLOR, torch.Generator().manual_seed(3))
+    params = AugmentParams(
+        params.center,
+        torch.tensor([[np.radians(4.0)], [np.radians(-3.0)]], dtype=torch.float32),
+        params.brightness,
+        params.contrast,
+        params.saturation,
+    )
+    out = augment_batch(img, cfg=NO_COLOR, params=params)
+    inner = (slice(20, 140), slice(30, 194))
+    A = torch.stack([gx[inner].reshape(-1), gy[inner].reshape(-1), torch.ones(120 * 164)], 1).double()
+    for b, deg in ((0, 4.0), (1, -3.0)):
+        tgt = torch.stack([out[b, 0, 0][inner].reshape(-1), out[b, 0, 1][inner].reshape(-1)], 1).double()
+        theta = torch.linalg.lstsq(A, tgt).solution.T.numpy()  # (2, 3): source = lin @ out + off
+        np.testing.assert_allclose(theta[:, 2], params.center[b, 0].numpy(), atol=1e-4)
+        lin = np.diag([w / 2, h / 2]) @ theta[:, :2] @ np.diag([2 / w, 2 / h])  # pixel-isotropic
+        np.testing.assert_allclose(np.linalg.svd(lin, compute_uv=False), 0.95, atol=1e-4)
+        assert np.degrees(np.arctan2(lin[1, 0], lin[0, 0])) == pytest.approx(deg, abs=0.02)
+
+
+def test_batched_wrist_cameras_are_not_warped_and_colour_matches_the_matrix():
+    x = _batch(B=2, ncam=2)
+    wrist = torch.tensor([False, True])
+    y = augment_batch(x, torch.Generator().manual_seed(2), NO_COLOR, wrist=wrist)
+    torch.testing.assert_close(y[:, 1], x[:, 1], atol=1e-4, rtol=0)
+    assert (y[:, 0] - x[:, 0]).abs().mean() > 0.02
+    # pure brightness b (contrast and saturation 1, no warp): y + 1 = b (x + 1), clamped to [0, 2]
+    one = torch.ones(2, 2)
+    p = AugmentParams(torch.zeros(2, 2, 2), torch.zeros(2, 2), one * 1.2, one, one)
+    cfg = AugmentConfig(crop_scale=1.0)
+    y = augment_batch(x, cfg=cfg, params=p)
+    torch.testing.assert_close(y, ((x + 1) * 1.2).clamp(0, 2) - 1, atol=1e-4, rtol=0)
+    # saturation 0: gray (all channels equal)
+    p = AugmentParams(torch.zeros(2, 2, 2), torch.zeros(2, 2), one, one, one * 0)
+    g = augment_batch(x, cfg=cfg, params=p)
+    torch.testing.assert_close(g[:, :, 0], g[:, :, 1], atol=1e-5, rtol=0)
+    torch.testing.assert_close(g[:, :, 1], g[:, :, 2], atol=1e-5, rtol=0)

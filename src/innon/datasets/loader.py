@@ -6,7 +6,10 @@
 Each sample (a dict, collated by torch's default collate) holds:
 
 - ``observation.images.<cam>``: float32 (3, h, w) in [-1, 1] (resize-with-pad; pi0 augmentation
-  when ``config.train``), for every camera of the dataset (or ``config.image_keys``);
+  when ``config.train`` and ``config.augment_in == "loader"``), for every camera of the dataset
+  (or ``config.image_keys``); with ``augment_in="batch"`` the images are the evaluation ones and
+  ``augment_wrist`` (ncam,) bool says which cameras are wrist cameras, for
+  ``transforms.augment_batch`` on the collated batch (``dataset.batch_augment`` is its config);
 - ``observation.state`` (59) float32 and ``observation.state_mask`` (59) bool;
 - ``action`` (H, 59) float32 and ``action_mask`` (H, 59) bool, ``action_is_pad`` (H,) bool: steps
   past the episode's end repeat the last action and are masked;
@@ -39,7 +42,7 @@ from .lerobot import ACTION, ACTION_MASK, STATE, STATE_MASK, DatasetError, LeRob
 from .mixture import MixtureRecipe, MixtureSampler, MixtureSource, episode_task, get_recipe, select_episodes
 from .normalize import Normalizer
 from .stats import RunningStats, load_stats_state, merge_groups
-from .transforms import AugmentConfig, ImageTransform, content_size
+from .transforms import AugmentConfig, ImageTransform, content_size, is_wrist_camera
 
 Tokenizer = Callable[[str], Mapping[str, Any]]
 
@@ -58,6 +61,10 @@ class LoaderConfig:
     image_keys: tuple[str, ...] = ()  # empty: every camera of the datasets
     train: bool = True  # augmentation on (training) or off (evaluation)
     augment: AugmentConfig = AugmentConfig()
+    # where training augmentation runs: per sample in the loader, or deferred to the collated batch
+    # (``transforms.augment_batch`` on the training device, as openpi; the loader then does exactly
+    # the evaluation image work)
+    augment_in: Literal["loader", "batch"] = "loader"
     normalization: Literal["quantile", "zscore", "none"] = "quantile"
     verify_videos: bool = True  # index every video at open (checks frame counts; needed for speed too)
     seed: int = 0  # augmentation seed (with the epoch and the sample index)
@@ -222,7 +229,11 @@ class MixtureDataset(torch.utils.data.Dataset):
         missing = [e for e in used if e not in self.embodiments]
         if missing:
             raise LoaderError(f"the normaliser has no statistics for embodiments {missing}")
-        self.transform = ImageTransform(config.image_height, config.image_width, config.train, config.augment)
+        if config.augment_in not in ("loader", "batch"):
+            raise LoaderError(f"LoaderConfig.augment_in {config.augment_in!r}: expected 'loader' or 'batch'")
+        per_sample = config.train and config.augment_in == "loader"
+        self.transform = ImageTransform(config.image_height, config.image_width, per_sample, config.augment)
+        self.wrist_cameras = tuple(is_wrist_camera(k) for k in self.image_keys)
         self.epoch = 0
         self._token_cache: dict[str, Mapping[str, Any]] = {}
 
@@ -331,7 +342,7 @@ class MixtureDataset(torch.utils.data.Dataset):
             state = self.normalizer.normalize(state, emb, STATE, mask=state_mask)
             action = self.normalizer.normalize(action, emb, ACTION, mask=action_mask)
         out: dict[str, Any] = {}
-        rng = np.random.default_rng([self.config.seed, self.epoch, index]) if self.config.train else None
+        rng = np.random.default_rng([self.config.seed, self.epoch, index]) if self.transform.train else None
         for k in self.image_keys:
             path = src.videos[k][e]
             # Decode straight to the content size of the resize-with-pad (swscale, one pass); the
@@ -339,7 +350,9 @@ class MixtureDataset(torch.utils.data.Dataset):
             vi = self.decoder.index(path)
             size = content_size(vi.height, vi.width, self.config.image_height, self.config.image_width)
             img = self.decoder.frame(path, int(src.video_first[k][e]) + f, size=size)
-            out[k] = self.transform(img, rng, wrist="wrist" in k)
+            out[k] = self.transform(img, rng, wrist=is_wrist_camera(k))
+        if self.batch_augment is not None:
+            out["augment_wrist"] = torch.tensor(self.wrist_cameras, dtype=torch.bool)
         out.update(
             {
                 STATE: torch.from_numpy(np.ascontiguousarray(state, np.float32)),
@@ -361,6 +374,12 @@ class MixtureDataset(torch.utils.data.Dataset):
         if self.tokenizer is not None:
             out.update(self._tokens(src.task[e]))
         return out
+
+    @property
+    def batch_augment(self) -> AugmentConfig | None:
+        """The augmentation the training step must apply to collated batches (None: none)."""
+        cfg = self.config
+        return cfg.augment if cfg.train and cfg.augment_in == "batch" else None
 
     def _tokens(self, task: str) -> Mapping[str, Any]:
         tok = self._token_cache.get(task)

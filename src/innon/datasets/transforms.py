@@ -193,3 +193,149 @@ class ImageTransform:
         view.copy_(torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1))
         view.mul_(2.0 / 255.0).sub_(1.0)
         return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Batched augmentation (openpi's place for it: the model's preprocessing, on the accelerator).
+
+
+def is_wrist_camera(key: str) -> bool:
+    """Whether a camera key names a wrist camera (pi0 does not crop/rotate those)."""
+    return "wrist" in key
+
+
+@dataclass(frozen=True)
+class AugmentParams:
+    """Per-image augmentation draws, any leading shape (e.g. (B, ncam)); float32 tensors.
+
+    ``center`` (..., 2): the crop's centre in normalised canvas coords, in ±(1 - crop_scale);
+    ``angle`` (...): rotation in radians, in ±max_rotation_deg; ``brightness``, ``contrast``,
+    ``saturation`` (...): the jitter factors, in [max(0, 1 - f), 1 + f] — the per-sample
+    transform's ranges.
+    """
+
+    center: torch.Tensor
+    angle: torch.Tensor
+    brightness: torch.Tensor
+    contrast: torch.Tensor
+    saturation: torch.Tensor
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(self.angle.shape)
+
+
+def _uniform(shape, lo: float, hi: float, generator: torch.Generator | None) -> torch.Tensor:
+    return torch.rand(shape, generator=generator, dtype=torch.float64).mul_(hi - lo).add_(lo).float()
+
+
+def draw_augment_params(
+    shape: tuple[int, ...], cfg: AugmentConfig = AugmentConfig(), generator: torch.Generator | None = None
+) -> AugmentParams:
+    """Independent draws for every image of a batch of ``shape`` (on the CPU: cheap, device-free)."""
+    shape = tuple(shape)
+    m = 1 - cfg.crop_scale
+    return AugmentParams(
+        center=_uniform((*shape, 2), -m, m, generator),
+        angle=_uniform(shape, -cfg.max_rotation_deg, cfg.max_rotation_deg, generator) * (math.pi / 180),
+        brightness=_uniform(shape, max(0.0, 1 - cfg.brightness), 1 + cfg.brightness, generator),
+        contrast=_uniform(shape, max(0.0, 1 - cfg.contrast), 1 + cfg.contrast, generator),
+        saturation=_uniform(shape, max(0.0, 1 - cfg.saturation), 1 + cfg.saturation, generator),
+    )
+
+
+def augment_params_for(
+    seed: int, step: int, positions, ncam: int, cfg: AugmentConfig = AugmentConfig()
+) -> AugmentParams:
+    """(len(positions), ncam) draws, each sample's from its own generator seeded by (seed, step,
+    position in the global batch): the draws of a sample do not depend on which rank or
+    micro-batch holds it, nor on what ran before (resume), as the trainer's flow-matching noise."""
+    parts = []
+    for j in positions:
+        g = torch.Generator().manual_seed(
+            int(np.random.SeedSequence([seed, step, int(j), 0xA06]).generate_state(1)[0])
+        )
+        parts.append(draw_augment_params((ncam,), cfg, g))
+    return AugmentParams(*(torch.stack([getattr(p, f) for p in parts]) for f in _PARAM_FIELDS))
+
+
+_PARAM_FIELDS = ("center", "angle", "brightness", "contrast", "saturation")
+
+
+def augment_batch(
+    images: torch.Tensor,
+    generator: torch.Generator | None = None,
+    cfg: AugmentConfig = AugmentConfig(),
+    wrist: torch.Tensor | None = None,
+    params: AugmentParams | None = None,
+) -> torch.Tensor:
+    """pi0's training augmentation of a whole batch: one ``grid_sample`` + one colour matrix.
+
+    ``images``: (B, 3, H, W) or (B, ncam, 3, H, W) in [-1, 1], already resize-with-pad'ed (the
+    loader's evaluation output), any device and floating dtype. ``wrist``: bool, broadcastable
+    to the leading (B[, ncam]) shape (e.g. (ncam,) or (B, ncam)); those images get no
+    crop/rotation unless ``cfg.geometric_for_wrist``. ``params`` (from :func:`draw_augment_params`
+    or :func:`augment_params_for`) or else fresh draws from ``generator``.
+
+    Order as openpi's ``preprocess_observation`` (augmax): crop to ``crop_scale`` at a random
+    offset and resize back, rotate about the centre (zero fill), all as one affine warp of the
+    padded canvas; then brightness, saturation and contrast as one 3×3 matrix plus an offset
+    (contrast's mean gray is that of the warped image, padding included, as augmax sees it).
+    """
+    if images.ndim not in (4, 5) or images.shape[-3] != 3:
+        raise ValueError(f"expected (B, 3, H, W) or (B, ncam, 3, H, W) images, got {tuple(images.shape)}")
+    lead = tuple(images.shape[:-3])
+    H, W = images.shape[-2:]
+    if params is None:
+        params = draw_augment_params(lead, cfg, generator)
+    if params.shape != lead:
+        raise ValueError(f"augmentation parameters for {params.shape} images, the batch has {lead}")
+    dev, dt = images.device, images.dtype
+    work = dt if dt in (torch.float32, torch.float64) else torch.float32
+    n = math.prod(lead)
+    a = params.angle.reshape(n).double()
+    c = params.center.reshape(n, 2).double()
+    s = torch.full((n,), cfg.crop_scale, dtype=torch.float64)
+    geometric = torch.ones(lead, dtype=torch.bool)
+    if wrist is not None and not cfg.geometric_for_wrist:
+        geometric = ~torch.as_tensor(wrist, dtype=torch.bool).cpu().expand(lead)
+    g = geometric.reshape(n)
+    a, s = torch.where(g, a, 0.0), torch.where(g, s, 1.0)
+    c = torch.where(g[:, None], c, 0.0)
+    # output -> source normalised coords: s * R (pixel-isotropic: normalised x and y have pixel
+    # scales W/2 and H/2) plus the crop's centre; the canvas is the input, so no pad term.
+    cos, sin = torch.cos(a), torch.sin(a)
+    theta = torch.stack(
+        [
+            torch.stack([s * cos, -s * sin * (H / W), c[:, 0]], -1),
+            torch.stack([s * sin * (W / H), s * cos, c[:, 1]], -1),
+        ],
+        1,
+    )
+    # colour: y = A x + k mean(gray(x)), per image (as jitter_params)
+    b = params.brightness.reshape(n).double()
+    ct = params.contrast.reshape(n).double()
+    sat = params.saturation.reshape(n).double()
+    gray = torch.as_tensor(_GRAY_NP)
+    eye = torch.eye(3, dtype=torch.float64)
+    mat = (b * ct)[:, None, None] * (
+        sat[:, None, None] * eye + (1 - sat)[:, None, None] * gray[None, None, :]
+    )
+    k = (1 - ct) * b
+    theta, mat, k = (t.to(dev, work) for t in (theta, mat, k))
+    gray = gray.to(dev, work)
+    # In [0, 2] (x + 1): grid_sample's zero fill is then black, and the colour map is linear in it.
+    x = images.reshape(n, 3, H, W).to(work) + 1.0
+    # affine_grid as one matmul with a cached base grid (affine_grid rebuilds it: 4x slower on CPU)
+    grid = torch.matmul(_base_grid_on(H, W, dev, work), theta.transpose(1, 2)).view(n, H, W, 2)
+    x = F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    gray_mean = torch.einsum("c,nc->n", gray, x.mean((2, 3)))
+    # the final -1 folded into the offset: one pass for the matrix, one for the clamp
+    off = (k * gray_mean - 1.0)[:, None, None]
+    y = torch.baddbmm(off, mat, x.view(n, 3, H * W))
+    return y.clamp_(-1.0, 1.0).reshape(images.shape).to(dt)
+
+
+@lru_cache(maxsize=16)
+def _base_grid_on(h: int, w: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
+    return _base_grid(h, w).to(device, dtype)
