@@ -1,6 +1,6 @@
 """Full retargeting (two arms + two hands) against a per-frame loop of pink IK + dex-retargeting.
 
-    .venv/bin/python benchmarks/retarget.py [--robot h1_inspire] [--frames 600] [--assets DIR]
+    .venv/bin/python benchmarks/retarget.py [--robot h1_inspire] [--frames 600] [--assets DIR] [--pair-weight W]
 
 Same robot description (H1 with Inspire hands: its tip links let dex-retargeting use it as is),
 same inputs, same error measure (our FK of each method's joints against the targets):
@@ -211,9 +211,16 @@ def main() -> None:
     ap.add_argument("--robot", default="h1_inspire")
     ap.add_argument("--frames", type=int, default=600)
     ap.add_argument("--assets", default=os.environ.get("INNON_ROBOT_ASSETS", str(SHARED)))
+    ap.add_argument(
+        "--pair-weight", type=float, default=None, help="ours: DexPilot pair weight (sensitivity)"
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
     r = load_robot(args.robot, assets=args.assets, allow_download=False)
+    if args.pair_weight is not None:
+        from innon.robots.ik import IKOptions, Retargeter
+
+        r._solver = Retargeter(r, IKOptions(pair_weight=args.pair_weight))
     T = args.frames
     o = r.solver.opt
     print(f"robot {r.name} (nq {r.nq}), {T} frames per input, one thread")
@@ -242,6 +249,16 @@ def main() -> None:
             print(f"  {'error (median / p95)':22s} {'ours':>19s}   {'pink + dex-retargeting':>22s}")
             for k in eo:
                 print(f"  {k:22s} {fmt(eo[k])}   {fmt(er[k])}")
+            # smoothness of the arm joints along the sequence: mean |second difference|, max step
+            arm = np.r_[r.groups["left_arm"], r.groups["right_arm"]]
+            sm = [
+                (np.abs(np.diff(x[:, arm], 2, axis=0)).mean(), np.abs(np.diff(x[:, arm], axis=0)).max())
+                for x in (res.q, q_ref)
+            ]
+            print(
+                f"  {'arm |d2q| mean, max |dq|':22s} {sm[0][0]:8.5f} / {sm[0][1]:8.3f}   "
+                f"{sm[1][0]:8.5f} / {sm[1][1]:8.3f}  rad"
+            )
             if source == "human":
                 human_tips[objective] = (eo["tips mm"], er["tips mm"])
     # single-frame latency (deployment): warm start from the previous frame's command
