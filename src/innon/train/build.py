@@ -170,8 +170,11 @@ class ModelCollate:
     A picklable callable, so DataLoader workers can run it."""
 
     def __init__(self, image_keys, tokenize=None):
+        from innon.datasets.transforms import is_wrist_camera
+
         self.image_keys = tuple(image_keys)
         self.tokenize = tokenize
+        self.wrist = tuple(is_wrist_camera(k) for k in self.image_keys)
 
     def __call__(self, samples: list[dict]) -> dict:
         import torch
@@ -181,6 +184,8 @@ class ModelCollate:
         b: dict[str, Any] = {
             "images": torch.stack([torch.stack([s[k] for k in self.image_keys]) for s in samples]),
             "image_masks": torch.ones(len(samples), len(self.image_keys), dtype=torch.bool),
+            # which cameras are wrist cameras (no crop/rotation in the batched augmentation)
+            "image_is_wrist": torch.tensor([self.wrist] * len(samples), dtype=torch.bool),
             "state": torch.stack([s[STATE] for s in samples]),
             "state_mask": torch.stack([s[STATE_MASK] for s in samples]),
             "actions": torch.stack([s[ACTION] for s in samples]),
@@ -206,6 +211,7 @@ def open_dataset(recipe: TrainRecipe, model_cfg, *, train: bool = True, mixture=
         image_height=model_cfg.vision.image_size,
         image_width=model_cfg.vision.image_size,
         train=recipe.data.augment and train,
+        augment_in=recipe.data.augment_in,
         normalization=recipe.data.norm_mode,
         seed=recipe.seed,
     )
@@ -229,4 +235,5 @@ def build_data(
         collate=ModelCollate(ds.image_keys, getattr(model, "tokenizer", None)),
         normalizer=ds.normalizer,
         description=f"{mix.name}: {ds.describe()}",
+        augment=ds.batch_augment,
     )

@@ -5,7 +5,9 @@ from one index stream (identical on all ranks); rank r takes its contiguous slic
 into gradient-accumulation micro-batches. The flow-matching noise and time of each sample are
 drawn from a generator seeded by (seed, step, position in the global batch) and handed to the
 model, so a 2-process run sees exactly the samples, noise and times of a 1-process run with the
-same global batch, and a resumed run those of an uninterrupted one.
+same global batch, and a resumed run those of an uninterrupted one. pi0's image augmentation,
+when the data defers it to the batch (``TrainData.augment``), runs on the training device inside
+the step, its draws seeded the same way (seed, step, position), so it keeps both properties.
 """
 
 from __future__ import annotations
@@ -50,6 +52,9 @@ class TrainData:
     collate: Callable[[list[dict]], dict[str, Any]]
     normalizer: Any = None  # has .save(path); copied into every checkpoint
     description: str = ""
+    # pi0 augmentation to apply to each micro-batch's "images" on the device (None: the loader did
+    # it or it is off); an innon.datasets.transforms.AugmentConfig
+    augment: Any = None
 
 
 @dataclass
@@ -76,6 +81,16 @@ def sample_noise_time(
         noise[k] = rng.standard_normal((horizon, dim), dtype=np.float32)
         t[k] = rng.beta(1.5, 1.0) * 0.999 + 0.001
     return torch.from_numpy(noise), torch.from_numpy(t)
+
+
+def augment_images(batch: dict[str, Any], cfg, seed: int, step: int, positions: Sequence[int]) -> None:
+    """pi0's augmentation of the batch's ``images`` (B, ncam, 3, H, W) in place of the dict entry,
+    on their device, each sample's draws from (seed, step, global position)."""
+    from innon.datasets.transforms import augment_batch, augment_params_for
+
+    images = batch["images"]
+    params = augment_params_for(seed, step, positions, images.shape[1], cfg)
+    batch["images"] = augment_batch(images, cfg=cfg, wrist=batch.get("image_is_wrist"), params=params)
 
 
 def _to_device(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]:
@@ -397,6 +412,8 @@ def train(
         parts = len(micro) * info.world_size
         for a, (batch, pos) in enumerate(micro):
             batch = _to_device(batch, info.device)
+            if data.augment is not None and "images" in batch:
+                augment_images(batch, data.augment, recipe.seed, step, pos)
             kw: dict[str, Any] = {}
             if horizon and adim and "noise" in loss_kw:
                 noise, tt = sample_noise_time(recipe.seed, step, pos, horizon, adim)

@@ -60,6 +60,10 @@ class DataSpec:
     path: str = ""
     human_fraction: float = -1.0
     augment: bool = True
+    # where pi0's augmentation runs: "batch" = on the collated batch on the training device, inside
+    # the train step (openpi's place; seeded by (seed, step, position)); "loader" = per sample in
+    # the loader workers (the former path)
+    augment_in: Literal["loader", "batch"] = "batch"
     num_workers: int = 0
     norm_mode: Literal["zscore", "quantile"] = "quantile"
 
@@ -208,7 +212,7 @@ _register(
         description="CPU, minutes: the tiny model on the demo's generated human + robot data",
         model=ModelSpec(config="tiny", discriminator=True, disc_weight=0.1),
         # loading in the main process: a forked loader worker can deadlock in PyAV once the parent has decoded
-        data=DataSpec(mixture="", path="demo_out/data", human_fraction=0.5, augment=False, num_workers=0),
+        data=DataSpec(mixture="", path="demo_out/data", human_fraction=0.5, augment=True, num_workers=0),
         optim=OptimSpec(lr=1e-3, min_lr=1e-4, warmup_steps=20, ema_decay=0.0),
         steps=500,
         batch_size=16,
