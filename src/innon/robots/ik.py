@@ -45,6 +45,8 @@ class IKOptions:
     # of a wrist vector (Huber, mostly linear here): 1/15 and 0.05 both measured in docs/ROBOTS.md
     pair_weight: float = 0.05
     huber_delta: float = 0.005  # m; 0 for plain least squares
+    hand_progress: float = 1e-6  # a hand stops once a step lowers its loss by less than this share
+    hand_active_set: bool = True  # hand joints pressed against a limit leave the step
     pinch_distance: float = 0.03
     hand_regularization: float = 1e-6  # pull toward the start posture (biases the fit: keep small)
     chain_jump: float = 0.5  # rad between consecutive frames that counts as a branch switch
@@ -454,15 +456,26 @@ class Retargeter:
                 act, rr, JJ, qi, cost = act[keep], rr[keep], JJ[keep], qi[keep], cost[keep]
             else:
                 retry = act[:0]
+            # no real progress (a slow creep along a valley or against the limits): stop where it is
+            if o.hand_progress > 0:
+                go = ~(cost > (1 - o.hand_progress) * prev_cost[act])
+                act, rr, JJ, qi, cost = act[go], rr[go], JJ[go], qi[go], cost[go]
             if len(act) == 0:
                 act = retry
                 continue
             prev_cost[act] = cost
             last_qi[act] = qi
-            JT = JJ.transpose(0, 2, 1)
-            A = JT @ JJ + (o.damping + o.hand_regularization) * eyek
-            b = -(JT @ rr[..., None])[..., 0] + o.hand_regularization * (ref[act] - qi)
-            dq = np.linalg.solve(A, b[..., None])[..., 0] * step_scale[act][:, None]
+            for _pass in range(2 if o.hand_active_set else 1):
+                JT = JJ.transpose(0, 2, 1)
+                A = JT @ JJ + (o.damping + o.hand_regularization) * eyek
+                b = -(JT @ rr[..., None])[..., 0] + o.hand_regularization * (ref[act] - qi)
+                dq = np.linalg.solve(A, b[..., None])[..., 0] * step_scale[act][:, None]
+                # joints pressed against a limit leave the step (active set, as for the arms): the
+                # others then take a full step instead of creeping along the clamped direction
+                blocked = ((qi <= lo + 1e-9) & (dq < 0)) | ((qi >= hi - 1e-9) & (dq > 0))
+                if _pass or not blocked.any():
+                    break
+                JJ = JJ * ~blocked[:, None, :]
             m = np.abs(dq).max(-1, keepdims=True)
             dq = dq * np.minimum(1.0, o.max_step / np.maximum(m, 1e-12))
             qn = np.minimum(np.maximum(qi + dq, lo), hi)

@@ -231,6 +231,9 @@ class SingleFrame:
             if h["scale"] <= 1.0 / 64:
                 h["on"] = False
             return
+        if o.hand_progress > 0 and cost > (1 - o.hand_progress) * h["prev"]:
+            h["on"] = False  # no real progress (as the batched solver)
+            return
         h["prev"] = cost
         h["last"] = qi.copy()
         # tip Jacobians in the canonical wrist frame, hand columns, mimic joints folded in
@@ -245,9 +248,14 @@ class SingleFrame:
             Js.append(((Jt[1:] - Jt[:1]) * (wp * hp)[:, None, None]).reshape(12, -1))
         rr = np.concatenate(rows)
         JJ = np.concatenate(Js)
-        A = JJ.T @ JJ + (o.damping + o.hand_regularization) * h["eyek"]
-        b = -(JJ.T @ rr) + o.hand_regularization * (h["ref"] - qi)
-        dq = np.linalg.solve(A, b) * h["scale"]
+        for _pass in range(2 if o.hand_active_set else 1):
+            A = JJ.T @ JJ + (o.damping + o.hand_regularization) * h["eyek"]
+            b = -(JJ.T @ rr) + o.hand_regularization * (h["ref"] - qi)
+            dq = np.linalg.solve(A, b) * h["scale"]
+            blocked = ((qi <= h["lo"] + 1e-9) & (dq < 0)) | ((qi >= h["hi"] - 1e-9) & (dq > 0))
+            if _pass or not blocked.any():
+                break
+            JJ = JJ * ~blocked
         m = np.abs(dq).max()
         dq = dq * min(1.0, o.max_step / max(m, 1e-12))
         qn = np.minimum(np.maximum(qi + dq, h["lo"]), h["hi"])
