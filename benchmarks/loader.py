@@ -15,6 +15,15 @@ the naive loader gets the same indices, so it reopens the file for each of them)
 in the same process, one thread, and prints samples/s, the ratio, and the peak RSS (plus its
 growth over the timed run, to show memory stays bounded).
 
+Training mode runs twice: ``train`` (pi0 augmentation per sample in the loader, both loaders) and
+``train-batch`` (``LoaderConfig(augment_in="batch")``, the recipes' default: both loaders do the
+evaluation image work, and the augmentation runs on the collated batch in the train step). For
+the latter it prints the loader-side ratio (like with like), the batched augmentation's cost per
+sample measured here on the CPU (``augment_batch`` on a (32, 1, 3, 224, 224) batch, parameter
+draws included, one thread), and the combined figure (loader + CPU augmentation per sample)
+against the naive loader with per-sample augmentation and against the naive loader plus the
+same batched augmentation. On a GPU the augmentation runs on the accelerator instead.
+
     .venv/bin/python benchmarks/loader.py [--episodes 16] [--frames 150] [--samples 600] [--gop G] [--root DIR]
     .venv/bin/python benchmarks/loader.py --gop-sweep 1,2,4,8   # size / quality / speed per GOP
 """
@@ -33,6 +42,7 @@ import torch
 
 from innon.datasets.lerobot import HEAD_IMAGE, EpisodeData, LeRobotWriter
 from innon.datasets.loader import LoaderConfig, MixtureDataset
+from innon.datasets.transforms import augment_batch, augment_params_for
 from innon.datasets.video import DEFAULT_SPEC, VideoSpec
 from innon.space import layout
 
@@ -144,6 +154,22 @@ def compare(fast: MixtureDataset, naive: MixtureDataset, indices: np.ndarray, ro
     return float(np.median(rates["innon"])), float(np.median(rates["naive"])), _current_rss_mb() - rss0
 
 
+def batch_augment_cost(ds: MixtureDataset, indices: np.ndarray, batch: int = 32, rounds: int = 15) -> float:
+    """Seconds per sample of the train step's batched augmentation (parameter draws + one warp and
+    colour matrix over a collated (batch, ncam, 3, H, W) batch of the loader's images), CPU."""
+    imgs = torch.stack([torch.stack([ds[int(i)][k] for k in ds.image_keys]) for i in indices[:batch]])
+    wrist = torch.tensor(ds.wrist_cameras)
+    cfg = ds.batch_augment
+    times = []
+    for r in range(rounds + 1):  # the first round warms up
+        t = time.perf_counter()
+        params = augment_params_for(0, r, range(batch), imgs.shape[1], cfg)
+        out = augment_batch(imgs, cfg=cfg, wrist=wrist, params=params)
+        times.append((time.perf_counter() - t) / batch)
+    assert out.shape == imgs.shape
+    return float(np.median(times[1:]))
+
+
 def gop_sweep(gops: list[int], crf: int = DEFAULT_SPEC.crf, reads: int = 300, rounds: int = 5) -> None:
     """Per GOP: video bytes, PSNR against the source frames, and the cost of one random frame
     (decoded and converted to the 168x224 content size) through the indexed decoder and through
@@ -211,24 +237,39 @@ def main() -> None:
         f"{mp4 / info['total_frames'] / 1e3:.2f} kB/frame of video ({time.perf_counter() - t:.1f} s)"
     )
     results = {}
-    runs = ((False, 1), (True, 1), (False, 4), (True, 4)) if gop > 1 else ((False, 1), (True, 1))
-    for train, group in runs:
-        cfg = LoaderConfig(action_horizon=args.horizon, train=train, normalization="quantile")
+    train_modes = (("train", "loader"), ("train-batch", "batch"))
+    runs = [(("eval", "loader"), 1), *((m, 1) for m in train_modes)]
+    if gop > 1:
+        runs += [(("eval", "loader"), 4), *((m, 4) for m in train_modes)]
+    for (name, where), group in runs:
+        cfg = LoaderConfig(
+            action_horizon=args.horizon, train=name != "eval", normalization="quantile", augment_in=where
+        )
         fast = MixtureDataset.from_paths([root], cfg)
         idx = fast.sampler(seed=1, samples_per_epoch=args.samples, group=group).indices(args.samples)
         naive = NaiveDataset(fast.recipe, cfg)
-        mode = ("train" if train else "eval") + f" group={group}"
+        mode = f"{name} group={group}"
         f_rate, n_rate, growth = compare(fast, naive, idx)
         results[mode] = (f_rate, n_rate)
+        side = " (loader side)" if where == "batch" else ""
         print(
-            f"{mode:>15}: innon {f_rate:7.1f} samples/s   naive {n_rate:7.1f} samples/s   "
-            f"ratio {f_rate / n_rate:5.2f}x   RSS growth over the run {growth:+.1f} MB"
+            f"{mode:>21}: innon {f_rate:7.1f} samples/s   naive {n_rate:7.1f} samples/s   "
+            f"ratio {f_rate / n_rate:5.2f}x{side}   RSS growth over the run {growth:+.1f} MB"
         )
         st = fast.decoder.stats
         print(
-            f"{'':>15}  decoder: {st['indexed']} videos indexed, {st['decoded'] / max(1, len(idx) + 20):.2f} "
+            f"{'':>21}  decoder: {st['indexed']} videos indexed, {st['decoded'] / max(1, len(idx) + 20):.2f} "
             f"frames decoded per sample, {st['continued']} GOP continuations, {st['fallback']} fallbacks"
         )
+        if where == "batch":
+            aug = batch_augment_cost(fast, idx)
+            both, naive_both = 1 / (1 / f_rate + aug), 1 / (1 / n_rate + aug)
+            per_sample = results[f"train group={group}"][1]
+            print(
+                f"{'':>21}  + batched augmentation on the CPU: {aug * 1e3:.3f} ms/sample (B=32, 1 thread); "
+                f"combined innon {both:6.1f} samples/s = {both / per_sample:4.2f}x naive with per-sample "
+                f"augmentation, {both / naive_both:4.2f}x naive + the same batched augmentation"
+            )
     print(f"peak RSS {_rss_mb():.0f} MB (whole process, dataset arrays and both loaders included)")
     print(f"goal: >= 3x naive and >= 100 samples/s per core; H={args.horizon}, 224x224 output, 1 thread")
     if tmp is not None:
