@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -56,3 +57,19 @@ def video_loader(path, file, region=None):
             raise EpisodeError(file, f"video {Path(path).name}: {e.problem}") from e
 
     return load
+
+
+def read_side_files(timestamps_path: Path, meta_path: Path, file) -> tuple[np.ndarray, dict, str]:
+    """A recording's frame timestamps (JSON list, s), its meta JSON and instruction ('description')."""
+    for p in (timestamps_path, meta_path):
+        if not p.is_file():
+            raise EpisodeError(file, f"missing side file {p.name}")
+    try:
+        times = np.asarray(json.loads(timestamps_path.read_text()), np.float64).reshape(-1)
+        meta = json.loads(meta_path.read_text())
+    except (json.JSONDecodeError, ValueError, TypeError) as e:
+        raise EpisodeError(file, f"unreadable side file: {e}") from e
+    task = str(meta.get("description", "")).strip()
+    if not task:
+        raise EpisodeError(file, f"{meta_path.name}: empty 'description'")
+    return times, meta, task

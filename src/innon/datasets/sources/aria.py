@@ -21,7 +21,6 @@ landmarks.
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +31,7 @@ from innon.space.rotations import quat_to_matrix
 from ..common import HEAD_FROM_OPENCV, Camera, EpisodeError, human_episode
 from ..convert import ConvertOptions, Item
 from ..video import adjust_intrinsics
-from ._io import video_frame_count, video_loader
+from ._io import read_side_files, video_frame_count, video_loader
 
 # MPS landmark indices -> innon.space.frames.LANDMARKS (wrist, index/middle/little MCP, 5 tips).
 MPS21_TO_LANDMARKS = (5, 8, 11, 17, 0, 1, 2, 3, 4)
@@ -75,17 +74,10 @@ class AriaSource:
         if not hand_p.is_file():
             hand_p = d / "hand_tracking" / "hand_tracking_results.csv"
         video, ts_p, meta_p = d / "rgb.mp4", d / "rgb_timestamps.json", d / "meta.json"
-        for p in (hand_p, video, ts_p, meta_p):
+        for p in (hand_p, video):
             if not p.is_file():
                 raise EpisodeError(d, f"missing {p.relative_to(d)}")
-        try:
-            vt = np.asarray(json.loads(ts_p.read_text()), np.float64).reshape(-1)
-            meta = json.loads(meta_p.read_text())
-        except (json.JSONDecodeError, ValueError, TypeError) as e:
-            raise EpisodeError(d, f"unreadable side file: {e}") from e
-        task = str(meta.get("description", "")).strip()
-        if not task:
-            raise EpisodeError(d, "meta.json: empty 'description'")
+        vt, meta, task = read_side_files(ts_p, meta_p, d)
         traj = read_csv(traj_p, d)
         tt = col(traj, "tracking_timestamp_us", traj_p, d) * 1e-6
         p = np.stack([col(traj, f"t{a}_world_device", traj_p, d) for a in "xyz"], -1)

@@ -25,7 +25,7 @@ from innon.space import ARKIT_CAMERA_TO_HEAD, arkit_to_zup
 from ..common import Camera, EpisodeError, human_episode
 from ..convert import ConvertOptions, Item
 from ..video import adjust_intrinsics
-from ._io import video_frame_count, video_loader
+from ._io import read_side_files, video_frame_count, video_loader
 from .ph2d import AVP25_TO_LANDMARKS, PH2DSource
 
 
@@ -85,17 +85,9 @@ class VisionProSource:
             return ep, rep
         stem = str(path.with_suffix(""))
         video, ts_p, meta_p = Path(stem + ".mp4"), Path(stem + "_timestamps.json"), Path(stem + "_meta.json")
-        for p in (video, ts_p, meta_p):
-            if not p.is_file():
-                raise EpisodeError(path, f"missing side file {p.name}")
-        try:
-            vt = np.asarray(json.loads(ts_p.read_text()), np.float64).reshape(-1)
-            meta = json.loads(meta_p.read_text())
-        except (json.JSONDecodeError, ValueError, TypeError) as e:
-            raise EpisodeError(path, f"unreadable side file: {e}") from e
-        task = str(meta.get("description", "")).strip()
-        if not task:
-            raise EpisodeError(path, f"{meta_p.name}: empty 'description'")
+        if not video.is_file():
+            raise EpisodeError(path, f"missing side file {video.name}")
+        vt, meta, task = read_side_files(ts_p, meta_p, path)
         log = read_vuer_log(path)
         frames, h, w, _ = video_frame_count(video, path)
         if frames != vt.shape[0]:
