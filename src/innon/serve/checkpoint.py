@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from innon.space.layout import DIM
+
 from .policy import Policy, RobotCache
 
 NORMALIZER_FILE = "normalizer.json"
@@ -75,9 +77,9 @@ class Human0Predictor:
         cfg = model.cfg
         self.horizon, self.action_dim = cfg.action_horizon, cfg.action_dim
         self.image_size = cfg.vision.image_size
-        if self.action_dim != 59 or cfg.state_dim != 59:
+        if self.action_dim != DIM or cfg.state_dim != DIM:
             raise CheckpointError(
-                f"config {cfg.name}: serving needs the 59-d human-centric space, not {self.action_dim}"
+                f"config {cfg.name}: serving needs the {DIM}-d human-centric space, not {self.action_dim}"
             )
 
     def stats_embodiment(self, embodiment: str) -> str:
@@ -244,10 +246,10 @@ def write_random_checkpoint(
     rng = np.random.default_rng(seed)
 
     def stats() -> FeatureStats:
-        mean = rng.normal(size=59) * 0.1
-        std = np.abs(rng.normal(size=59)) * 0.1 + 0.05
+        mean = rng.normal(size=DIM) * 0.1
+        std = np.abs(rng.normal(size=DIM)) * 0.1 + 0.05
         return FeatureStats(
-            tuple(mean), tuple(std), tuple(mean - 2 * std), tuple(mean + 2 * std), (100,) * 59
+            tuple(mean), tuple(std), tuple(mean - 2 * std), tuple(mean + 2 * std), (100,) * DIM
         )
 
     feats = {e: {STATE_FEATURE: stats(), ACTION_FEATURE: stats()} for e in embodiments}
