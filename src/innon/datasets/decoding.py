@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .video import VideoError, VideoReader
+from .video import VideoError, VideoReader, open_video
 
 
 @dataclass(frozen=True)
@@ -48,28 +48,18 @@ class PacketIndex:
 
 def index_video(path: str | Path) -> PacketIndex:
     """Demux (no decoding) a video's packets into a :class:`PacketIndex`."""
-    import av
-
     path = Path(path)
-    if not path.is_file():
-        raise VideoError(path, "file not found")
-    try:
-        with av.open(str(path)) as c:
-            if not c.streams.video:
-                raise VideoError(path, "no video stream")
-            s = c.streams.video[0]
-            pts, pos, size, key = [], [], [], []
-            for p in c.demux(s):
-                if p.pts is None or p.size == 0:
-                    continue
-                pts.append(p.pts)
-                pos.append(p.pos if p.pos is not None else -1)
-                size.append(p.size)
-                key.append(p.is_keyframe)
-            cc = s.codec_context
-            codec, extradata, h, w = cc.name, bytes(cc.extradata or b""), cc.height, cc.width
-    except av.error.FFmpegError as e:
-        raise VideoError(path, f"cannot read video: {e}") from e
+    with open_video(path) as (c, s):
+        pts, pos, size, key = [], [], [], []
+        for p in c.demux(s):
+            if p.pts is None or p.size == 0:
+                continue
+            pts.append(p.pts)
+            pos.append(p.pos if p.pos is not None else -1)
+            size.append(p.size)
+            key.append(p.is_keyframe)
+        cc = s.codec_context
+        codec, extradata, h, w = cc.name, bytes(cc.extradata or b""), cc.height, cc.width
     if not pts:
         raise VideoError(path, "video has no frames")
     pts_a = np.asarray(pts, np.int64)

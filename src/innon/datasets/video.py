@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -442,6 +443,22 @@ def _selected_blocks(r: VideoReader, keep: np.ndarray, block: int, out_h: int, o
         raise VideoError(r.path, f"video has {pos} frames, frame {int(keep[k])} requested")
 
 
+@contextmanager
+def open_video(path: Path, action: str = "read"):
+    """(container, first video stream) of an mp4, with its faults raised as :class:`VideoError`."""
+    import av
+
+    if not path.is_file():
+        raise VideoError(path, "file not found")
+    try:
+        with av.open(str(path)) as c:
+            if not c.streams.video:
+                raise VideoError(path, "no video stream")
+            yield c, c.streams.video[0]
+    except av.error.FFmpegError as e:
+        raise VideoError(path, f"cannot {action} video: {e}") from e
+
+
 def decode_resized(
     path,
     indices,
@@ -464,41 +481,33 @@ def decode_resized(
     if keep.size and np.any(np.diff(keep) < 0):
         raise ValueError("indices must be non-decreasing")
     out = np.empty((keep.size, out_h, out_w, 3), np.uint8)
-    if not path.is_file():
-        raise VideoError(path, "file not found")
-    try:
-        with av.open(str(path)) as c:
-            if not c.streams.video:
-                raise VideoError(path, "no video stream")
-            st = c.streams.video[0]
-            st.codec_context.thread_count = 1
-            H, W = st.codec_context.height, st.codec_context.width
-            rt, rl, rh, rw = region or (0, 0, H, W)
-            top, left, h, w = crop_box_4x3(rh, rw)
-            g = av.filter.Graph()
-            chain = [
-                g.add_buffer(template=st),
-                g.add("crop", f"{w}:{h}:{left + rl}:{top + rt}:exact=1"),
-                g.add("scale", f"{out_w}:{out_h}:flags=area"),
-                g.add("format", "rgb24"),
-                g.add("buffersink"),
-            ]
-            for a, b in zip(chain, chain[1:]):
-                a.link_to(b)
-            g.configure()
-            k, j = 0, 0
-            for frame in c.decode(st):
-                if j >= keep.size:
-                    break
-                if keep[j] == k:
-                    g.push(frame)
-                    img = g.pull().to_ndarray()
-                    while j < keep.size and keep[j] == k:
-                        out[j] = img
-                        j += 1
-                k += 1
-    except av.error.FFmpegError as e:
-        raise VideoError(path, f"cannot decode video: {e}") from e
+    with open_video(path, "decode") as (c, st):
+        st.codec_context.thread_count = 1
+        H, W = st.codec_context.height, st.codec_context.width
+        rt, rl, rh, rw = region or (0, 0, H, W)
+        top, left, h, w = crop_box_4x3(rh, rw)
+        g = av.filter.Graph()
+        chain = [
+            g.add_buffer(template=st),
+            g.add("crop", f"{w}:{h}:{left + rl}:{top + rt}:exact=1"),
+            g.add("scale", f"{out_w}:{out_h}:flags=area"),
+            g.add("format", "rgb24"),
+            g.add("buffersink"),
+        ]
+        for a, b in zip(chain, chain[1:]):
+            a.link_to(b)
+        g.configure()
+        k, j = 0, 0
+        for frame in c.decode(st):
+            if j >= keep.size:
+                break
+            if keep[j] == k:
+                g.push(frame)
+                img = g.pull().to_ndarray()
+                while j < keep.size and keep[j] == k:
+                    out[j] = img
+                    j += 1
+            k += 1
     if j < keep.size:
         raise VideoError(path, f"video has {k} frames, frame {int(keep[j])} requested")
     return out
