@@ -175,10 +175,13 @@ def level_frames(n: int, height: int = 240, width: int = 320) -> np.ndarray:
 def write_ph2d_processed(
     path: Path, n: int = 10, seed: int = 0, embodiment: str = "human_zed", q=None
 ) -> dict:
-    """A processed PH2D file; human: obs.state[t] = X[t], action[t] = X[t+1] (state[t] = action[t-1])."""
-    tr = example_tracking(n + 1, seed=seed)
+    """A processed PH2D file of n rows as HAT writes it: image t shows the tracked pose X[t],
+    action[t] = X[t] and observation.state[t] = action[t-1] (row 0 repeats X[0]). Robots: `q` =
+    (measured, commanded) joint vectors (n, 26) replace the joint columns."""
+    tr = example_tracking(n, seed=seed)
     X = ph2d_vectors(tr)
-    obs, act = X[:-1].copy(), X[1:].copy()
+    act = X.copy()
+    obs = np.concatenate([X[:1], X[:-1]])
     if q is not None:  # robot: joint logs (measured, commanded)
         obs[:, 100:126], act[:, 100:126] = q
     path.parent.mkdir(parents=True, exist_ok=True)

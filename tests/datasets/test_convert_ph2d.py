@@ -26,13 +26,14 @@ def test_processed_human_recovers_ground_truth(tmp_path):
     assert s["converted"] == 1, s
     ds = LeRobotDataset(tmp_path / "out")
     fr = ds.frames(0)
-    _, vec, _, _, _ = ground_truth(N + 1)
+    _, vec, _, _, _ = ground_truth(N)
     got_s, got_a = fr["observation.state"], fr["action"]
     # head position is zeroed in PH2D: masked; everything else valid and equal to the ground truth
     m = fr["observation.state_mask"]
     assert not m[:, layout.HEAD_POSITION].any()
     assert m[:, layout.HEAD_ROTATION].all() and m[:, 9:].all()
-    want_s, want_a = vec[:N].copy(), vec[1 : N + 1].copy()
+    # N rows -> N-1 frames: state[t] = the pose at image t (the file's action[t]), action = pose t+1
+    want_s, want_a = vec[: N - 1].copy(), vec[1:N].copy()
     want_s[:, layout.HEAD_POSITION] = 0
     want_a[:, layout.HEAD_POSITION] = 0
     got_s[:, layout.HEAD_POSITION] = 0
@@ -42,8 +43,9 @@ def test_processed_human_recovers_ground_truth(tmp_path):
     ep = ds.episodes()[0]
     assert ep["instruction"] == "pour water into the bowl" and ep["embodiment"] == "human"
     img = ds.video_frames(0)
-    assert img.shape == (N, 240, 320, 3)
-    assert np.abs(img.mean(axis=(1, 2, 3)) - (np.array([frame_level(k) for k in range(N)]) + 5)).max() < 4
+    assert img.shape == (N - 1, 240, 320, 3)
+    levels = np.array([frame_level(k) for k in range(N - 1)]) + 5
+    assert np.abs(img.mean(axis=(1, 2, 3)) - levels).max() < 4
     assert np.isnan(fr["observation.keypoints_2d"]).all()  # no documented ZED intrinsics
 
 

@@ -8,8 +8,10 @@ Processed `processed_episode_<n>.hdf5` (any `*.hdf5` holding `observation.state`
   is the wrist frame times `hand2inspire` (Inspire-hand base axes), only the wrist TRANSLATION is
   relative to the head (p_wrist - p_head, world axes); fingertips are in that Inspire-axes wrist
   frame. The head translation is zeroed, so head position slots are masked invalid.
-- Human: state[t] = action[t-1] in the file; we take observation.state[t] as state[t] and
-  action[t] as action[t] (= the next tracked frame), both converted the same way.
+- Human: the file's observation.state[t] = action[t-1], and action[t] is the pose tracked at
+  image t. Like every human source, state[t] is the pose at image t (the file's action[t]) and
+  action[t] the pose at t+1 (action[t+1]), so N rows give N-1 frames (observation.state is not
+  needed). Robots keep measured state and commanded action row by row.
 - Robots (`embodiment` h1_inspire, h1_inspire_sim): joints [100:126] through the forward kinematics
   of innon.robots' `h1_inspire` (its `ph2d` joint vector, which also undoes the 0..1 hand
   normalisation); action from the action column's joints.
@@ -158,27 +160,23 @@ class PH2DSource:
             return images[idx]
 
         if emb in HUMANS:
-            for name, a in (("observation.state", obs), ("action", act)):
-                if not np.isfinite(a).all():
-                    raise EpisodeError(
-                        path, f"'{name}': NaN or inf at row {int(np.argwhere(~np.isfinite(a))[0][0])}"
-                    )
-            st_s = processed_to_state(obs, path)
-            st_a = processed_to_state(act, path)
-            T_W = episode_world_frame(st_s.head)
+            if n < 2:
+                raise EpisodeError(path, f"{n} row: a human episode needs 2 (action[t] is the pose at t+1)")
+            if not np.isfinite(act).all():
+                raise EpisodeError(
+                    path, f"'action': NaN or inf at row {int(np.argwhere(~np.isfinite(act))[0][0])}"
+                )
+            # The pose at image t is the file's action[t] (its observation.state[t] is action[t-1]).
+            st = processed_to_state(act, path)
             import dataclasses
 
-            st_s = dataclasses.replace(st_s, head=T_W @ st_s.head)
-            st_a = dataclasses.replace(st_a, head=T_W @ st_a.head)
-            vs, ms = st_s.to_flat()
-            va, ma = st_a.to_flat()
+            st = dataclasses.replace(st, head=episode_world_frame(st.head) @ st.head)
+            vec, mask = st.to_flat()
             from ..common import assemble
             from .robot_common import project_state
 
-            kp = project_state(st_s, None)
-            return assemble(
-                path, vs, ms, va, ma, kp, sync, load, task, "ph2d", "human", FPS, action_is_next=False
-            )
+            kp = project_state(st, None)
+            return assemble(path, vec, mask, vec[1:], mask[1:], kp, sync, load, task, "ph2d", "human", FPS)
         if emb not in ROBOTS:
             raise EpisodeError(
                 path, f"embodiment '{emb}' has no robot config (known: {sorted(ROBOTS)} and human)"
