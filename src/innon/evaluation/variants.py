@@ -1,0 +1,178 @@
+"""The four variants of the evaluation, as train recipes, and their (resumable) training.
+
+=================  ==========  =============  ===========================================
+variant            human data  discriminator  model
+=================  ==========  =============  ===========================================
+human0             yes         yes            the preset's Human0 config (MLP projections)
+human0-no-disc     yes         no             same
+human0-no-human    no          no             same (robot data only, as the paper's w/o human)
+pi0                no          no             the preset's stock-pi0 twin (pi0's linear projections)
+=================  ==========  =============  ===========================================
+
+Every variant is the preset's base recipe (``innon.train`` registry) with overrides, so a
+variant's run is exactly ``innon train BASE <overrides>``; ``variant_recipe(...).to_json()`` is
+written into its run directory by the trainer. A variant without human data also has no
+discriminator: with one embodiment there is nothing to tell apart.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+if TYPE_CHECKING:
+    from innon.train import TrainRecipe
+
+    from .presets import EvalPreset
+
+
+class VariantError(ValueError):
+    """Unknown variant or a variant that cannot be built (names it)."""
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    description: str
+    human_data: bool
+    discriminator: bool
+    projections: Literal["human0", "pi0"] = "human0"
+
+    def __post_init__(self) -> None:
+        if self.discriminator and not self.human_data:
+            raise VariantError(f"variant {self.name}: a discriminator needs human data to tell apart")
+
+
+VARIANTS: dict[str, Variant] = {
+    v.name: v
+    for v in (
+        Variant("human0", "Human0: human + robot data, embodiment discriminator", True, True),
+        Variant("human0-no-disc", "Human0 without the discriminator (human + robot data)", True, False),
+        Variant("human0-no-human", "Human0 on robot data only (paper's w/o human)", False, False),
+        Variant("pi0", "stock pi0 projections on robot data only", False, False, "pi0"),
+    )
+}
+VARIANT_NAMES: tuple[str, ...] = tuple(VARIANTS)
+
+
+def get_variant(name: str) -> Variant:
+    if name not in VARIANTS:
+        raise VariantError(f"unknown variant {name!r}; known: {', '.join(VARIANTS)}")
+    return VARIANTS[name]
+
+
+def variant_overrides(
+    variant: Variant, preset: EvalPreset, data: Sequence[str | Path], run_dir: Path
+) -> dict[str, Any]:
+    """The dotted ``innon.train`` overrides that turn the preset's base recipe into this variant."""
+    from innon.space.layout import DIM
+
+    pi0 = variant.projections == "pi0"
+    ov: dict[str, Any] = {
+        "model.config": preset.pi0_config if pi0 else preset.model_config,
+        "model.discriminator": variant.discriminator,
+        "model.init": preset.init,
+        # the stock pi0 projections at the unified space's width (serving needs the 59-d vectors)
+        "model.vector_dim": DIM if pi0 else 0,
+        "data.mixture": "",
+        "data.path": ",".join(str(p) for p in data),
+        "data.human_fraction": preset.human_fraction if variant.human_data else 0.0,
+        "steps": preset.steps,
+        "batch_size": preset.batch_size,
+        "optim.lr": preset.lr,
+        "optim.min_lr": preset.lr / 10,
+        "optim.warmup_steps": min(preset.warmup_steps, max(preset.steps // 10, 1)),
+        "seed": preset.train_seed,
+        "out_dir": str(run_dir),
+        "resume": True,
+        "save_every": max(preset.steps // 2, 1),
+        "keep_last": 1,
+        "log_every": max(min(10, preset.steps), 1),
+        "cpu_threads": preset.cpu_threads,
+        "tensorboard": False,
+    }
+    return ov
+
+
+def variant_recipe(
+    variant: Variant | str,
+    preset: EvalPreset,
+    data: Sequence[str | Path],
+    run_dir: Path,
+    progress: bool = True,
+) -> TrainRecipe:
+    """The full train recipe of ``variant`` under ``preset`` (base recipe + variant overrides +
+    the preset's ``train_overrides``, in that order)."""
+    from innon.train import apply_overrides, get_recipe, parse_overrides
+
+    v = get_variant(variant) if isinstance(variant, str) else variant
+    r = get_recipe(preset.recipe)
+    r = apply_overrides(r, {**variant_overrides(v, preset, data, run_dir), "progress": progress})
+    if preset.train_overrides:
+        r = apply_overrides(r, parse_overrides(preset.train_overrides))
+    if v.human_data is False and r.data.human_fraction != 0.0:
+        raise VariantError(f"variant {v.name}: train_overrides set data.human_fraction; it must stay 0")
+    return dataclasses.replace(r, name=f"eval-{v.name}")
+
+
+def finished_checkpoint(run_dir: Path, steps: int) -> Path | None:
+    """The run's checkpoint at ``steps`` (or later) if training got there, else None."""
+    from innon.train.checkpoint import list_checkpoints
+
+    done = [p for s, p in list_checkpoints(Path(run_dir) / "checkpoints") if s >= steps]
+    return done[-1] if done else None
+
+
+def train_variant(
+    variant: Variant | str,
+    preset: EvalPreset,
+    data: Sequence[str | Path],
+    run_dir: Path,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Train ``variant`` unless its run already reached the preset's steps (then reuse it); an
+    interrupted run resumes from its newest checkpoint. Returns a summary (also written to
+    ``run_dir/eval_train.json``)."""
+    v = get_variant(variant) if isinstance(variant, str) else variant
+    run_dir = Path(run_dir)
+    recipe = variant_recipe(v, preset, data, run_dir, progress)
+    summary_file = run_dir / "eval_train.json"
+    ck = finished_checkpoint(run_dir, recipe.steps)
+    if ck is not None and summary_file.is_file():
+        s = json.loads(summary_file.read_text())
+        if s.get("recipe") == recipe.to_dict():
+            return {**s, "trained": False}
+        raise VariantError(
+            f"{run_dir}: holds a finished run of another recipe than variant {v.name} under preset "
+            f"{preset.name} now asks for; use another --out or delete {run_dir}"
+        )
+    from innon.train import train
+
+    t0 = time.perf_counter()
+    res = train(recipe)
+    ck = finished_checkpoint(run_dir, recipe.steps)
+    if ck is None:
+        raise VariantError(f"variant {v.name}: training ended without a checkpoint at step {recipe.steps}")
+    tail = [h for h in res.history if h["step"] > res.step - max(res.step // 10, 1)] or [res.metrics]
+    keys = sorted({k for h in tail for k in h if k != "step"})
+    s = {
+        "variant": v.name,
+        "checkpoint": str(ck),
+        "steps": recipe.steps,
+        "seconds": time.perf_counter() - t0,
+        "steps_per_s": res.steps_per_s,
+        # the adversarial game oscillates: average the last 10 % of the logged steps
+        "final_metrics": {
+            k: sum(h[k] for h in tail if k in h) / max(sum(k in h for h in tail), 1) for k in keys
+        },
+        "recipe": recipe.to_dict(),
+    }
+    tmp = summary_file.with_name(f".{summary_file.name}.tmp")
+    tmp.write_text(json.dumps(s, indent=1))
+    tmp.replace(summary_file)
+    return {**s, "trained": True}

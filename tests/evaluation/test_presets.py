@@ -1,0 +1,56 @@
+"""Preset registry, overrides, and the variants' train recipes."""
+
+from __future__ import annotations
+
+import pytest
+
+from innon.evaluation.presets import PresetError, get_preset, list_presets, preset_fields, with_overrides
+from innon.evaluation.variants import VARIANT_NAMES, VariantError, get_variant, variant_recipe
+from innon.space.layout import DIM
+
+
+def test_registry_has_the_documented_presets():
+    assert {"tiny", "demo", "quick", "full"} <= set(list_presets())
+    quick, demo, full = get_preset("quick"), get_preset("demo"), get_preset("full")
+    assert quick.tasks == ("language",) and quick.variants == VARIANT_NAMES
+    assert quick.trials >= 20 and quick.model_config == "mini" and quick.pi0_config == "pi0-mini"
+    assert demo.trials < quick.trials and demo.steps < quick.steps and demo.tasks == quick.tasks
+    assert set(full.tasks) == {"language", "pick_place", "bimanual"} and full.trials >= 20
+    assert VARIANT_NAMES == ("human0", "human0-no-disc", "human0-no-human", "pi0")
+
+
+def test_unknown_preset_suggests_close_names():
+    with pytest.raises(PresetError, match="quick"):
+        get_preset("quik")
+
+
+def test_overrides_replace_fields_and_are_checked():
+    p = with_overrides(get_preset("quick"), {"trials": 4, "variants": ["human0", "pi0"], "steps": None})
+    assert p.trials == 4 and p.variants == ("human0", "pi0") and p.steps == get_preset("quick").steps
+    with pytest.raises(PresetError, match="trials"):
+        with_overrides(p, {"trails": 3})
+    with pytest.raises(PresetError, match="unknown variants"):
+        with_overrides(p, {"variants": ("human1",)})
+    with pytest.raises(PresetError, match="video_trials"):
+        with_overrides(p, {"trials": 1, "video_trials": 2})
+    assert "name" not in preset_fields() and "trials" in preset_fields()
+
+
+def test_variants_map_to_recipes(tmp_path):
+    p = with_overrides(get_preset("quick"), {"train_overrides": ("optim.ema_decay=0.5",)})
+    data = [tmp_path / "language"]
+    r = {v: variant_recipe(v, p, data, tmp_path / "runs" / v, progress=False) for v in VARIANT_NAMES}
+    assert r["human0"].model.discriminator and r["human0"].data.human_fraction == p.human_fraction
+    assert not r["human0-no-disc"].model.discriminator and r["human0-no-disc"].data.human_fraction > 0
+    for v in ("human0-no-human", "pi0"):  # robot data only, hence no discriminator
+        assert r[v].data.human_fraction == 0.0 and not r[v].model.discriminator
+    assert r["pi0"].model.config == p.pi0_config and r["pi0"].model.vector_dim == DIM
+    assert {r[v].model.config for v in VARIANT_NAMES[:3]} == {p.model_config}
+    for v, rec in r.items():
+        assert rec.name == f"eval-{v}" and rec.out_dir == str(tmp_path / "runs" / v) and rec.resume
+        assert rec.data.path == str(data[0]) and rec.steps == p.steps and rec.optim.ema_decay == 0.5
+    bad = with_overrides(p, {"train_overrides": ("data.human_fraction=0.5",)})
+    with pytest.raises(VariantError, match="human_fraction"):
+        variant_recipe("human0-no-human", bad, data, tmp_path / "x")
+    with pytest.raises(VariantError):
+        get_variant("human0-no-humans")
