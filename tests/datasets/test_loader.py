@@ -13,9 +13,9 @@ import torch
 from innon.datasets.decoding import FrameDecoder
 from innon.datasets.loader import LoaderConfig, LoaderError, MixtureDataset
 from innon.datasets.mixture import MixtureRecipe, MixtureSource
-from innon.datasets.transforms import resize_with_pad
 from innon.datasets.video import read_all
 from innon.space import layout
+from innon.space.images import image_to_model
 
 from .conftest_pipeline import HUMAN_EPISODES, ROBOT_EPISODES, frame_image, write_dataset
 
@@ -77,7 +77,7 @@ def test_images_are_the_right_frames_resized_with_pad(data):
         img = ds[index]["observation.images.head"]
         assert img.shape == (3, 224, 224) and img.dtype == torch.float32
         assert img.min() >= -1 and img.max() <= 1
-        want = resize_with_pad(frame_image(code, f), 224, 224) * 2 - 1
+        want = image_to_model(frame_image(code, f), 224, 224)
         # h264 at crf 20 on a smooth image: within a few grey levels; neighbouring frames differ by 12.
         assert (img - want)[:, 30:190].abs().mean() < 0.03, index
         np.testing.assert_array_equal(img[:, :20].numpy(), -1.0)  # padding band (224x168 content)

@@ -15,8 +15,8 @@ from innon.datasets.transforms import (
     augment_params_for,
     color_jitter,
     draw_augment_params,
-    resize_with_pad,
 )
+from innon.space.images import fit_size, image_to_model, resize_with_pad
 
 
 def _smooth(h=240, w=320):
@@ -30,16 +30,31 @@ def _blob(h, w, cy, cx, sigma=4.0):
     return np.repeat((g * 255).astype(np.uint8)[..., None], 3, -1)
 
 
-def test_resize_with_pad_keeps_aspect_and_pads_with_zeros():
-    x = resize_with_pad(np.full((240, 320, 3), 200, np.uint8), 224, 224)
-    assert x.shape == (3, 224, 224)
-    assert (x[:, :28] == 0).all() and (x[:, 196:] == 0).all()  # 320x240 -> 224x168, centred
-    torch.testing.assert_close(x[:, 28:196], torch.full((3, 168, 224), 200 / 255))
-    tall = resize_with_pad(np.full((300, 100, 3), 255, np.uint8), 224, 224)
-    cols = (tall[0] > 0.5).any(0).nonzero()
+def test_resize_with_pad_keeps_aspect_and_pads_with_black():
+    x = image_to_model(np.full((240, 320, 3), 200, np.uint8), 224, 224)
+    assert x.shape == (3, 224, 224) and x.dtype == torch.float32
+    assert (x[:, :28] == -1).all() and (x[:, 196:] == -1).all()  # 320x240 -> 224x168, centred
+    torch.testing.assert_close(x[:, 28:196], torch.full((3, 168, 224), 200 * 2 / 255 - 1))
+    tall = image_to_model(np.full((300, 100, 3), 255, np.uint8), 224, 224)
+    cols = (tall[0] > 0).any(0).nonzero()
     assert cols.min() >= 74 and cols.max() <= 150  # width 75 centred
-    same = resize_with_pad(_smooth(224, 224), 224, 224)
-    torch.testing.assert_close(same, torch.as_tensor(_smooth(224, 224)).permute(2, 0, 1).float() / 255)
+    same = image_to_model(_smooth(224, 224), 224, 224)
+    torch.testing.assert_close(same, torch.as_tensor(_smooth(224, 224)).permute(2, 0, 1).float() / 127.5 - 1)
+    assert fit_size(240, 320, 224, 224) == (168, 224) and fit_size(1, 2048, 32, 32) == (1, 32)
+
+
+def test_resize_is_antialiased_and_the_same_for_uint8_frames_and_float_batches():
+    # a one-pixel checkerboard averages to grey when downscaled 3.7x (a plain bilinear resize
+    # samples two pixels per output pixel: values up to ±0.95, aliasing)
+    board = ((np.indices((128, 128)).sum(0) % 2) * 255).astype(np.uint8)
+    img = np.repeat(board[..., None], 3, -1)
+    x = image_to_model(img, 37, 37)
+    assert x.abs().max() < 0.02
+    frames = np.stack([_smooth(), np.tile(img, (2, 3, 1))[:240, :320]])
+    batch = torch.as_tensor(frames).permute(0, 3, 1, 2).float() * (2 / 255) - 1
+    one = torch.stack([image_to_model(f, 32, 32) for f in frames])
+    torch.testing.assert_close(resize_with_pad(batch[None], 32, 32)[0], one, rtol=0, atol=0)
+    torch.testing.assert_close(image_to_model(frames, 32, 32), one, rtol=0, atol=0)
 
 
 def test_evaluation_transform_is_deterministic_in_minus_one_to_one():

@@ -327,13 +327,6 @@ def test_innon_serve_command_serves_openpi_clients(checkpoint_dir):
 
 @pytest.mark.parametrize("shape", [(1, 2048, 3), (2048, 1, 3), (1, 1, 3), (3, 480, 640), (720, 1280, 3)])
 def test_any_image_size_and_layout_is_served(serve_policy, shape):
-    import torch
-
-    from innon.model.human0 import resize_with_pad as models
-    from innon.serve.checkpoint import resize_with_pad as ours
-
     obs = {**observation(), "observation/images/head": np.full(shape, 128, np.uint8)}
     a = serve_policy.infer(parse_request(obs))["actions"]
     assert a.shape == (serve_policy.action_horizon, DIM) and np.all(np.isfinite(a))
-    x = torch.rand(1, 3, 240, 320) * 2 - 1  # where the model's own resize works, ours is the same
-    torch.testing.assert_close(ours(x, 32, 32), models(x, 32, 32))

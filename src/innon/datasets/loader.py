@@ -37,12 +37,14 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
+from innon.space.images import fit_size
+
 from .decoding import FrameDecoder, index_video
 from .lerobot import ACTION, ACTION_MASK, STATE, STATE_MASK, DatasetError, LeRobotDataset
 from .mixture import MixtureRecipe, MixtureSampler, MixtureSource, episode_task, get_recipe, select_episodes
 from .normalize import Normalizer
 from .stats import RunningStats, load_stats_state, merge_groups
-from .transforms import AugmentConfig, ImageTransform, content_size, is_wrist_camera
+from .transforms import AugmentConfig, ImageTransform, is_wrist_camera
 
 Tokenizer = Callable[[str], Mapping[str, Any]]
 
@@ -345,10 +347,14 @@ class MixtureDataset(torch.utils.data.Dataset):
         rng = np.random.default_rng([self.config.seed, self.epoch, index]) if self.transform.train else None
         for k in self.image_keys:
             path = src.videos[k][e]
-            # Decode straight to the content size of the resize-with-pad (swscale, one pass); the
-            # transform then only pads (evaluation) or warps at that scale (training).
-            vi = self.decoder.index(path)
-            size = content_size(vi.height, vi.width, self.config.image_height, self.config.image_width)
+            # Evaluation (and batch augmentation) decodes the stored frame as it is: the transform
+            # is then the project's one resize-with-pad, which the server and the model use too.
+            # Per-sample augmentation decodes straight to the content size (swscale, one pass) and
+            # warps at that scale.
+            size = None
+            if self.transform.train:
+                vi = self.decoder.index(path)
+                size = fit_size(vi.height, vi.width, self.config.image_height, self.config.image_width)
             img = self.decoder.frame(path, int(src.video_first[k][e]) + f, size=size)
             out[k] = self.transform(img, rng, wrist=is_wrist_camera(k))
         if self.batch_augment is not None:

@@ -1,7 +1,8 @@
 """Image transforms for training and evaluation, in plain torch (torchvision does not work here).
 
-- Evaluation: resize-with-pad (keep the aspect ratio, bilinear with antialiasing, zero padding
-  centred, as openpi's ``resize_with_pad``), then scale to [-1, 1].
+- Evaluation: ``innon.space.images.image_to_model``, the project's one resize-with-pad (keep the
+  aspect ratio, bilinear with antialiasing, black padding centred, as openpi's ``resize_with_pad``,
+  in [-1, 1]); the policy server and the model call the same function.
 - Training adds pi0's augmentation (openpi ``_transforms``/``augmax``): random crop to 95 % and
   resize back, rotation by up to ±5°, for non-wrist cameras; colour jitter (brightness 0.3,
   contrast 0.4, saturation 0.5) for every camera. Crop, rotation, resize and padding are ONE
@@ -23,6 +24,8 @@ from functools import lru_cache
 import numpy as np
 import torch
 import torch.nn.functional as F
+
+from innon.space.images import fit_size, image_to_model
 
 _GRAY_NP = np.array([0.299, 0.587, 0.114])
 _GRAY = torch.tensor(_GRAY_NP, dtype=torch.float32)
@@ -49,37 +52,11 @@ def to_chw_float(img) -> torch.Tensor:
     return t.float().div_(255.0) if t.dtype == torch.uint8 else t.float()
 
 
-def _fit(h: int, w: int, out_h: int, out_w: int) -> tuple[int, int]:
-    """Size of an (h, w) image resized to fit (out_h, out_w) keeping its aspect ratio."""
-    ratio = max(w / out_w, h / out_h)
-    return max(1, int(round(h / ratio))), max(1, int(round(w / ratio)))
-
-
-def content_size(h: int, w: int, out_h: int, out_w: int) -> tuple[int, int]:
-    """Size the image content takes inside a resize-with-pad to (out_h, out_w)."""
-    return _fit(h, w, out_h, out_w)
-
-
 def resize_uint8(img: np.ndarray, out_h: int, out_w: int) -> np.ndarray:
     """Antialiased bilinear resize of a uint8 (H, W, 3) image, to uint8."""
     x = to_chw_float(img)[None]
     y = F.interpolate(x, size=(out_h, out_w), mode="bilinear", antialias=True, align_corners=False)[0]
     return (y.clamp_(0, 1) * 255).round_().to(torch.uint8).permute(1, 2, 0).numpy()
-
-
-def resize_with_pad(img, out_h: int, out_w: int) -> torch.Tensor:
-    """Aspect-preserving resize into (out_h, out_w) with centred zero padding; float (3, h, w) in [0, 1]."""
-    x = to_chw_float(img)
-    h, w = x.shape[1:]
-    rh, rw = _fit(h, w, out_h, out_w)
-    if (rh, rw) != (h, w):
-        x = F.interpolate(x[None], size=(rh, rw), mode="bilinear", antialias=True, align_corners=False)[0]
-    if (rh, rw) == (out_h, out_w):
-        return x.clamp_(0.0, 1.0)
-    out = torch.zeros(3, out_h, out_w)
-    top, left = (out_h - rh) // 2, (out_w - rw) // 2
-    out[:, top : top + rh, left : left + rw] = x.clamp_(0.0, 1.0)
-    return out
 
 
 def augment_affine(
@@ -90,7 +67,7 @@ def augment_affine(
     Composition (output -> source): rotate about the centre, take a crop of ``crop_scale`` of the
     padded canvas at a random offset, then undo the resize-with-pad (canvas -> source image).
     """
-    rh, rw = _fit(h, w, out_h, out_w)
+    rh, rw = fit_size(h, w, out_h, out_w)
     # Canvas (padded output) normalised coords -> source normalised coords: scale by canvas/content.
     pad = np.diag([out_w / rw, out_h / rh])
     if geometric:
@@ -182,17 +159,8 @@ class ImageTransform:
         return x.sub_(1.0)
 
     def _evaluate(self, img) -> torch.Tensor:
-        h, w = np.shape(img)[:2]
-        rh, rw = _fit(h, w, self.out_h, self.out_w)
-        if (rh, rw) != (h, w) or not isinstance(img, np.ndarray) or img.dtype != np.uint8:
-            return resize_with_pad(img, self.out_h, self.out_w).mul_(2.0).sub_(1.0)
-        # Already at the content size (the decoder resized it): pad and scale in place.
-        out = torch.full((3, self.out_h, self.out_w), -1.0)
-        top, left = (self.out_h - rh) // 2, (self.out_w - rw) // 2
-        view = out[:, top : top + rh, left : left + rw]
-        view.copy_(torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1))
-        view.mul_(2.0 / 255.0).sub_(1.0)
-        return out
+        # the server and the model preprocess with this same function: bit-identical inputs
+        return image_to_model(img, self.out_h, self.out_w)
 
 
 # ---------------------------------------------------------------------------------------------

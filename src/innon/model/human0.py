@@ -27,6 +27,8 @@ from torch import nn
 from transformers import GemmaConfig, GemmaModel, SiglipVisionConfig, SiglipVisionModel
 from transformers.models.gemma.modeling_gemma import apply_rotary_pos_emb, repeat_kv
 
+from innon.space.images import resize_with_pad  # the loader's and the server's, too
+
 from .config import Human0Config
 from .discriminator import EmbodimentDiscriminator, grad_reverse, grl_coefficient
 from .tokenizer import PromptTokenizer, byte_tokenizer
@@ -74,18 +76,6 @@ def make_attention_mask(pad: torch.Tensor, ar: torch.Tensor) -> torch.Tensor:
     """(B, N, N) bool: i attends j iff cumsum(ar)[j] <= cumsum(ar)[i] and both are valid (big_vision)."""
     cum = torch.cumsum(ar.to(torch.int32), dim=1)
     return (cum[:, None, :] <= cum[:, :, None]) & pad[:, None, :] & pad[:, :, None]
-
-
-def resize_with_pad(images: torch.Tensor, height: int, width: int) -> torch.Tensor:
-    """Resize (N, 3, h, w) in [-1, 1] keeping the aspect ratio, padding centred with -1 (black), as openpi."""
-    h, w = images.shape[-2:]
-    if (h, w) == (height, width):
-        return images
-    ratio = max(w / width, h / height)
-    rh, rw = int(h / ratio), int(w / ratio)
-    out = F.interpolate(images, size=(rh, rw), mode="bilinear", align_corners=False).clamp(-1.0, 1.0)
-    ph, pw = height - rh, width - rw
-    return F.pad(out, (pw // 2, pw - pw // 2, ph // 2, ph - ph // 2), value=-1.0)
 
 
 @dataclass

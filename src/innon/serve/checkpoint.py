@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from innon.space.images import image_to_model
 from innon.space.layout import DIM
 
 from .policy import Policy, RobotCache
@@ -28,21 +29,6 @@ ACTION_FEATURE = "action"
 
 class CheckpointError(ValueError):
     """A checkpoint directory that cannot be served; names the file and the problem."""
-
-
-def resize_with_pad(images, height: int, width: int):
-    """openpi's resize-with-pad for (N, 3, h, w) in [-1, 1] (as ``innon.model.human0``'s), safe for any aspect."""
-    import torch.nn.functional as F
-
-    h, w = images.shape[-2:]
-    if (h, w) == (height, width):
-        return images
-    ratio = max(w / width, h / height)
-    # at least one pixel: a 1x2048 image must not become 0 pixels high
-    rh, rw = max(1, int(h / ratio)), max(1, int(w / ratio))
-    out = F.interpolate(images, size=(rh, rw), mode="bilinear", align_corners=False).clamp(-1.0, 1.0)
-    ph, pw = height - rh, width - rw
-    return F.pad(out, (pw // 2, pw - pw // 2, ph // 2, ph - ph // 2), value=-1.0)
 
 
 class Human0Predictor:
@@ -98,22 +84,18 @@ class Human0Predictor:
         for cam in self.cameras:
             img = images.get(cam)
             if img is None:
-                frames.append(torch.full((1, 3, s, s), -1.0, device=dev))
+                frames.append(torch.full((3, s, s), -1.0))
                 present.append(False)
                 continue
-            x = (
-                torch.from_numpy(np.array(img, copy=not img.flags.writeable))
-                .to(dev)
-                .permute(2, 0, 1)[None]
-                .float()
-            )
-            frames.append(resize_with_pad(x * (2.0 / 255.0) - 1.0, s, s))
+            # on the CPU, with the loader's own function: the model sees what it was trained on,
+            # bit for bit (a GPU resize would differ in the last bits)
+            frames.append(image_to_model(img, s, s))
             present.append(True)
         key = self.stats_embodiment(embodiment)
         norm_state = self.normalizer.normalize(state[None].astype(np.float32), key, STATE_FEATURE, mask[None])
         tokens, token_mask = self.model.tokenize([prompt])
         return {
-            "images": torch.cat(frames)[None].to(dt),
+            "images": torch.stack(frames)[None].to(dev, dt),
             "image_masks": torch.tensor([present], device=dev),
             "tokens": tokens.to(dev),
             "token_mask": token_mask.to(dev),
