@@ -49,3 +49,41 @@ def test_console_script_runs():
         [sys.executable, "-m", "innon.cli", "space", "describe"], capture_output=True, text=True, check=True
     )
     assert "right_gripper" in out.stdout
+
+
+HEAVY = ("torch", "transformers", "mujoco", "pinocchio", "av", "pyarrow", "websockets")
+
+
+def _blocked_env(tmp_path: Path) -> dict[str, str]:
+    """PYTHONPATH with a ``torch`` package that refuses to import (and so would any import of it)."""
+    import os
+
+    block = tmp_path / "block" / "torch"
+    block.mkdir(parents=True)
+    (block / "__init__.py").write_text("raise ImportError('torch must not be imported for --help')\n")
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(block.parent), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    return env
+
+
+def test_help_works_where_torch_cannot_be_imported(tmp_path):
+    env = _blocked_env(tmp_path)
+    for words in ([], ["train"], ["serve"], ["probe"], ["dataset", "info"], ["convert", "egodex"], ["run"]):
+        r = subprocess.run(
+            [sys.executable, "-m", "innon.cli", *words, "--help"], capture_output=True, text=True, env=env
+        )
+        assert r.returncode == 0, (words, r.stderr[-2000:])
+        assert "usage: innon" in r.stdout
+
+
+def test_command_discovery_imports_no_heavy_library():
+    # with torch importable (a guarded `try: import torch` would pass the test above), building every
+    # command's parser must still load no heavy library: --help stays fast (< 0.3 s)
+    code = (
+        "import sys; from innon import cli; p = cli.build_parser(); p.format_help(); "
+        "print(' '.join(sorted({m.split('.')[0] for m in sys.modules})))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    loaded = set(r.stdout.split())
+    assert "innon" in loaded and not loaded & set(HEAVY), loaded & set(HEAVY)

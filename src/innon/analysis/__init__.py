@@ -1,27 +1,26 @@
-"""Analysis of trained models: the linear probe of the embodiment (paper Figs. 5, 6). See docs/TRAINING.md."""
+"""Analysis of trained models: the linear probe of the embodiment (paper Figs. 5, 6). See docs/TRAINING.md.
 
-from .probe import (
-    CLASSES,
-    ProbeConfig,
-    ProbeError,
-    ProbeResult,
-    extract_features,
-    fit_probe,
-    plot_confusion,
-    plot_probabilities,
-    probe_checkpoint,
-    split_by_episode,
+Exports are lazy: command discovery (`innon --help`) imports this package and must not pull in torch.
+"""
+
+from __future__ import annotations
+
+from innon._lazy import lazy_exports
+
+__getattr__, __all__ = lazy_exports(
+    __name__,
+    {
+        "probe": (
+            "CLASSES",
+            "ProbeConfig",
+            "ProbeError",
+            "ProbeResult",
+            "extract_features",
+            "fit_probe",
+            "plot_confusion",
+            "plot_probabilities",
+            "probe_checkpoint",
+            "split_by_episode",
+        ),
+    },
 )
-
-__all__ = [
-    "CLASSES",
-    "ProbeConfig",
-    "ProbeError",
-    "ProbeResult",
-    "extract_features",
-    "fit_probe",
-    "plot_confusion",
-    "plot_probabilities",
-    "probe_checkpoint",
-    "split_by_episode",
-]

@@ -1,39 +1,23 @@
-"""Deployment: an openpi-compatible policy server and a retargeting runtime. See docs/SERVE.md."""
+"""Deployment: an openpi-compatible policy server and a retargeting runtime. See docs/SERVE.md.
 
-from .broker import BrokerConfig, ChunkBroker
-from .checkpoint import CheckpointError, Human0Predictor, load_policy
-from .policy import Policy, RobotCache
-from .protocol import PolicyError, Request, RequestError, RequestLimits, parse_request
-from .runtime import LocalClient, Recording, Runtime, RuntimeConfig
-from .safety import SafetyConfig, SafetyFilter
-from .server import PolicyServer, RunningServer, ServerConfig, serve_in_thread
-from .wire import WireError, WireLimits, packb, unpackb
+Exports are lazy: command discovery (`innon --help`) imports this package and must not pull in
+numpy, asyncio or websockets until a name is used.
+"""
 
-__all__ = [
-    "BrokerConfig",
-    "CheckpointError",
-    "ChunkBroker",
-    "Human0Predictor",
-    "LocalClient",
-    "Recording",
-    "Runtime",
-    "RuntimeConfig",
-    "SafetyConfig",
-    "SafetyFilter",
-    "load_policy",
-    "Policy",
-    "PolicyError",
-    "PolicyServer",
-    "Request",
-    "RequestError",
-    "RequestLimits",
-    "RobotCache",
-    "RunningServer",
-    "ServerConfig",
-    "WireError",
-    "WireLimits",
-    "packb",
-    "parse_request",
-    "serve_in_thread",
-    "unpackb",
-]
+from __future__ import annotations
+
+from innon._lazy import lazy_exports
+
+__getattr__, __all__ = lazy_exports(
+    __name__,
+    {
+        "broker": ("BrokerConfig", "ChunkBroker"),
+        "checkpoint": ("CheckpointError", "Human0Predictor", "load_policy"),
+        "policy": ("Policy", "RobotCache"),
+        "protocol": ("PolicyError", "Request", "RequestError", "RequestLimits", "parse_request"),
+        "runtime": ("LocalClient", "Recording", "Runtime", "RuntimeConfig"),
+        "safety": ("SafetyConfig", "SafetyFilter"),
+        "server": ("PolicyServer", "RunningServer", "ServerConfig", "serve_in_thread"),
+        "wire": ("WireError", "WireLimits", "packb", "unpackb"),
+    },
+)
