@@ -87,3 +87,38 @@ def test_command_discovery_imports_no_heavy_library():
     assert r.returncode == 0, r.stderr[-2000:]
     loaded = set(r.stdout.split())
     assert "innon" in loaded and not loaded & set(HEAVY), loaded & set(HEAVY)
+
+
+def test_out_of_range_and_non_finite_values_are_one_line_errors(capsys):
+    @cli.command("zz-test bounds")
+    @dataclass(frozen=True)
+    class Cmd:
+        """Test command."""
+
+        n: int = cli.arg(3, help="count", min=1)
+        rate: float = cli.arg(0.5, help="rate", above=0.0, max=1.0)
+
+        def run(self):
+            return 0
+
+    try:
+        assert cli.main(["zz-test", "bounds", "--n", "1", "--rate", "1"]) == 0
+        for argv, message in (
+            (["--n", "0"], "--n 0: must be >= 1"),
+            (["--rate", "0"], "--rate 0: must be > 0 and <= 1"),
+            (["--rate", "nan"], "--rate nan: must be a finite number"),
+            (["--rate", "inf"], "--rate inf: must be a finite number"),
+        ):
+            assert cli.main(["zz-test", "bounds", *argv]) == 2
+            assert capsys.readouterr().err.splitlines() == [f"innon zz-test bounds: {message}"]
+        with pytest.raises(SystemExit):
+            cli.parse(["zz-test", "bounds", "--help"])
+        assert "[>= 1]" in capsys.readouterr().out  # the bounds are in the help
+    finally:
+        cli._COMMANDS.pop(("zz-test", "bounds"))
+
+
+def test_run_refuses_a_negative_duration_before_loading_anything(tmp_path, capsys):
+    argv = ["run", str(tmp_path / "no_checkpoint"), "--robot", "innon_humanoid", "--seconds", "-1"]
+    assert cli.main(argv) == 2
+    assert capsys.readouterr().err.splitlines() == ["innon run: --seconds -1: must be > 0"]

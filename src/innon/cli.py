@@ -12,12 +12,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib
+import math
 import pkgutil
 import sys
 import types
 import typing
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
+
+from innon.errors import UserError
 
 _COMMANDS: dict[tuple[str, ...], type] = {}
 
@@ -37,12 +40,52 @@ def command(path: str):
     return wrap
 
 
-def arg(default: Any = dataclasses.MISSING, *, help: str = "", positional: bool = False, short: str = ""):
-    """A dataclass field with CLI metadata."""
-    meta = {"help": help, "positional": positional, "short": short}
+def arg(
+    default: Any = dataclasses.MISSING,
+    *,
+    help: str = "",
+    positional: bool = False,
+    short: str = "",
+    min: float | None = None,
+    above: float | None = None,
+    max: float | None = None,
+):
+    """A dataclass field with CLI metadata.
+
+    ``min`` / ``max`` (inclusive) and ``above`` (exclusive) bound a number; a value outside them,
+    and any non-finite float, is refused by :func:`parse` with one line naming the flag.
+    """
+    meta = {"help": help, "positional": positional, "short": short, "min": min, "above": above, "max": max}
     if isinstance(default, list | dict | set):
         raise TypeError("use a tuple for sequence defaults (configs are frozen)")
     return dataclasses.field(default=default, metadata=meta)
+
+
+def _flag(f: dataclasses.Field) -> str:
+    return f.name.upper() if f.metadata.get("positional") else "--" + f.name.replace("_", "-")
+
+
+def _bounds_text(meta) -> str:
+    parts = [f">= {meta['min']:g}"] if meta.get("min") is not None else []
+    parts += [f"> {meta['above']:g}"] if meta.get("above") is not None else []
+    parts += [f"<= {meta['max']:g}"] if meta.get("max") is not None else []
+    return " and ".join(parts)
+
+
+def _check_value(f: dataclasses.Field, value: Any) -> None:
+    """Numbers inside the field's bounds, floats finite (argparse's float() takes 'nan' and 'inf')."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return
+    meta = f.metadata
+    if isinstance(value, float) and not math.isfinite(value):
+        raise UserError(f"{_flag(f)} {value}: must be a finite number")
+    lo, above, hi = meta.get("min"), meta.get("above"), meta.get("max")
+    if (
+        (lo is not None and value < lo)
+        or (above is not None and value <= above)
+        or (hi is not None and value > hi)
+    ):
+        raise UserError(f"{_flag(f)} {value:g}: must be {_bounds_text(meta)}")
 
 
 def _unwrap_optional(tp):
@@ -83,6 +126,8 @@ def _add_field(parser: argparse.ArgumentParser, f: dataclasses.Field, hints: dic
         kwargs["default"] = f.default
         if kwargs["help"] is not None and f.default not in (None, ""):
             kwargs["help"] += f" (default: {f.default})"
+    if _bounds_text(meta) and kwargs["help"] is not None:
+        kwargs["help"] += f" [{_bounds_text(meta)}]"
     if meta.get("positional"):
         if has_default and not meta.get("remainder"):
             kwargs["nargs"] = "?"
@@ -134,29 +179,51 @@ def build_parser() -> argparse.ArgumentParser:
     return root
 
 
-def parse(argv: list[str] | None = None):
-    """Parse ``argv`` into a command instance (a frozen dataclass)."""
+def _parse_args(argv: list[str] | None) -> tuple[type, argparse.Namespace]:
     parser = build_parser()
     ns = parser.parse_args(argv)
     cls = getattr(ns, "_command", None)
     if cls is None:
         parser.print_help()
         raise SystemExit(2)
+    return cls, ns
+
+
+def _values(cls: type, ns: argparse.Namespace) -> dict[str, Any]:
     values = {f.name: getattr(ns, f.name) for f in dataclasses.fields(cls) if hasattr(ns, f.name)}
     for f in dataclasses.fields(cls):
         tp = get_origin(typing.get_type_hints(cls)[f.name])
         if tp is tuple and isinstance(values.get(f.name), list):
             values[f.name] = tuple(values[f.name])
-    return cls(**values)
+        if f.name in values:
+            for v in values[f.name] if isinstance(values[f.name], tuple) else (values[f.name],):
+                _check_value(f, v)
+    return values
+
+
+def parse(argv: list[str] | None = None):
+    """Parse ``argv`` into a command instance (a frozen dataclass); bad values raise UserError."""
+    cls, ns = _parse_args(argv)
+    return cls(**_values(cls, ns))
+
+
+def _words(cls: type) -> str:
+    return " ".join(next((k for k, c in _COMMANDS.items() if c is cls), ()))
 
 
 def main(argv: list[str] | None = None) -> int:
-    cmd = parse(argv)
+    """Run one command. A :class:`~innon.errors.UserError` (bad file, flag or config) is one line on
+    stderr and exit code 2, never a traceback; any other exception is a bug and keeps its traceback."""
+    cls, ns = _parse_args(argv)
     try:
-        result = cmd.run()
+        result = cls(**_values(cls, ns)).run()
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except UserError as e:
+        message = " ".join(str(e).split()) or type(e).__name__  # one line, whatever the message holds
+        print(f"innon {_words(cls)}: {message}", file=sys.stderr)
+        return 2
     return int(result or 0)
 
 

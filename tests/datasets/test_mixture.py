@@ -148,6 +148,48 @@ def test_recipe_yaml_and_registry(tmp_path):
         get_recipe(tmp_path / "bad.yaml")
 
 
+def test_recipe_typos_are_errors_with_a_suggestion(tmp_path):
+    ok = {"sources": [{"path": "a", "weight": 9}]}
+    assert MixtureRecipe.from_dict(ok).sources[0].weight == 9
+    cases = (
+        (
+            {"sources": [{"path": "a", "wieght": 9}]},
+            "sources[0]: unknown key 'wieght' (did you mean 'weight'?)",
+        ),
+        ({"sources": [{"path": "a", "embodiment": ["human"]}]}, "did you mean 'embodiments'?"),
+        ({"sorces": [{"path": "a"}]}, "unknown key 'sorces' (did you mean 'sources'?)"),
+        ({"sources": [{"path": "a", "weight": "heavy"}]}, "'weight' 'heavy' is not a number"),
+        ({"sources": "a"}, "'sources' must be a non-empty list"),
+    )
+    for d, message in cases:
+        with pytest.raises(MixtureError) as e:
+            MixtureRecipe.from_dict(d, where="mix.yaml")
+        assert str(e.value).startswith("mix.yaml: ") and message in str(e.value), str(e.value)
+    # one name for a filter is that name, not its letters
+    one = MixtureRecipe.from_dict({"sources": [{"path": "a", "embodiments": "human"}]})
+    assert one.sources[0].embodiments == ("human",)
+    (tmp_path / "typo.yaml").write_text("sources:\n  - {path: a, wieght: 9}\n")
+    with pytest.raises(MixtureError, match=r"typo\.yaml: sources\[0\]: unknown key 'wieght'"):
+        get_recipe(tmp_path / "typo.yaml")
+
+
+def test_mix_command_refuses_typos_and_bad_sample_counts_in_one_line(tmp_path, capsys):
+    from innon.cli import main
+
+    from .conftest_pipeline import write_dataset
+
+    write_dataset(tmp_path / "human", ((0, 6, "human", "pick", False),))
+    (tmp_path / "typo.yaml").write_text("sources:\n  - {path: human, embodiment: [human]}\n")
+    assert main(["dataset", "mix", str(tmp_path / "typo.yaml"), "--samples", "10"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "typo.yaml" in err[0] and "'embodiment'" in err[0] and "embodiments" in err[0]
+    (tmp_path / "ok.yaml").write_text("sources:\n  - {path: human}\n")
+    for bad in ("-5", "0"):
+        assert main(["dataset", "mix", str(tmp_path / "ok.yaml"), "--samples", bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == [f"innon dataset mix: --samples {bad}: must be >= 1"]
+
+
 def test_mix_command_reports_realised_fractions(tmp_path, capsys):
     import json
 

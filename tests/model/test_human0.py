@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from innon.model import Human0, get_config, make_attention_mask, sincos_time_embedding
-from innon.model.discriminator import grl_coefficient
+from innon.model.discriminator import embodiment_loss, grl_coefficient
 
 from .conftest import make_batch
 
@@ -171,11 +171,69 @@ def test_grl_gradient_is_minus_coef_times_discriminator_gradient():
 
 
 def test_grl_ramp_schedule():
-    cfg = get_config("tiny").discriminator.__class__(grl_coef=2.0, grl_schedule="ganin", grl_ramp_steps=100)
+    disc_cls = get_config("tiny").discriminator.__class__
+    cfg = disc_cls(grl_coef=2.0, grl_schedule="ganin", grl_ramp_steps=100)
     assert grl_coefficient(cfg, 0) == 0.0
     assert grl_coefficient(cfg, 50) == pytest.approx(2.0 * (2 / (1 + torch.e**-5) - 1))
     assert grl_coefficient(cfg, 10_000) == pytest.approx(2.0 * (2 / (1 + torch.e**-10) - 1))
-    assert grl_coefficient(cfg.__class__(grl_coef=0.5), 3) == 0.5
+    assert grl_coefficient(disc_cls(grl_coef=0.5, grl_schedule="constant"), 3) == 0.5
+    # Ganin's schedule is the default, over the run's training progress p = step / total steps
+    default = disc_cls()
+    assert default.grl_schedule == "ganin" and default.grl_ramp_steps == 0
+    assert grl_coefficient(default, 250, total_steps=1000) == pytest.approx(2 / (1 + torch.e**-2.5) - 1)
+    with pytest.raises(ValueError, match="total steps"):
+        grl_coefficient(default, 250)
+    model = Human0(get_config("tiny"))
+    model.set_step(500, 1000)
+    assert model.grl_coef == pytest.approx(2 / (1 + torch.e**-5) - 1)
+
+
+def test_disc_loss_is_the_papers_per_class_formula():
+    """L_D = -E_human[log D] - E_robot[log(1 - D)]: per-class means summed, on a hand-made batch."""
+    import math
+
+    logits = torch.tensor([2.0, -1.0, 0.5, -3.0, 1.0])
+    is_human = torch.tensor([1, 1, 1, 0, 0])
+
+    def sig(z):
+        return 1 / (1 + math.exp(-z))
+
+    want = (
+        -(math.log(sig(2.0)) + math.log(sig(-1.0)) + math.log(sig(0.5))) / 3
+        - (math.log(1 - sig(-3.0)) + math.log(1 - sig(1.0))) / 2
+    )
+    d = embodiment_loss(logits, is_human)
+    assert d["loss"].item() == pytest.approx(want, rel=1e-6)
+    # not one batch-mean BCE (which weighs the classes by their share of the batch)
+    bce = torch.nn.functional.binary_cross_entropy_with_logits(logits, is_human.float())
+    assert abs(d["loss"].item() - bce.item()) > 0.1
+    # accuracy 3/5 (human 2.0, 0.5 right; robot -3.0 right); balanced = mean(2/3, 1/2)
+    assert d["acc"].item() == pytest.approx(3 / 5)
+    assert d["balanced_acc"].item() == pytest.approx((2 / 3 + 1 / 2) / 2)
+    assert d["chance"].item() == pytest.approx(2 * math.log(2))
+    # a class absent from the batch contributes 0
+    only_h = embodiment_loss(logits[:3], is_human[:3])
+    assert only_h["loss"].item() == pytest.approx(
+        -(math.log(sig(2.0)) + math.log(sig(-1.0)) + math.log(sig(0.5))) / 3, rel=1e-6
+    )
+    assert only_h["chance"].item() == pytest.approx(math.log(2))
+    assert only_h["balanced_acc"].item() == pytest.approx(2 / 3)
+    # D = 0.5 everywhere is chance: 2 ln 2 whatever the batch's human share
+    for share in ([1, 0], [1, 1, 1, 0], [1, 0, 0, 0, 0, 0]):
+        y = torch.tensor(share)
+        assert embodiment_loss(torch.zeros(len(y)), y)["loss"].item() == pytest.approx(2 * math.log(2))
+    # large logits stay finite
+    assert torch.isfinite(embodiment_loss(torch.tensor([-200.0, 200.0]), torch.tensor([1, 0]))["loss"])
+
+
+def test_compute_loss_uses_the_per_class_disc_loss(tiny, batch):
+    out = tiny.compute_loss(batch)
+    logits = out["disc_logits"]
+    assert out["disc_loss"].item() == pytest.approx(
+        embodiment_loss(logits, batch["is_human"])["loss"].item(), rel=1e-6
+    )
+    for k in ("disc_acc", "disc_bal_acc", "disc_chance", "grl_coef"):
+        assert out[k].ndim == 0, k
 
 
 def test_disc_gradient_reaches_the_encoders(tiny, batch):
@@ -198,8 +256,9 @@ def test_pi0_baseline_has_no_discriminator_and_pads_to_32():
     b["state"], b["state_mask"] = b["state"][:, :14], b["state_mask"][:, :14]
     b["actions"], b["action_mask"] = b["actions"][..., :14], b["action_mask"][..., :14]
     out = model.compute_loss(b)
-    assert model.discriminator is None and out["disc_loss"].item() == 0.0
-    assert torch.equal(out["loss"], out["fm_loss"])
+    assert model.discriminator is None and torch.equal(out["loss"], out["fm_loss"])
+    # no discriminator: no discriminator metrics at all (not an accuracy of 0)
+    assert set(out) == {"loss", "fm_loss"}
     assert model.sample_actions(b, num_steps=1).shape == (3, cfg.action_horizon, 32)
     b["state"] = torch.randn(3, 40)
     with pytest.raises(ValueError, match="exceeds"):

@@ -146,7 +146,8 @@ def test_pi0_checkpoint_missing_backbone_tensor_is_an_error(tmp_path):
 
 def test_prompt_tokenizer_is_pi0_style(tmp_path):
     tok = byte_tokenizer(12)
-    ids, mask = tok(["a_b", "x" * 40])
+    with pytest.warns(UserWarning, match="more than the model's max_token_len 12"):
+        ids, mask = tok(["a_b", "x" * 40], overflow="warn")
     assert ids.shape == mask.shape == (2, 12)
     newline = tok.tokenizer.encode("\n", add_special_tokens=False).ids
     assert ids[0, 0].item() == tok.bos_id and mask[0].sum().item() == 1 + 3 + len(newline)

@@ -22,10 +22,10 @@ class Probe:
     checkpoint: Path = arg(help="checkpoint or run directory", positional=True)
     data: str = arg(help="unified dataset folder(s), comma-separated, with human and robot episodes")
     out: Path = arg(Path("probe_out"), help="output folder")
-    samples_per_episode: int = arg(8, help="evenly spaced frames per episode")
+    samples_per_episode: int = arg(8, help="evenly spaced frames per episode", min=1)
     pool: Literal["mean", "flatten"] = arg("mean", help="visual tokens: mean over tokens or flattened")
-    test_fraction: float = arg(0.3, help="fraction of each class's episodes held out")
-    epochs: int = arg(300, help="probe training epochs (full batch)")
+    test_fraction: float = arg(0.3, help="fraction of each class's episodes held out", above=0.0, max=0.9)
+    epochs: int = arg(300, help="probe training epochs (full batch)", min=1)
     ema: bool = arg(False, help="probe the EMA weights")
     seed: int = arg(0, help="split and probe seed")
 

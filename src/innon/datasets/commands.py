@@ -14,11 +14,13 @@ from innon.cli import arg, command
 class _Convert:
     src: Path = arg(help="source folder", positional=True)
     out: Path = arg(help="output dataset folder (LeRobot v3); reruns resume", positional=True)
-    workers: int = arg(1, help="worker processes")
+    workers: int = arg(1, help="worker processes", min=1)
     shard: str = arg("0/1", help="I/N: convert every N-th episode starting at I (job arrays share OUT)")
     robot_assets: Path | None = arg(None, help="folder with the official robot descriptions (robot sources)")
-    confidence_threshold: float = arg(0.5, help="tracking confidence below which a joint is masked invalid")
-    limit: int | None = arg(None, help="convert only the first N source episodes (a quick look)")
+    confidence_threshold: float = arg(
+        0.5, help="tracking confidence below which a joint is masked invalid", min=0.0, max=1.0
+    )
+    limit: int | None = arg(None, help="convert only the first N source episodes (a quick look)", min=1)
     progress: bool = arg(True, help="show a progress bar")
     json: bool = arg(False, help="print the shard summary as JSON")
 
@@ -164,7 +166,7 @@ class DatasetView:
     """Write an episode's head video with the projected wrists and fingertips drawn on it."""
 
     root: Path = arg(help="dataset folder", positional=True)
-    episode: int = arg(0, help="episode index")
+    episode: int = arg(0, help="episode index", min=0)
     out: Path = arg(Path("clip.mp4"), help="output mp4")
 
     def run(self) -> int:
@@ -193,7 +195,7 @@ class DatasetMix:
     """
 
     recipe: str = arg(help="recipe name or YAML file", positional=True)
-    samples: int = arg(10000, help="number of samples to draw")
+    samples: int = arg(10000, help="number of samples to draw", min=1)
     seed: int = arg(0, help="sampler seed")
     root: str = arg("", help="folder the recipe's dataset paths are relative to (overrides the recipe's)")
     json: bool = arg(False, help="print JSON")

@@ -22,14 +22,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from innon.errors import UserError, check_keys
 
-class MixtureError(ValueError):
+
+class MixtureError(UserError, ValueError):
     """Bad recipe, weights, sizes or sampler state."""
 
 
@@ -84,25 +86,38 @@ class MixtureRecipe:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], where: str = "recipe", root: str = "") -> MixtureRecipe:
-        try:
-            raw = d["sources"]
-            sources = tuple(
+        """A recipe from plain data (YAML). Unknown keys are errors with a suggestion: a typo such
+        as ``wieght`` or ``embodiment`` must not silently become the default."""
+        if not isinstance(d, Mapping):
+            raise MixtureError(f"{where}: a recipe is a mapping with 'sources', got {type(d).__name__}")
+        check_keys(d, _RECIPE_KEYS, where, MixtureError)
+        raw = d.get("sources")
+        if not isinstance(raw, Sequence) or isinstance(raw, str) or not raw:
+            raise MixtureError(f"{where}: 'sources' must be a non-empty list of {{path, weight}} mappings")
+        sources = []
+        for i, s in enumerate(raw):
+            at = f"{where}: sources[{i}]"
+            if not isinstance(s, Mapping):
+                raise MixtureError(f"{at}: expected a mapping with 'path', got {s!r}")
+            check_keys(s, _SOURCE_KEYS, at, MixtureError)
+            if "path" not in s:
+                raise MixtureError(f"{at}: 'path' is required")
+            try:
+                weight = float(s.get("weight", 1.0))
+            except (TypeError, ValueError):
+                raise MixtureError(f"{at}: 'weight' {s['weight']!r} is not a number") from None
+            sources.append(
                 MixtureSource(
                     path=str(s["path"]),
-                    weight=float(s.get("weight", 1.0)),
-                    embodiments=tuple(s.get("embodiments", ()) or ()),
-                    tasks=tuple(s.get("tasks", ()) or ()),
+                    weight=weight,
+                    embodiments=_names(s.get("embodiments"), f"{at}: 'embodiments'"),
+                    tasks=_names(s.get("tasks"), f"{at}: 'tasks'"),
                     name=str(s.get("name", "")),
                 )
-                for s in raw
             )
-        except (KeyError, TypeError, ValueError) as e:
-            raise MixtureError(
-                f"{where}: malformed recipe ({e!r}); want sources: [{{path, weight}}, ...]"
-            ) from e
         return cls(
             name=str(d.get("name", Path(where).stem)),
-            sources=sources,
+            sources=tuple(sources),
             root=str(d.get("root", root)),
             description=str(d.get("description", "")),
         )
@@ -141,6 +156,21 @@ class MixtureRecipe:
                 for s in self.sources
             ],
         }
+
+
+_RECIPE_KEYS = tuple(f.name for f in fields(MixtureRecipe))
+_SOURCE_KEYS = tuple(f.name for f in fields(MixtureSource))
+
+
+def _names(value: Any, where: str) -> tuple[str, ...]:
+    """A filter list from YAML: a list of names, one name, or nothing (all)."""
+    if value is None:
+        return ()
+    if isinstance(value, str):  # `embodiments: human` means ("human",), not its letters
+        return (value,)
+    if not isinstance(value, Sequence) or not all(isinstance(v, str) for v in value):
+        raise MixtureError(f"{where}: expected a list of names, got {value!r}")
+    return tuple(value)
 
 
 # The registry of named recipes (paths relative to the data root given at run time, e.g. --root).

@@ -22,12 +22,12 @@ class Demo:
     """
 
     out: Path = arg(Path("demo_out"), help="output folder")
-    frames: int = arg(90, help="length of the built-in sequence (frames at 30 Hz)")
-    human_episodes: int = arg(8, help="rendered human episodes")
-    robot_episodes: int = arg(8, help="rendered robot episodes")
-    episode_frames: int = arg(30, help="frames per rendered episode")
-    steps: int = arg(0, help="training steps per model (0: the demo recipe's)")
-    batch_size: int = arg(0, help="global batch (0: the demo recipe's)")
+    frames: int = arg(90, help="length of the built-in sequence (frames at 30 Hz)", min=1)
+    human_episodes: int = arg(8, help="rendered human episodes", min=1)
+    robot_episodes: int = arg(8, help="rendered robot episodes", min=1)
+    episode_frames: int = arg(30, help="frames per rendered episode", min=1)
+    steps: int = arg(0, help="training steps per model (0: the demo recipe's)", min=0)
+    batch_size: int = arg(0, help="global batch (0: the demo recipe's)", min=0)
     space_only: bool = arg(False, help="only step 1 (the unified space), seconds")
     progress: bool = arg(True, help="progress bars")
 

@@ -4,7 +4,7 @@ Public API::
 
     from innon.model import Human0, get_config
     model = Human0(get_config("tiny"))
-    out = model.compute_loss(batch)            # loss, fm_loss, disc_loss, disc_acc
+    out = model.compute_loss(batch)            # loss, fm_loss (+ disc_loss, disc_acc, ... with a discriminator)
     actions = model.sample_actions(batch)      # (B, H, 59), normalised space
 
 See docs/MODEL.md.
@@ -25,6 +25,6 @@ __getattr__, __all__ = lazy_exports(
         ),
         "human0": ("Human0", "PrefixCache", "make_attention_mask", "sincos_time_embedding"),
         "pi0_weights": ("LoadReport", "load_pi0_checkpoint"),
-        "tokenizer": ("PromptTokenizer", "byte_tokenizer"),
+        "tokenizer": ("PromptTokenizer", "PromptTooLongError", "byte_tokenizer", "word_tokenizer"),
     },
 )

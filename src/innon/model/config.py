@@ -49,8 +49,10 @@ class GemmaSpec:
 class DiscriminatorConfig:
     """Embodiment discriminator behind a gradient reversal layer (paper section 3.2.3).
 
-    ``grl_schedule``: ``constant`` uses ``grl_coef`` from step 0; ``ganin`` ramps it as
-    ``coef * (2 / (1 + exp(-10 p)) - 1)`` with ``p = step / grl_ramp_steps`` (Ganin et al. 2016).
+    ``grl_schedule``: ``ganin`` (default) ramps the reversal coefficient as
+    ``coef * (2 / (1 + exp(-10 p)) - 1)`` over the training progress ``p = step / grl_ramp_steps``
+    (``grl_ramp_steps`` 0: the run's steps) as Ganin et al. 2016 do; ``constant`` uses ``grl_coef``
+    from step 0.
     """
 
     enabled: bool = True
@@ -59,8 +61,8 @@ class DiscriminatorConfig:
     num_heads: int = 8
     mlp_dim: int = 512
     grl_coef: float = 1.0
-    grl_schedule: Literal["constant", "ganin"] = "constant"
-    grl_ramp_steps: int = 10000
+    grl_schedule: Literal["constant", "ganin"] = "ganin"
+    grl_ramp_steps: int = 0
 
 
 @dataclass(frozen=True)
@@ -83,6 +85,11 @@ class Human0Config:
     action_horizon: int = 50
     num_steps: int = 10  # Euler steps at inference
     max_token_len: int = 48
+    # prompt tokenizer: "auto" = PaliGemma's from a checkpoint directory for the PaliGemma
+    # vocabulary, byte-level for a small one; "word" = a word-level vocabulary built offline from
+    # ``vocabulary`` plus (in training) the training tasks' words; "byte" = byte-level
+    tokenizer: Literal["auto", "word", "byte"] = "auto"
+    vocabulary: tuple[str, ...] = ()  # words (or whole instructions) the word-level vocabulary holds
     discriminator: DiscriminatorConfig = field(default_factory=DiscriminatorConfig)
     # pi0's time embedding periods
     min_period: float = 4e-3
@@ -112,6 +119,8 @@ class Human0Config:
         d["backbone"] = GemmaSpec(**d["backbone"])
         d["expert"] = GemmaSpec(**d["expert"])
         d["discriminator"] = DiscriminatorConfig(**d["discriminator"])
+        if "vocabulary" in d:  # JSON gives a list
+            d["vocabulary"] = tuple(d["vocabulary"])
         return cls(**d)
 
     def replace(self, **overrides: Any) -> Human0Config:
@@ -158,6 +167,7 @@ _REGISTRY: dict[str, Human0Config] = {
         ),
         action_horizon=10,
         max_token_len=16,
+        tokenizer="word",
         discriminator=DiscriminatorConfig(dim=64, num_heads=4, mlp_dim=64),
     ),
 }

@@ -32,11 +32,25 @@ def grad_reverse(x: torch.Tensor, coef: float) -> torch.Tensor:
     return _GradReverse.apply(x, coef)
 
 
-def grl_coefficient(cfg: DiscriminatorConfig, step: int | None) -> float:
-    """The GRL coefficient at a training step (constant, or Ganin's ramp from 0 to ``grl_coef``)."""
+def grl_coefficient(cfg: DiscriminatorConfig, step: int | None, total_steps: int | None = None) -> float:
+    """The GRL coefficient at a training step.
+
+    ``constant``: ``grl_coef`` throughout. ``ganin`` (Ganin et al. 2016, section 5.2.2):
+    ``grl_coef * (2 / (1 + exp(-10 p)) - 1)`` over the training progress ``p = step / ramp`` (clipped
+    to [0, 1]), ``ramp`` = ``grl_ramp_steps`` or, when that is 0, the run's ``total_steps``. The
+    reversed gradient starts at 0 while the discriminator is still random and reaches ~grl_coef
+    near the end, which keeps the game from oscillating early. Outside training (no step) the full
+    coefficient applies.
+    """
     if cfg.grl_schedule == "constant" or step is None:
         return cfg.grl_coef
-    p = min(max(step / max(cfg.grl_ramp_steps, 1), 0.0), 1.0)
+    ramp = cfg.grl_ramp_steps or total_steps
+    if not ramp:
+        raise ValueError(
+            "grl_schedule 'ganin' with grl_ramp_steps 0 ramps over the run: set_step(step, total_steps) "
+            "needs the run's total steps"
+        )
+    p = min(max(step / ramp, 0.0), 1.0)
     return cfg.grl_coef * (2.0 / (1.0 + math.exp(-10.0 * p)) - 1.0)
 
 
@@ -75,8 +89,37 @@ class EmbodimentDiscriminator(nn.Module):
 
     @staticmethod
     def loss(logits: torch.Tensor, is_human: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """BCE (human = 1, robot = 0) and accuracy."""
-        target = is_human.to(logits.dtype)
-        loss = F.binary_cross_entropy_with_logits(logits.float(), target.float())
-        acc = ((logits > 0).to(target.dtype) == target).float().mean()
-        return loss, acc
+        """The paper's L_D and the batch accuracy; see :func:`embodiment_loss`."""
+        d = embodiment_loss(logits, is_human)
+        return d["loss"], d["acc"]
+
+
+def embodiment_loss(logits: torch.Tensor, is_human: torch.Tensor) -> dict[str, torch.Tensor]:
+    """L_D as the paper writes it (eq. 3): ``-E_human[log D(m_h)] - E_robot[log(1 - D(m_r))]``.
+
+    Each class's expectation is the mean over that class's samples in the batch, and the two are
+    summed, so the loss does not depend on the batch's human share (one batch-mean BCE would halve
+    it on balanced batches and reward predicting "human" on 70 % human batches). A class absent
+    from the batch contributes 0. D = sigmoid(logit), human = 1, robot = 0.
+
+    -> ``loss``; ``acc`` (fraction right), ``balanced_acc`` (mean of the present classes'
+    recalls), ``chance`` (the loss of D = 0.5: ln 2 per present class), all 0-d tensors.
+    """
+    z = logits.float()
+    human = is_human.to(z.device).bool()
+    robot = ~human
+    # -log D = softplus(-z), -log(1 - D) = softplus(z): stable for large |z|
+    nh, nr = human.sum(), robot.sum()
+    loss_h = torch.where(human, F.softplus(-z), 0.0).sum() / nh.clamp_min(1)
+    loss_r = torch.where(robot, F.softplus(z), 0.0).sum() / nr.clamp_min(1)
+    pred = z > 0
+    right = (pred == human).float()
+    rec_h = (right * human).sum() / nh.clamp_min(1)
+    rec_r = (right * robot).sum() / nr.clamp_min(1)
+    present = (nh > 0).float() + (nr > 0).float()
+    return {
+        "loss": loss_h + loss_r,
+        "acc": right.mean(),
+        "balanced_acc": (rec_h * (nh > 0) + rec_r * (nr > 0)) / present.clamp_min(1),
+        "chance": present * math.log(2.0),
+    }

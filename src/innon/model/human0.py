@@ -30,8 +30,8 @@ from transformers.models.gemma.modeling_gemma import apply_rotary_pos_emb, repea
 from innon.space.images import resize_with_pad  # the loader's and the server's, too
 
 from .config import Human0Config
-from .discriminator import EmbodimentDiscriminator, grad_reverse, grl_coefficient
-from .tokenizer import PromptTokenizer, byte_tokenizer
+from .discriminator import EmbodimentDiscriminator, embodiment_loss, grad_reverse, grl_coefficient
+from .tokenizer import Overflow, PromptTokenizer, byte_tokenizer, word_tokenizer
 
 # openpi's additive mask value (finite, so fully masked rows of padded queries give no NaN)
 MASK_VALUE = -2.3819763e38
@@ -128,11 +128,12 @@ class Human0(nn.Module):
             if cfg.discriminator.enabled
             else None
         )
-        if tokenizer is None and b.vocab_size < PALIGEMMA_VOCAB and b.vocab_size >= 260:
-            tokenizer = byte_tokenizer(cfg.max_token_len)
+        if tokenizer is None:
+            tokenizer = default_tokenizer(cfg)
         self.tokenizer = tokenizer
         self.gradient_checkpointing = False
         self._grl_step: int | None = None
+        self._grl_total: int | None = None
 
     @torch.no_grad()
     def reset_non_persistent_buffers(self) -> None:
@@ -159,13 +160,29 @@ class Human0(nn.Module):
     def device(self) -> torch.device:
         return self.action_time_mlp_in.weight.device
 
-    def tokenize(self, texts) -> tuple[torch.Tensor, torch.Tensor]:
-        """Prompts -> (tokens (B, L), mask (B, L)) with this model's tokenizer."""
+    def tokenize(self, texts, overflow: Overflow = "error") -> tuple[torch.Tensor, torch.Tensor]:
+        """Prompts -> (tokens (B, L), mask (B, L)) with this model's tokenizer.
+
+        A prompt longer than ``max_token_len`` raises :class:`PromptTooLongError` (a ValueError;
+        serving answers it as a bad request), or with ``overflow="warn"`` (training) warns once per
+        distinct prompt and is truncated.
+        """
         if self.tokenizer is None:
             raise RuntimeError(
                 f"model {self.cfg.name} has no tokenizer: load one with PromptTokenizer.from_dir(checkpoint_dir)"
             )
-        return self.tokenizer(texts)
+        return self.tokenizer(texts, overflow=overflow)
+
+    def fit_vocabulary(self, texts) -> list[str]:
+        """Add the words of ``texts`` (e.g. the training tasks) to a word-level tokenizer; -> the new words.
+
+        Existing ids keep their meaning; the vocabulary must fit the embedding table
+        (``backbone.vocab_size``). Other tokenizers are left alone (returns []).
+        """
+        if self.tokenizer is None or not self.tokenizer.is_word_level:
+            return []
+        self.tokenizer, new = self.tokenizer.extend(texts, capacity=self.cfg.backbone.vocab_size)
+        return new
 
     def gradient_checkpointing_enable(self, enabled: bool = True) -> None:
         """Recompute each shared-attention layer (and SigLIP's layers) in the backward pass."""
@@ -177,13 +194,14 @@ class Human0(nn.Module):
         else:
             self.vision_tower.activation_checkpointing_disable()
 
-    def set_step(self, step: int | None) -> None:
-        """Training step, for the GRL coefficient's ramp (``DiscriminatorConfig.grl_schedule``)."""
+    def set_step(self, step: int | None, total_steps: int | None = None) -> None:
+        """Training step (and the run's steps), for the GRL coefficient's ramp (``grl_schedule``)."""
         self._grl_step = step
+        self._grl_total = total_steps
 
     @property
     def grl_coef(self) -> float:
-        return grl_coefficient(self.cfg.discriminator, self._grl_step)
+        return grl_coefficient(self.cfg.discriminator, self._grl_step, self._grl_total)
 
     def _pad_vec(self, x: torch.Tensor, dim: int, what: str) -> torch.Tensor:
         if x.shape[-1] > dim:
@@ -380,9 +398,21 @@ class Human0(nn.Module):
         return actions * mask, mask
 
     def compute_loss(
-        self, batch: dict, noise: torch.Tensor | None = None, time: torch.Tensor | None = None
+        self,
+        batch: dict,
+        noise: torch.Tensor | None = None,
+        time: torch.Tensor | None = None,
+        keep_disc_inputs: bool = False,
     ) -> dict[str, torch.Tensor]:
-        """Training loss: ``loss = fm_loss + lambda * disc_loss``; ``disc_*`` are 0 without a discriminator."""
+        """Training loss: ``loss = fm_loss + lambda * disc_loss``.
+
+        With a discriminator also ``disc_loss`` (the paper's L_D, per-class means summed),
+        ``disc_acc``, ``disc_bal_acc`` (balanced accuracy), ``disc_chance`` (L_D at D = 0.5: ln 2
+        per class present), ``grl_coef`` and ``disc_logits``; without one none of these keys exist
+        (a model without a discriminator has no discriminator accuracy, not an accuracy of 0).
+        ``keep_disc_inputs``: also return ``disc_inputs`` = the discriminator's inputs, detached
+        (visual, visual_valid, state_latent), for extra discriminator-only updates.
+        """
         actions, mask = self._targets(batch)
         bsz = actions.shape[0]
         if noise is None:
@@ -398,20 +428,38 @@ class Human0(nn.Module):
         v_t = self.velocity(prefix, prefix_pad, state_latent, x_t, time.float())
         w = mask.float()
         fm = ((v_t - u_t) ** 2 * w).sum() / w.sum().clamp_min(1.0)
-        zero = fm.new_zeros(())
-        out = {"fm_loss": fm, "disc_loss": zero, "disc_acc": zero}
-        if self.discriminator is not None:
-            if "is_human" not in batch:
-                raise KeyError(
-                    f"batch has no 'is_human' (B,) labels, needed by config {self.cfg.name}'s discriminator"
-                )
-            logits = self.discriminate(visual, visual_valid, state_latent)
-            d_loss, d_acc = self.discriminator.loss(logits, batch["is_human"].to(logits.device))
-            out.update(disc_loss=d_loss, disc_acc=d_acc.detach(), disc_logits=logits.detach())
-            out["loss"] = fm + self.cfg.discriminator.loss_weight * d_loss
-        else:
+        out: dict = {"fm_loss": fm}
+        if self.discriminator is None:
             out["loss"] = fm
+            return out
+        if "is_human" not in batch:
+            raise KeyError(
+                f"batch has no 'is_human' (B,) labels, needed by config {self.cfg.name}'s discriminator"
+            )
+        logits = self.discriminate(visual, visual_valid, state_latent)
+        d = embodiment_loss(logits, batch["is_human"])
+        out.update(
+            disc_loss=d["loss"],
+            disc_acc=d["acc"].detach(),
+            disc_bal_acc=d["balanced_acc"].detach(),
+            disc_chance=d["chance"],
+            grl_coef=fm.new_tensor(self.grl_coef),
+            disc_logits=logits.detach(),
+        )
+        if keep_disc_inputs:
+            out["disc_inputs"] = (visual.detach(), visual_valid, state_latent.detach())
+        out["loss"] = fm + self.cfg.discriminator.loss_weight * d["loss"]
         return out
+
+    def discriminator_loss(self, disc_inputs: tuple, is_human: torch.Tensor) -> torch.Tensor:
+        """L_D of the discriminator alone on (detached) inputs from ``compute_loss(keep_disc_inputs=True)``.
+
+        Its gradient reaches only the discriminator's parameters: the extra discriminator updates.
+        """
+        if self.discriminator is None:
+            raise RuntimeError(f"config {self.cfg.name} has no discriminator")
+        visual, visual_valid, state_latent = disc_inputs
+        return embodiment_loss(self.discriminator(visual, visual_valid, state_latent), is_human)["loss"]
 
     def discriminate(self, visual: torch.Tensor, visual_valid: torch.Tensor, state_latent: torch.Tensor):
         """Discriminator logits behind the GRL (identity forward, gradient * -coef backward)."""
@@ -534,6 +582,16 @@ class Human0(nn.Module):
         from .pi0_weights import load_pi0_checkpoint
 
         return load_pi0_checkpoint(directory, cfg)
+
+
+def default_tokenizer(cfg: Human0Config) -> PromptTokenizer | None:
+    """The tokenizer a config builds offline (None: PaliGemma's, loaded from a checkpoint directory)."""
+    rows = cfg.backbone.vocab_size
+    if cfg.tokenizer == "word":
+        return word_tokenizer(cfg.vocabulary, cfg.max_token_len, capacity=rows)
+    if cfg.tokenizer == "byte" or (cfg.tokenizer == "auto" and 260 <= rows < PALIGEMMA_VOCAB):
+        return byte_tokenizer(cfg.max_token_len)
+    return None
 
 
 def _atomic_write(path: Path, write) -> None:

@@ -24,14 +24,14 @@ class Serve:
     """
 
     checkpoint: Path = arg(help="checkpoint directory (or a training run directory)", positional=True)
-    port: int = arg(8000, help="TCP port (0: any free port)")
+    port: int = arg(8000, help="TCP port (0: any free port)", min=0, max=65535)
     host: str = arg("127.0.0.1", help="address to listen on (0.0.0.0 exposes it to the network)")
     embodiments: str = arg("", help="comma-separated robots clients may name (default: all built-in)")
     assets: str = arg("", help="folder of official robot descriptions")
     device: str = arg("cpu", help="torch device")
     seed: int = arg(-1, help="fixed flow-matching noise seed for reproducible replies (-1: random)")
-    num_steps: int = arg(0, help="Euler steps (0: the model config's)")
-    max_message_mb: float = arg(32.0, help="largest accepted message (MiB)")
+    num_steps: int = arg(0, help="Euler steps (0: the model config's)", min=0)
+    max_message_mb: float = arg(32.0, help="largest accepted message (MiB)", above=0.0)
 
     def run(self) -> int:
         import asyncio
@@ -82,17 +82,23 @@ class Run:
     robot: str = arg(help="robot name (innon robots list), e.g. innon_humanoid")
     env: Literal["sim"] = arg("sim", help="where the robot is: sim = MuJoCo")
     server: str = arg("", help="policy server URL, e.g. ws://127.0.0.1:8000 (default: in-process)")
-    seconds: float = arg(5.0, help="how long to run (robot time)")
+    seconds: float = arg(5.0, help="how long to run (robot time)", above=0.0)
     prompt: str = arg("", help="language instruction")
     out: Path = arg(Path("runs/deploy"), help="unified dataset to append the episode to")
-    replan_every: int = arg(10, help="ask the policy every k control steps")
+    replan_every: int = arg(10, help="ask the policy every k control steps", min=1)
     ensemble: bool = arg(False, help="temporal ensembling of overlapping chunks (use with small k)")
-    ensemble_decay: float = arg(0.1, help="ensembling weight decay m: w_i = exp(-m i), i = 0 oldest")
-    velocity_scale: float = arg(0.8, help="fraction of each joint's velocity limit allowed")
-    max_accel: float = arg(6.0, help="command acceleration limit (rad/s^2)")
-    max_replan_jump: float = arg(0.05, help="largest joint step on the first step after a replan (rad)")
-    limit_margin: float = arg(0.05, help="distance kept from every joint limit (rad)")
-    image_every: int = arg(1, help="render the camera every n steps in sim (software rendering is slow)")
+    ensemble_decay: float = arg(0.1, help="ensembling weight decay m: w_i = exp(-m i), i = 0 oldest", min=0.0)
+    velocity_scale: float = arg(
+        0.8, help="fraction of each joint's velocity limit allowed", above=0.0, max=1.0
+    )
+    max_accel: float = arg(6.0, help="command acceleration limit (rad/s^2)", above=0.0)
+    max_replan_jump: float = arg(
+        0.05, help="largest joint step on the first step after a replan (rad)", above=0.0
+    )
+    limit_margin: float = arg(0.05, help="distance kept from every joint limit (rad)", min=0.0)
+    image_every: int = arg(
+        1, help="render the camera every n steps in sim (software rendering is slow)", min=1
+    )
     realtime: bool = arg(False, help="pace the simulation at wall-clock time")
     seed: int = arg(-1, help="noise seed of the in-process policy (-1: random)")
     assets: str = arg("", help="folder of official robot descriptions")

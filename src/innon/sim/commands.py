@@ -40,11 +40,11 @@ class Retarget:
     render: Path | None = arg(None, help="write a side-by-side mp4 here")
     out: Path | None = arg(None, help="save the joint trajectories (.npz, per robot) here")
     assets: Path | None = arg(None, help="folder with the official robot descriptions")
-    episode: int = arg(0, help="episode index when SRC is a unified dataset")
-    frames: int | None = arg(None, help="use only the first N frames")
-    width: int = arg(960, help="video width")
-    height: int = arg(540, help="video height")
-    fps: float = arg(30.0, help="video frame rate")
+    episode: int = arg(0, help="episode index when SRC is a unified dataset", min=0)
+    frames: int | None = arg(None, help="use only the first N frames", min=1)
+    width: int = arg(960, help="video width", min=16)
+    height: int = arg(540, help="video height", min=16)
+    fps: float = arg(30.0, help="video frame rate", above=0.0)
     shadows: bool = arg(True, help="cast shadows (software GL: about half the render time)")
 
     def run(self) -> int:
@@ -85,7 +85,7 @@ class SimExample:
     """Write the built-in human example sequence as a .npz (state, mask, fps) for `innon retarget`."""
 
     out: Path = arg(help="output .npz", positional=True)
-    frames: int = arg(90, help="number of frames (30 Hz)")
+    frames: int = arg(90, help="number of frames (30 Hz)", min=1)
 
     def run(self) -> int:
         from .retarget import example_source, save_source
@@ -104,9 +104,9 @@ class SimRender:
     trajectories: Path = arg(help="a .npz written by `innon retarget --out`", positional=True)
     render: Path = arg(help="output mp4")
     assets: Path | None = arg(None, help="folder with the official robot descriptions")
-    width: int = arg(960, help="video width")
-    height: int = arg(540, help="video height")
-    fps: float = arg(30.0, help="video frame rate")
+    width: int = arg(960, help="video width", min=16)
+    height: int = arg(540, help="video height", min=16)
+    fps: float = arg(30.0, help="video frame rate", above=0.0)
 
     def run(self) -> int:
         os.environ.setdefault("MUJOCO_GL", "egl")
