@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from innon.robots import load_robot
+from innon.robots import list_robots, load_config, load_robot
 
 OFFICIAL = ("g1_inspire", "h1_inspire", "gr1t1_fourier")
 BUILTIN = ("innon_humanoid", "innon_humanoid_gripper")
@@ -22,6 +22,14 @@ def any_robot(request):
     if request.param in OFFICIAL:
         return get_robot(request.param, request.getfixturevalue("robots_dir"))
     return get_robot(request.param)
+
+
+@pytest.fixture(params=list_robots())
+def listed_robot(request):
+    """Every robot of `list_robots()`; those whose description is not built in need ../shared/robots."""
+    if load_config(request.param).description.builtin:
+        return get_robot(request.param)
+    return get_robot(request.param, request.getfixturevalue("robots_dir"))
 
 
 @pytest.fixture

@@ -28,12 +28,15 @@ def in_limits(r, q):
     return np.isfinite(q).all() and (q >= r.lower - 1e-12).all() and (q <= r.upper + 1e-12).all()
 
 
-def test_round_trip_random_configurations(any_robot):
-    """random in-limit q -> FK -> IK -> FK: wrist <= 2 mm / 1 deg, tips <= 3 mm (median)."""
-    r = any_robot
+def test_round_trip_random_configurations(listed_robot):
+    """random in-limit q -> FK -> the default inverse -> FK: wrist <= 2 mm / 1 deg, tips <= 3 mm (median).
+
+    The default is the exact inverse of `forward` (a robot's own actions): no human scaling."""
+    r = listed_robot
     q = r.random_q(48, np.random.default_rng(11))
     hc, mask = r.forward(q)
-    res = r.retarget(hc, mask, source="robot")
+    res = r.retarget(hc, mask)
+    np.testing.assert_array_equal(res.q, r.inverse(hc, mask, source="robot"))
     assert in_limits(r, res.q)
     e = errors(r, hc, res.q)
     pos = np.r_[e["left_pos"], e["right_pos"]]
@@ -105,7 +108,7 @@ def test_gripper_embodiment(gripper_robot):
     np.testing.assert_allclose(hc2[:, layout.GRIPPER["left"]], hc[:, layout.GRIPPER["left"]], atol=1e-12)
     # human data (tips valid, gripper distance valid): the gripper follows the thumb-index distance, clamped
     hs, hm = example_sequence(20).to_flat()
-    res = r.retarget(hs, hm)
+    res = r.retarget(hs, hm, source="human")
     assert in_limits(r, res.q)
     want = np.clip(hs[:, layout.GRIPPER["right"]] / 2, 0, 0.04)
     np.testing.assert_allclose(res.q[:, g], want, atol=1e-12)
@@ -114,8 +117,8 @@ def test_gripper_embodiment(gripper_robot):
 def test_hand_objectives_and_scaling(humanoid):
     r = humanoid
     hs, hm = example_sequence(30).to_flat()
-    vec = r.retarget(hs, hm, objective="vector")
-    dex = r.retarget(hs, hm, objective="dexpilot")
+    vec = r.retarget(hs, hm, source="human", objective="vector")
+    dex = r.retarget(hs, hm, source="human", objective="dexpilot")
     for res in (vec, dex):
         assert in_limits(r, res.q)
     # both fit the scaled human tips far better than the open hand
@@ -135,21 +138,21 @@ def test_hand_objectives_and_scaling(humanoid):
         return np.linalg.norm((t[:, 1:] - t[:, :1]) - (tgt[:, 1:] - tgt[:, :1]), axis=-1).mean()
 
     assert pair_err(hc_d) <= pair_err(hc_v) + 1e-9
-    # source="human" scales the tips, source="robot" does not
-    rob = r.retarget(hs, hm, source="robot")
+    # source="human" scales the tips, the default (the robot's own vector) does not
+    rob = r.retarget(hs, hm)
     assert not np.allclose(rob.q[:, r.groups["right_hand"]], vec.q[:, r.groups["right_hand"]])
 
 
 def test_sequence_output_is_smooth_and_single_frame_deployment(humanoid):
     r = humanoid
     hs, hm = example_sequence(120).to_flat()
-    res = r.retarget(hs, hm)
+    res = r.retarget(hs, hm, source="human")
     assert in_limits(r, res.q)
     step = np.abs(np.diff(res.q, axis=0)).max()
     assert step < 0.35, step  # no branch flips along a smooth human motion
     # deployment: one frame at a time, warm-started from the previous command
     q_prev = res.q[59]
-    one = r.retarget(hs[60:61], hm[60:61], q_init=q_prev)
+    one = r.retarget(hs[60:61], hm[60:61], q_init=q_prev, source="human")
     assert one.q.shape == (1, r.nq) and in_limits(r, one.q)
     assert np.abs(one.q[0] - res.q[60]).max() < 0.1
 

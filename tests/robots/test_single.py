@@ -69,6 +69,6 @@ def test_single_frame_human_source(humanoid):
     hs, hm = example_sequence(8).to_flat()
     q = r.nominal_q
     for t in range(8):
-        one = r.retarget(hs[t : t + 1], hm[t : t + 1], q_init=q)
-        _agree(one, batched.solve(hs[t : t + 1], hm[t : t + 1], q_init=q))
+        one = r.retarget(hs[t : t + 1], hm[t : t + 1], q_init=q, source="human")
+        _agree(one, batched.solve(hs[t : t + 1], hm[t : t + 1], q_init=q, source="human"))
         q = one.q[0]

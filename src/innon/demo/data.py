@@ -75,7 +75,7 @@ def robot_episode(k: int, frames: int, robot, sim):
     from innon.space.example import example_sequence
 
     vec, mask = example_sequence(frames + 1, seed=2000 + k).to_flat()
-    q = robot.inverse(np.asarray(vec, np.float64), np.asarray(mask, bool))
+    q = robot.inverse(np.asarray(vec, np.float64), np.asarray(mask, bool), source="human")
     hc, hmask = robot.forward(q, episode_world=True)
     images, _ = sim.play(q[:frames])
     return EpisodeData(

@@ -498,12 +498,16 @@ class Retargeter:
         hc,
         mask=None,
         q_init=None,
-        source: str = "human",
+        source: str = "robot",
         objective: str | None = None,
         warm_start: bool = True,
     ):
-        """hc (T, 59) (+ mask (T, 59)) -> RetargetResult. ``source`` 'human' applies the per-finger
-        scaling to fingertip targets; 'robot' uses them as they are (robot-space vectors)."""
+        """hc (T, 59) (+ mask (T, 59)) -> RetargetResult.
+
+        ``source`` 'robot' (the default) takes the vector as this robot's own (robot data, or a policy's
+        actions for it): the exact inverse of `Robot.forward`. 'human' puts human motion on the robot:
+        the config's workspace mapping of the wrist targets and per-finger scaling of the fingertips.
+        """
         rb = self.robot
         o = self.opt
         hc = np.asarray(hc, dtype=np.float64)

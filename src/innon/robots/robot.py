@@ -334,11 +334,17 @@ class Robot:
         return self._solver
 
     def retarget(self, hc, mask=None, q_init=None, **kw):
-        """Human-centric (T, 59) -> `RetargetResult` (q, per-frame reached flags and errors)."""
+        """Human-centric (T, 59) -> `RetargetResult` (q, per-frame reached flags and errors).
+
+        By default the exact inverse of `forward` (``source="robot"``: this robot's own states or
+        actions); ``source="human"`` maps human motion onto the robot (workspace mapping, finger scales).
+        """
         return self.solver.solve(hc, mask, q_init, **kw)
 
     def inverse(self, hc, mask=None, q_init=None, **kw) -> np.ndarray:
-        """Human-centric (T, 59) (+ mask) -> joint positions (T, nq), always finite and in limits."""
+        """Human-centric (T, 59) (+ mask) -> joint positions (T, nq), always finite and in limits.
+
+        The exact inverse of `forward` unless ``source="human"`` (see `retarget`)."""
         return self.retarget(hc, mask, q_init, **kw).q
 
 

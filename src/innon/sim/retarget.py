@@ -88,7 +88,7 @@ def retarget(robots: Sequence[Any], state: np.ndarray, mask: np.ndarray) -> dict
     """Each robot's ``inverse`` on the sequence -> {name: q (T, nq)}."""
     out = {}
     for r in robots:
-        q = np.asarray(r.inverse(state, mask), dtype=np.float64)
+        q = np.asarray(r.inverse(state, mask, source="human"), dtype=np.float64)
         if q.shape != (state.shape[0], len(r.joint_names)):
             raise RuntimeError(f"robot {r.name}: inverse returned {q.shape}, expected ({state.shape[0]}, nq)")
         out[r.name] = q
