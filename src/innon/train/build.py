@@ -164,6 +164,34 @@ def mixture_for(spec: DataSpec):
     return MixtureRecipe(f"{base.name}@human{spec.human_fraction:g}", tuple(sources), "", base.description)
 
 
+def _episodes(mix):
+    """(embodiment, tasks) of every episode the mixture samples (sources of positive weight, filters applied)."""
+    from innon.datasets.lerobot import LeRobotDataset
+
+    out = []
+    for s in mix.sources:
+        if s.weight <= 0:
+            continue
+        for e in LeRobotDataset(mix.resolve(s)).episodes(["embodiment", "tasks"]):
+            emb, tasks = str(e.get("embodiment", "")), [str(t) for t in (e.get("tasks") or [])]
+            if s.embodiments and emb not in s.embodiments:
+                continue
+            if s.tasks and not set(tasks) & set(s.tasks):
+                continue
+            out.append((emb, tasks))
+    return out
+
+
+def mixture_has_human(mix) -> bool:
+    """Whether the mixture samples any human episode (the discriminator needs both classes)."""
+    return any(emb == "human" for emb, _ in _episodes(mix))
+
+
+def mixture_tasks(mix) -> list[str]:
+    """The distinct instructions of the episodes the mixture samples, sorted (the word vocabulary's source)."""
+    return sorted({t for _, tasks in _episodes(mix) for t in tasks})
+
+
 class ModelCollate:
     """Loader samples (LeRobot keys) -> the model's batch: images (B, ncam, 3, H, W), image_masks,
     tokens/token_mask (the model's tokenizer hook), state/state_mask, actions/action_mask, is_human.
@@ -174,6 +202,7 @@ class ModelCollate:
 
         self.image_keys = tuple(image_keys)
         self.tokenize = tokenize
+        self._overflow_kw = tokenize is not None and _takes_overflow(tokenize)
         self.wrist = tuple(is_wrist_camera(k) for k in self.image_keys)
 
     def __call__(self, samples: list[dict]) -> dict:
@@ -197,8 +226,19 @@ class ModelCollate:
             "embodiment": [s["embodiment"] for s in samples],
         }
         if self.tokenize is not None:
-            b["tokens"], b["token_mask"] = self.tokenize(b["task"])
+            # training warns (once per distinct prompt) about a prompt longer than the model's limit
+            kw = {"overflow": "warn"} if self._overflow_kw else {}
+            b["tokens"], b["token_mask"] = self.tokenize(b["task"], **kw)
         return b
+
+
+def _takes_overflow(tokenize) -> bool:
+    import inspect
+
+    try:
+        return "overflow" in inspect.signature(tokenize).parameters
+    except (TypeError, ValueError):
+        return False
 
 
 def open_dataset(recipe: TrainRecipe, model_cfg, *, train: bool = True, mixture=None):
@@ -219,14 +259,20 @@ def open_dataset(recipe: TrainRecipe, model_cfg, *, train: bool = True, mixture=
 
 
 def build_data(
-    recipe: TrainRecipe, model: nn.Module, *, rank: int = 0, world_size: int = 1, train: bool = True
+    recipe: TrainRecipe,
+    model: nn.Module,
+    *,
+    rank: int = 0,
+    world_size: int = 1,
+    train: bool = True,
+    mixture=None,
 ):
     """The recipe's TrainData: the pipeline's mixture dataset, its weighted sampler as the run's
     global index stream (every rank follows it and takes its slice), the collate function (with
     the model's tokenizer hook) and the normaliser (copied into checkpoints)."""
     from .loop import TrainData
 
-    mix = mixture_for(recipe.data)
+    mix = mixture if mixture is not None else mixture_for(recipe.data)
     ds = open_dataset(recipe, model.cfg, train=train, mixture=mix)
     sampler = ds.sampler(seed=recipe.seed, rank=0, world_size=1)
     return TrainData(

@@ -72,9 +72,9 @@ class Train:
             shutdown(info)
         if info.is_main:
             m = res.metrics
+            disc = f"disc_bal_acc {m['disc_bal_acc']:.3f}, " if "disc_bal_acc" in m else ""
             print(
-                f"done: step {res.step}, loss {m.get('loss', float('nan')):.4f}, "
-                f"disc_acc {m.get('disc_acc', float('nan')):.3f}, {res.steps_per_s:.2f} steps/s; "
-                f"checkpoint {res.checkpoint}"
+                f"done {recipe.label}: step {res.step}, loss {m.get('loss', float('nan')):.4f}, "
+                f"{disc}{res.steps_per_s:.2f} steps/s; checkpoint {res.checkpoint}"
             )
         return 0

@@ -29,7 +29,7 @@ from torch import nn
 
 from . import checkpoint as ckpt
 from .dist import DistInfo, all_reduce_mean, barrier, init_distributed, no_sync, unwrap, wrap_model
-from .optim import EMA, build_optimizer, lr_at, set_lr
+from .optim import EMA, build_optimizer, is_discriminator_param, lr_at, set_lr
 from .recipes import TrainRecipe
 
 
@@ -277,7 +277,7 @@ class Logger:
                     "--wandb asked for but the wandb package is not installed (pip install wandb)"
                 ) from e
             self.wb = wandb.init(
-                project=recipe.wandb_project, name=recipe.name, config=recipe.to_dict(), dir=str(out)
+                project=recipe.wandb_project, name=recipe.label, config=recipe.to_dict(), dir=str(out)
             )
 
     def log(self, step: int, metrics: Mapping[str, float]) -> None:
@@ -325,7 +325,7 @@ def train(
 
     ``stop_after``: return after this many steps of this call (tests, benchmarks).
     """
-    from .build import build_data, build_model, prepare_model
+    from .build import build_data, build_model, mixture_for, mixture_has_human, mixture_tasks, prepare_model
 
     info = info or init_distributed()
     recipe.check(info.world_size)
@@ -333,6 +333,15 @@ def train(
         torch.set_num_threads(recipe.cpu_threads)
     out = run_dir(recipe)
     ck_root = out / "checkpoints"
+    mix = mixture_for(recipe.data) if data is None else None
+    if mix is not None and recipe.model.discriminator and not mixture_has_human(mix):
+        # the discriminator has nothing to tell apart: train (and save) the model without one
+        if info.is_main:
+            print(
+                f"train {recipe.label}: the data ({mix.name}) hold no human episodes: "
+                "model.discriminator switched off"
+            )
+        recipe = recipe.replace(model=dataclasses.replace(recipe.model, discriminator=False))
     # same initial weights on every rank
     torch.manual_seed(recipe.seed)
     np.random.seed(recipe.seed)
@@ -340,13 +349,28 @@ def train(
         model = build_model(recipe.model)
     model = prepare_model(model, recipe.model)
     if data is None:
-        data = build_data(recipe, model, rank=info.rank, world_size=info.world_size)
+        if hasattr(model, "fit_vocabulary"):
+            # a word-level tokenizer learns the training tasks' words (saved with every checkpoint)
+            new = model.fit_vocabulary(mixture_tasks(mix))
+            if new and info.is_main:
+                print(f"train {recipe.label}: {len(new)} words added to the vocabulary")
+        data = build_data(recipe, model, rank=info.rank, world_size=info.world_size, mixture=mix)
     model.to(info.device)
     model.train()
     autocast, bf16 = _autocast(info, recipe)
     _install_forward(model)
     wrapped = wrap_model(model, info, recipe.parallel, bf16)
-    opt = build_optimizer(wrapped, recipe.optim)
+    disc_scale = recipe.model.disc_lr / recipe.optim.lr if recipe.model.disc_lr > 0 else 1.0
+    opt = build_optimizer(wrapped, recipe.optim, disc_lr_scale=disc_scale)
+    # k > 1 discriminator updates per step: the model keeps its discriminator's inputs for them
+    extra_disc = recipe.model.disc_steps - 1 if getattr(model, "discriminator", None) is not None else 0
+    if extra_disc and "keep_disc_inputs" not in _loss_kwargs(model):
+        raise TypeError(f"{type(model).__name__}.compute_loss has no keep_disc_inputs: model.disc_steps > 1")
+    disc_params = (
+        [p for n, p in model.named_parameters() if p.requires_grad and is_discriminator_param(n)]
+        if extra_disc
+        else []
+    )
     ema = EMA(model, recipe.optim.ema_decay) if recipe.optim.ema_decay > 0 else None
     loss_kw = _loss_kwargs(model)
     via_forward = wrapped is not model or recipe.parallel == "fsdp"
@@ -387,7 +411,7 @@ def train(
         from tqdm import tqdm
 
         pbar = tqdm(
-            total=recipe.steps, initial=start, desc=f"train {recipe.name}", unit="step", dynamic_ncols=True
+            total=recipe.steps, initial=start, desc=f"train {recipe.label}", unit="step", dynamic_ncols=True
         )
     params = [p for p in wrapped.parameters() if p.requires_grad]
     if info.device.type == "cuda":
@@ -404,6 +428,7 @@ def train(
         lr = lr_at(step, recipe.optim, recipe.total_decay_steps)
         set_lr(opt, lr)
         sums: dict[str, float] = {}
+        disc_batches: list = []
         # The FM loss is a mean over the valid action slots of the GLOBAL batch: weigh each
         # micro-batch's mean by its share of them, so that ranks / micro-batches with more padded
         # steps count as they would in one big batch (DDP then averages exactly right).
@@ -422,10 +447,14 @@ def train(
                     kw["time"] = tt.to(info.device)
             if "step" in loss_kw:
                 kw["step"] = step
-            elif hasattr(model, "set_step"):  # the GRL coefficient's ramp
-                model.set_step(step)
+            elif hasattr(model, "set_step"):  # the GRL coefficient's ramp over the run
+                model.set_step(step, recipe.steps)
+            if extra_disc:
+                kw["keep_disc_inputs"] = True
             with no_sync(wrapped, recipe.parallel, a < len(micro) - 1), autocast:
                 out_d = dict(_call_loss(model, wrapped, batch, kw, via_forward))
+                if extra_disc:
+                    disc_batches.append((out_d.pop("disc_inputs"), batch["is_human"]))
                 if "fm_loss" in out_d and total > 0:
                     scale = counts[a] * parts / total
                     out_d["loss"] = out_d["loss"] + out_d["fm_loss"] * (scale - 1.0)
@@ -444,8 +473,13 @@ def train(
         else:
             opt.step()
             opt.zero_grad(set_to_none=True)
+            if extra_disc:
+                sums["disc_extra_loss"] = _discriminator_steps(
+                    model, opt, disc_params, disc_batches, extra_disc, recipe, info, autocast
+                )
             if ema is not None:
                 ema.update(model)
+        disc_batches.clear()
         sums = all_reduce_mean(sums, info)
         sums.update(lr=lr, grad_norm=gnorm)
         for k, v in sums.items():
@@ -455,6 +489,9 @@ def train(
         if cur % recipe.log_every == 0 or cur == recipe.steps:
             metrics = {k: float(np.mean(v)) for k, v in window.items()}
             window = {}
+            if "disc_loss" in metrics and metrics.get("disc_chance", 0) > 0:
+                # 1.0: the discriminator does no better than D = 0.5 (ln 2 per class); < 1: it wins
+                metrics["disc_loss_vs_chance"] = metrics["disc_loss"] / metrics["disc_chance"]
             el = time.perf_counter() - t0
             metrics["steps_per_s"] = done / el
             metrics["samples_per_s"] = done * recipe.batch_size / el
@@ -462,8 +499,9 @@ def train(
             logger.log(cur, metrics)
             if pbar is not None:
                 post = {"loss": f"{metrics.get('loss', float('nan')):.4f}"}
-                if "disc_acc" in metrics:
-                    post["disc_acc"] = f"{metrics['disc_acc']:.2f}"
+                if "disc_bal_acc" in metrics:  # only a model with a discriminator logs these
+                    post["disc_bal_acc"] = f"{metrics['disc_bal_acc']:.2f}"
+                    post["L_D/chance"] = f"{metrics.get('disc_loss_vs_chance', float('nan')):.2f}"
                 post["samples/s"] = f"{metrics['samples_per_s']:.1f}"
                 pbar.set_postfix(post, refresh=False)
         if pbar is not None:
@@ -509,6 +547,34 @@ def train(
         samples_per_s=done * recipe.batch_size / el if el > 0 else 0.0,
         peak_memory_gb=peak,
     )
+
+
+def _discriminator_steps(
+    model: nn.Module, opt, params: list, batches: list, k: int, recipe: TrainRecipe, info: DistInfo, autocast
+) -> float:
+    """k updates of the discriminator alone on the step's detached discriminator inputs (the
+    encoders get no gradient: only the discriminator's parameter groups move). Gradients are
+    averaged over ranks by hand, since this pass runs outside DDP's forward. -> the mean L_D."""
+    weight = model.cfg.discriminator.loss_weight  # the same scale as in the joint step
+    total = 0.0
+    for _ in range(k):
+        opt.zero_grad(set_to_none=True)
+        for inputs, is_human in batches:
+            with autocast:
+                loss = model.discriminator_loss(inputs, is_human) / len(batches)
+            (weight * loss).backward()
+            total += float(loss.detach()) / k
+        if info.distributed:
+            import torch.distributed as tdist
+
+            for p in params:
+                if p.grad is not None:
+                    tdist.all_reduce(p.grad)
+                    p.grad /= info.world_size
+        torch.nn.utils.clip_grad_norm_(params, recipe.optim.clip_norm)
+        opt.step()
+    opt.zero_grad(set_to_none=True)
+    return total
 
 
 def _tokenizer_files(model: nn.Module, d: Path) -> None:

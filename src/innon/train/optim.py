@@ -19,23 +19,37 @@ def lr_at(step: int, spec: OptimSpec, decay_steps: int) -> float:
     return spec.min_lr + 0.5 * (spec.lr - spec.min_lr) * (1 + math.cos(math.pi * p))
 
 
-def param_groups(model: nn.Module, weight_decay: float) -> list[dict]:
-    """No weight decay on biases, norms and embeddings (1-d tensors), as is usual."""
-    decay, no_decay = [], []
-    for _, p in model.named_parameters():
+def is_discriminator_param(name: str) -> bool:
+    """Parameters of the embodiment discriminator (also under DDP's ``module.`` or peft's prefixes)."""
+    return name.startswith("discriminator.") or ".discriminator." in name
+
+
+def param_groups(model: nn.Module, weight_decay: float, disc_lr_scale: float = 1.0) -> list[dict]:
+    """No weight decay on biases, norms and embeddings (1-d tensors), as is usual; the
+    discriminator's parameters in groups of their own whose learning rate is ``disc_lr_scale``
+    times the policy's at every step (``lr_scale``, applied by :func:`set_lr`)."""
+    buckets: dict[tuple[bool, bool], list] = {}
+    for name, p in model.named_parameters():
         if not p.requires_grad:
             continue
-        (decay if p.ndim >= 2 else no_decay).append(p)
+        buckets.setdefault((is_discriminator_param(name), p.ndim >= 2), []).append(p)
     groups = []
-    if decay:
-        groups.append({"params": decay, "weight_decay": weight_decay})
-    if no_decay:
-        groups.append({"params": no_decay, "weight_decay": 0.0})
+    for disc in (False, True):
+        for decay in (True, False):
+            params = buckets.get((disc, decay))
+            if params:
+                groups.append(
+                    {
+                        "params": params,
+                        "weight_decay": weight_decay if decay else 0.0,
+                        "lr_scale": disc_lr_scale if disc else 1.0,
+                    }
+                )
     return groups
 
 
-def build_optimizer(model: nn.Module, spec: OptimSpec) -> torch.optim.AdamW:
-    groups = param_groups(model, spec.weight_decay)
+def build_optimizer(model: nn.Module, spec: OptimSpec, disc_lr_scale: float = 1.0) -> torch.optim.AdamW:
+    groups = param_groups(model, spec.weight_decay, disc_lr_scale)
     if not groups:
         raise ValueError("no trainable parameters (everything frozen?)")
     fused = all(p.is_cuda for g in groups for p in g["params"])
@@ -45,8 +59,9 @@ def build_optimizer(model: nn.Module, spec: OptimSpec) -> torch.optim.AdamW:
 
 
 def set_lr(opt: torch.optim.Optimizer, lr: float) -> None:
+    """The schedule's lr for this step, times each group's ``lr_scale`` (the discriminator's own lr)."""
     for g in opt.param_groups:
-        g["lr"] = lr
+        g["lr"] = lr * g.get("lr_scale", 1.0)
 
 
 class EMA:

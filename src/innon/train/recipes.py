@@ -12,6 +12,7 @@ import dataclasses
 import json
 import typing
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
 from innon.space.layout import DIM
@@ -29,11 +30,18 @@ class ModelSpec:
     # initial weights: "" = random; a directory with LeRobot/openpi pi0 weights ("pi0:DIR") or a
     # Human0 checkpoint ("DIR", as written by save_pretrained or by this trainer)
     init: str = ""
+    # the embodiment discriminator; switched off (with a message) when the data hold no human episodes
     discriminator: bool = True
     disc_weight: float = 0.1  # lambda in L = L_FM + lambda * L_D
     grl_coef: float = 1.0
-    grl_schedule: Literal["constant", "ganin"] = "constant"
-    grl_ramp_steps: int = 10000  # ganin schedule: steps to ramp the GRL coefficient up
+    # ganin: coef * (2 / (1 + exp(-10 p)) - 1) over the progress p = step / ramp (Ganin et al. 2016)
+    grl_schedule: Literal["constant", "ganin"] = "ganin"
+    grl_ramp_steps: int = 0  # ganin schedule: steps to ramp the GRL coefficient up (0: the run's steps)
+    # the discriminator's own learning rate (0: the policy's), following the same warm-up/decay
+    disc_lr: float = 0.0
+    # discriminator updates per policy step: 1 = the joint step only; k > 1 adds k - 1 updates of
+    # the discriminator alone on the step's (detached) features, so it keeps up with the encoders
+    disc_steps: int = 1
     action_horizon: int = 0  # 0: the model config's
     # state/action width, 0 = the model config's. The stock-pi0 baseline takes the unified 59-d
     # vectors through pi0's own linear projections, re-initialised at that width (32 in pi0).
@@ -100,6 +108,8 @@ class TrainRecipe:
     hardware: str = "1 CPU"  # what the recipe was sized for (documentation)
     cpu_threads: int = 0  # torch intra-op threads on CPU (0: torch's default)
     out_dir: str = ""  # "": runs/<name>
+    # the run's name in the progress bar, wandb and logs ("": the out_dir's folder name, or the recipe's)
+    run_name: str = ""
     resume: bool = False
     save_every: int = 1000
     keep_last: int = 3
@@ -127,6 +137,15 @@ class TrainRecipe:
         return cls(**d)
 
     @property
+    def label(self) -> str:
+        """The run's name: ``run_name``, else the out_dir's folder name, else the recipe's name."""
+        if self.run_name:
+            return self.run_name
+        if self.out_dir:
+            return Path(self.out_dir).name or self.name
+        return self.name
+
+    @property
     def total_decay_steps(self) -> int:
         return self.optim.decay_steps or self.steps
 
@@ -139,6 +158,14 @@ class TrainRecipe:
             )
         if self.steps <= 0:
             raise RecipeError(f"recipe {self.name}: steps must be > 0")
+        if self.model.disc_steps < 1:
+            raise RecipeError(f"recipe {self.name}: model.disc_steps must be >= 1 (1 = the joint step only)")
+        if self.model.disc_steps > 1 and self.parallel == "fsdp":
+            raise RecipeError(
+                f"recipe {self.name}: model.disc_steps > 1 is not supported with parallel=fsdp (use ddp)"
+            )
+        if self.model.disc_lr < 0:
+            raise RecipeError(f"recipe {self.name}: model.disc_lr must be >= 0 (0: the policy's lr)")
 
 
 # The mixtures are innon.datasets.mixture's registry: `pretrain_phsd` (EgoDex, PH2D, ActionNet,
