@@ -5,7 +5,7 @@
 Same robot description (H1 with Inspire hands: its tip links let dex-retargeting use it as is),
 same inputs, same error measure (our FK of each method's joints against the targets):
   A. robot trajectory: a smooth random joint trajectory -> FK -> targets (reachable, exact answer known);
-  B. human sequence: `innon.space.example` (human wrists and fingertips; per-finger and arm scaling).
+  B. human sequence: `innon.space.example` (human wrists and fingertips; workspace mapping, finger scales).
 Reference per frame: pink (pin-pink + daqp) on the arm-only reduced model, warm-started from
 the previous frame, iterated to the same tolerance as ours (<= 20 steps); then dex-retargeting
 (vector or DexPilot, no low-pass filter) per hand with the vectors of the same targets.
@@ -46,13 +46,12 @@ def targets(r, hc, mask, source: str):
     from innon.space import HumanCentricState
 
     st = HumanCentricState.from_flat(hc, mask)
-    wrists = st.wrists.copy()
     tips = st.fingertips.copy()
     if source == "human":
-        wrists[..., :3, 3] *= r.config.arm_scale
         for i, s in enumerate(SIDES):
             tips[:, i] *= r.solver.hand[s]["scale"][:, None]
-    wrist_root = r.solver.head_root @ wrists  # (T, 2, 4, 4)
+    # human sources: the config's workspace mapping (shoulder to shoulder), as our solver uses it
+    wrist_root = r.solver.wrist_targets(hc, mask, st.wrists, source)  # (T, 2, 4, 4)
     return wrist_root, tips
 
 

@@ -180,3 +180,47 @@ def test_bad_inputs_raise_clear_errors(humanoid):
         r.inverse(np.zeros((3, 59)), q_init=np.zeros((2, r.nq)))
     with pytest.raises(ValueError, match="objective"):
         r.inverse(np.zeros((1, 59)), objective="magic")
+
+
+@pytest.fixture(scope="module")
+def official(robots_dir):
+    from .conftest import OFFICIAL, get_robot
+
+    return [get_robot(n, robots_dir) for n in OFFICIAL]
+
+
+def test_human_sequence_reaches_every_official_robot_in_the_same_posture(official):
+    """source="human": the config's shoulder-to-shoulder workspace puts the built-in human motion
+    within every official robot's reach (>= 95 % of frames, both wrists) and points each arm the
+    same way (shoulder -> wrist directions agree across robots)."""
+    hs, hm = example_sequence(300).to_flat()
+    dirs = {}
+    for r in official:
+        res = r.retarget(hs, hm, source="human")
+        frac = res.wrist_reached.all(-1).mean()
+        print(f"{r.name}: wrists reached on {100 * frac:.1f} % of frames")
+        assert frac >= 0.95, (r.name, frac)
+        _, _, wr, _ = r.frames(res.q)
+        d = np.stack([wr[:, i, :3, 3] - r.solver.arm[s]["origin"] for i, s in enumerate(SIDES)], 1)
+        dirs[r.name] = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    names = list(dirs)
+    for a in names:
+        for b in names:
+            ang = np.degrees(np.arccos(np.clip((dirs[a] * dirs[b]).sum(-1), -1, 1)))
+            assert np.median(ang) < 10.0, (a, b, np.median(ang))
+
+
+def test_human_workspace_config_errors():
+    import yaml
+
+    from innon.robots.config import CONFIG_DIR, RobotConfigError, config_from_dict
+
+    d = yaml.safe_load((CONFIG_DIR / "innon_humanoid.yaml").read_text())
+    d["workspace"] = {"reach": 0.8, "raech": 1}
+    with pytest.raises(RobotConfigError, match=r"field 'workspace': unknown keys \['raech'\]"):
+        config_from_dict(d, "x.yaml")
+    d["workspace"] = {"human_arm": -1}
+    with pytest.raises(RobotConfigError, match=r"field 'workspace.human_arm': must be positive"):
+        config_from_dict(d, "x.yaml")
+    d["workspace"] = {"reach": 0.8, "rotation": [0.1, 0, 0]}
+    assert config_from_dict(d, "x.yaml").workspace.rotation == (0.1, 0.0, 0.0)

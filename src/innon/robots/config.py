@@ -114,6 +114,27 @@ class VectorEntry:
 
 
 @dataclass(frozen=True)
+class Workspace:
+    """Where human wrists go on this robot (human sources only), shoulder to shoulder.
+
+    A human wrist is taken relative to the human's shoulder (``human_shoulder``: the left one, from
+    the eyes, in the gravity-aligned frame facing the head's heading; the right one mirrored), scaled
+    by ``scale`` (robot / human arm length) and placed relative to the robot's shoulder (its first
+    arm joint), plus ``offset``; orientations keep their heading-relative direction. ``scale`` 0
+    means ``reach`` x the robot arm's length (its joint spacing) / ``human_arm``.
+    """
+
+    human_shoulder: tuple[float, float, float] = (-0.05, 0.18, -0.22)
+    human_arm: float = 0.62  # m, shoulder to wrist
+    reach: float = 0.85  # share of the robot arm's length a human arm maps to (scale 0)
+    scale: float = 0.0
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, base frame axes, left side (right mirrored)
+    # roll-pitch-yaw (rad) applied in the left wrist's frame (the right one mirrored): centres the human
+    # wrist orientations in a robot wrist's narrower range
+    rotation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     name: str
     description: Description
@@ -128,8 +149,9 @@ class RobotConfig:
     default_velocity: float = 3.0
     joint_vectors: dict[str, tuple[VectorEntry, ...]] = field(default_factory=dict)
     hand_objective: str = "dexpilot"
-    # human sources only: wrist positions relative to the head are scaled by this (robot / human arm size)
+    # human sources without a workspace: wrist positions relative to the head are scaled by this
     arm_scale: float = 1.0
+    workspace: Workspace | None = None  # human sources: shoulder-relative mapping of the wrists
     source: str = ""  # the YAML file it came from
 
     @property
@@ -235,7 +257,33 @@ _TOP = {
     "joint_vectors",
     "hand_objective",
     "arm_scale",
+    "workspace",
 }
+
+
+def _workspace(d: Any, src: str) -> Workspace | None:
+    if d is None:
+        return None
+    if not isinstance(d, dict):
+        raise RobotConfigError(src, "workspace", f"expected a mapping, got {d!r}")
+    extra = set(d) - {"human_shoulder", "human_arm", "reach", "scale", "offset", "rotation"}
+    if extra:
+        raise RobotConfigError(src, "workspace", f"unknown keys {sorted(extra)}")
+    w = Workspace()
+    num = {}
+    for k in ("human_arm", "reach", "scale"):
+        try:
+            num[k] = float(d.get(k, getattr(w, k)))
+        except (TypeError, ValueError):
+            raise RobotConfigError(src, f"workspace.{k}", f"expected a number, got {d[k]!r}") from None
+        if not np.isfinite(num[k]) or num[k] < 0 or (k != "scale" and num[k] == 0):
+            raise RobotConfigError(src, f"workspace.{k}", f"must be positive, got {d[k]!r}")
+    return Workspace(
+        human_shoulder=_vec3(d.get("human_shoulder", w.human_shoulder), src, "workspace.human_shoulder"),
+        offset=_vec3(d.get("offset", w.offset), src, "workspace.offset"),
+        rotation=_vec3(d.get("rotation", w.rotation), src, "workspace.rotation"),
+        **num,
+    )
 
 
 def config_from_dict(d: dict, source: str = "<dict>") -> RobotConfig:
@@ -311,6 +359,7 @@ def config_from_dict(d: dict, source: str = "<dict>") -> RobotConfig:
         joint_vectors=vectors,
         hand_objective=objective,
         arm_scale=float(d.get("arm_scale", 1.0)),
+        workspace=_workspace(d.get("workspace"), src),
         source=src,
     )
 

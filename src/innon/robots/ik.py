@@ -20,6 +20,7 @@ import numpy as np
 
 from innon.space import FINGERS, SIDES, layout, rot6d_to_matrix, so3_log
 
+from .config import Offset
 from .kinematics import Plan
 
 _ID6 = np.array([1.0, 0.0, 0.0, 0.0, 1.0, 0.0])
@@ -560,12 +561,8 @@ class Retargeter:
         tips = fingertips
         if source == "human":
             tips = np.stack([tips[:, i] * self._scale(s)[:, None] for i, s in enumerate(SIDES)], 1)
-        wrists = wrists_in_head
-        if source == "human" and rb.config.arm_scale != 1.0:
-            wrists = wrists.copy()
-            wrists[..., :3, 3] *= rb.config.arm_scale
         tg = {
-            "wrist": np.stack([self.head_root @ wrists[:, i] for i in range(2)], 1),
+            "wrist": self.wrist_targets(vec, mask, wrists_in_head, source),
             "wv": wv,
             "tips": tips,
             "tv": tv,
@@ -622,6 +619,50 @@ class Retargeter:
             q_hold = q_start
         out = self._run(tg, q_start, q_hold, objective, random_restarts=not strides, thorough=not sequence)
         return self._result(*out, wv)
+
+    def wrist_targets(self, vec, mask, wrists_in_head, source: str) -> np.ndarray:
+        """The wrist poses the arms aim at, in the root frame (T, 2, 4, 4).
+
+        A robot's own vector: its head-relative wrists through the head at the nominal posture (the
+        exact inverse of `forward`). Human motion with a config ``workspace``: shoulder to shoulder
+        (`config.Workspace`) in the heading frame of the human head; without one, head-relative
+        with positions scaled by ``arm_scale``.
+        """
+        rb = self.robot
+        ws = rb.config.workspace
+        if source == "robot" or ws is None:
+            w = wrists_in_head
+            if source == "human" and rb.config.arm_scale != 1.0:
+                w = w.copy()
+                w[..., :3, 3] *= rb.config.arm_scale
+            return self.head_root[None, None] @ w
+        # the human head's rotation in its gravity-aligned world (its position cancels: the wrists are
+        # head-relative); where it is missing, the robot's own head tilt stands in
+        d6 = vec[:, layout.HEAD_ROTATION]
+        hv = mask[:, layout.HEAD_ROTATION].all(-1)
+        hv &= (np.linalg.norm(d6[:, :3], axis=-1) > 1e-6) & (np.linalg.norm(d6[:, 3:], axis=-1) > 1e-6)
+        R_head = np.where(
+            hv[:, None, None], rot6d_to_matrix(np.where(hv[:, None], d6, _ID6)), self.head_root[:3, :3]
+        )
+        # heading: the horizontal direction of x + z of the head (x alone degenerates looking down)
+        f = R_head[:, :, 0] + R_head[:, :, 2]
+        f[:, 2] = 0.0
+        n = np.linalg.norm(f, axis=-1, keepdims=True)
+        f = np.where(n > 1e-6, f / np.maximum(n, 1e-12), [1.0, 0.0, 0.0])
+        up = np.broadcast_to([0.0, 0.0, 1.0], f.shape)
+        R_heading = np.stack([f, np.cross(up, f), up], -1)  # columns: forward, left, up
+        R = np.swapaxes(R_heading, -1, -2) @ R_head  # head axes in the heading frame
+        out = np.zeros_like(wrists_in_head)
+        out[..., 3, 3] = 1.0
+        for i, s in enumerate(SIDES):
+            mirror = np.array([1.0, 1.0 if s == "left" else -1.0, 1.0])
+            k = ws.scale or ws.reach * self.arm[s]["reach"] / ws.human_arm
+            d = (R @ wrists_in_head[:, i, :3, 3, None])[..., 0] - np.array(ws.human_shoulder) * mirror
+            out[:, i, :3, 3] = self.arm[s]["origin"] + k * d + np.asarray(ws.offset) * mirror
+            # mirrored through the x-z plane, a rotation (roll, pitch, yaw) becomes (-roll, pitch, -yaw)
+            rot = Offset(rpy=tuple(np.array(ws.rotation) * mirror[[1, 0, 1]])).matrix()[:3, :3]
+            out[:, i, :3, :3] = R @ wrists_in_head[:, i, :3, :3] @ rot
+        return out
 
     def _result(self, q, pe, re, tip_err, hand_valid, hand_reached, wv):
         rb, o = self.robot, self.opt

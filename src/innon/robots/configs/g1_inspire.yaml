@@ -5,8 +5,8 @@ description:
   repository: https://github.com/unitreerobotics/unitree_ros
   repository_path: robots/g1_description/g1_29dof_rev_1_0_with_inspire_hand_DFQ.urdf
   url: https://raw.githubusercontent.com/unitreerobotics/unitree_ros/master/robots/g1_description/g1_29dof_rev_1_0_with_inspire_hand_DFQ.urdf
-# human wrist positions (relative to the head) are scaled by this when retargeting human data
-arm_scale: 0.65
+# human motion (source="human"): wrists shoulder to shoulder, scaled by arm length (docs/ROBOTS.md)
+workspace: {reach: 0.7}
 base_link: pelvis
 # the head camera (RealSense D435) frame: x along the optical axis, pitched down ~48 deg
 head:

@@ -5,8 +5,8 @@ description:
   repository: https://github.com/FFTAI/Wiki-GRx-Models
   repository_path: GRX/GR1/gr1t1/urdf/gr1t1_fourier_hand_6dof.urdf
   url: https://raw.githubusercontent.com/FFTAI/Wiki-GRx-Models/master/GRX/GR1/gr1t1/urdf/gr1t1_fourier_hand_6dof.urdf
-# human wrist positions (relative to the head) are scaled by this when retargeting human data
-arm_scale: 0.85
+# human motion (source="human"): wrists shoulder to shoulder, scaled by arm length (docs/ROBOTS.md)
+workspace: {reach: 0.6, rotation: [0.05, 0.0, 0.0], offset: [0.03, 0.0, 0.0]}
 base_link: base_link
 # the head camera: a virtual frame in front of the head's pitch link (head joints are held at the nominal pitch)
 head:

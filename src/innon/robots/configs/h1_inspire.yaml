@@ -5,8 +5,9 @@ description:
   repository: https://github.com/RogerQi/human-policy
   repository_path: assets/h1_inspire_sim/urdf/h1_inspire.urdf
   url: https://raw.githubusercontent.com/RogerQi/human-policy/main/assets/h1_inspire_sim/urdf/h1_inspire.urdf
-# human wrist positions (relative to the head) are scaled by this when retargeting human data
-arm_scale: 0.95
+# human motion (source="human"): wrists shoulder to shoulder, scaled by arm length (docs/ROBOTS.md)
+# H1's wrists (pitch -0.47..0.35 rad) cannot follow human wrist orientations: centred by a fixed rotation
+workspace: {reach: 0.8, rotation: [-0.15, 0.0, 0.2]}
 base_link: pelvis
 # H1 has no head link: a virtual head camera above the torso, pitched down 0.5 rad (assumed mount)
 head:
