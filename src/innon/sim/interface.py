@@ -8,7 +8,9 @@ images and a close. A real robot implements the same methods over its own SDK (d
 controlled joint, gravity compensation on the robot's bodies (so light gains hold the arms up,
 as a real robot's low-level controller does), physics at a fixed timestep and control at the
 robot rate (30 Hz by default: `step()` runs ``physics_substeps`` physics steps). Robot geoms do
-not collide (visual-only), so targets are tracked without contact effects.
+not collide with each other or the table (visual-only), so targets are tracked without contact
+effects; with ``hand_contacts`` the hands' geoms touch the table's free objects, so a hand can
+push, grasp and lift them.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import numpy as np
 
 from .camera import HEAD_CAMERA, HEAD_TO_CAMERA, CameraSpec, mat_to_quat
 from .scene import Scene, SceneConfig, build_scene, robot_source
-from .tabletop import TabletopConfig, add_tabletop, fit_table
+from .tabletop import HAND_BIT, TabletopConfig, add_tabletop, fit_table
 
 
 class RobotInterface(abc.ABC):
@@ -89,6 +91,11 @@ class MujocoRobotConfig:
     tabletop: TabletopConfig | None = TabletopConfig()
     head_link: str | None = None  # None: the robot config's head link (or a link named like a head)
     head_offset: tuple[tuple[float, ...], ...] | None = None  # 4x4 head frame in the head link
+    hand_contacts: bool = True  # hand geoms (links below the config's wrist links) touch table objects
+    # the head camera shows the arms and hands only, as the human view draws only forearms and
+    # hands (so the two views differ in whose arm is in them, not in a trunk the human lacks)
+    head_camera_arms_only: bool = True
+    hand_friction: float = 1.5
 
 
 def _head_frame(robot: Any, cfg: MujocoRobotConfig, body_names: list[str]) -> tuple[str, np.ndarray]:
@@ -137,6 +144,8 @@ class MujocoRobot(RobotInterface):
                 return overrides[jn]
             return (cfg.hand_kp, cfg.hand_kv) if jn in hand_joints else (cfg.kp, cfg.kv)
 
+        hand_links = hand_links_of(robot, self.source.description_path)
+        arm_links = arm_links_of(robot, self.source.description_path) if cfg.head_camera_arms_only else set()
         mimic = _mimic_joints(self.source.description_path)
         # mimic joints follow their source through the description's equality constraints
         self.actuated = tuple(jn for jn in self.joint_names if jn not in mimic)
@@ -146,6 +155,20 @@ class MujocoRobot(RobotInterface):
             for b in spec.bodies:
                 if b.name.startswith(prefix) and cfg.gravity_compensation:
                     b.gravcomp = 1.0
+            if arm_links:
+                for b in spec.bodies:
+                    if b.name.startswith(prefix) and b.name[len(prefix) :] not in arm_links:
+                        for g in b.geoms:
+                            g.group = 3  # not drawn by MuJoCo's default visual options
+                spec.geom(prefix + "pedestal").group = 3
+            if cfg.hand_contacts and cfg.tabletop is not None:
+                for b in spec.bodies:
+                    if b.name.startswith(prefix) and b.name[len(prefix) :] in hand_links:
+                        for g in b.geoms:
+                            # touches objects only (their conaffinity has the hand bit), not the table
+                            g.contype, g.conaffinity = HAND_BIT, 0
+                            g.condim = 4
+                            g.friction = [cfg.hand_friction, 0.02, 0.002]
             for jn in self.actuated:
                 j = spec.joint(prefix + jn)
                 j.armature = max(j.armature, cfg.armature)
@@ -286,6 +309,44 @@ def _mimic_joints(path) -> set[str]:
     if not str(path).lower().endswith(".urdf"):
         return set()
     return {j.get("name") for j in ET.parse(path).getroot().findall("joint") if j.find("mimic") is not None}
+
+
+def _links_below(path, roots) -> set[str]:
+    import xml.etree.ElementTree as ET
+
+    children: dict[str, list[str]] = {}
+    for j in ET.parse(path).getroot().findall("joint"):
+        children.setdefault(j.find("parent").get("link"), []).append(j.find("child").get("link"))
+    out, todo = set(), list(roots)
+    while todo:
+        link = todo.pop()
+        out.add(link)
+        todo += children.get(link, [])
+    return out
+
+
+def hand_links_of(robot: Any, path) -> set[str]:
+    """Links at and below the robot config's wrist links (URDF descriptions; else none)."""
+    hands = getattr(getattr(robot, "config", None), "hands", None)
+    if not hands or not str(path).lower().endswith(".urdf"):
+        return set()
+    return _links_below(path, [h.wrist_link for h in hands.values()])
+
+
+def arm_links_of(robot: Any, path) -> set[str]:
+    """Links moved by the robot config's arm groups (the child links of their joints and below)."""
+    import xml.etree.ElementTree as ET
+
+    groups = getattr(getattr(robot, "config", None), "groups", None) or {}
+    arm_joints = set(groups.get("left_arm", ())) | set(groups.get("right_arm", ()))
+    if not arm_joints or not str(path).lower().endswith(".urdf"):
+        return set()
+    roots = [
+        j.find("child").get("link")
+        for j in ET.parse(path).getroot().findall("joint")
+        if j.get("name") in arm_joints
+    ]
+    return _links_below(path, roots)
 
 
 def _body_names(src) -> list[str]:

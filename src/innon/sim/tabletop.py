@@ -26,13 +26,31 @@ from .scene import Scene, SceneConfig, build_scene
 SKIN = (0.86, 0.66, 0.53, 1.0)
 
 
+# MuJoCo primitive per shape; sizes are MuJoCo's (half extents, radius, half length)
+SHAPES = {
+    "box": mujoco.mjtGeom.mjGEOM_BOX,
+    "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
+    "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+    "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
+    "ellipsoid": mujoco.mjtGeom.mjGEOM_ELLIPSOID,
+}
+# contact bits: table and floor 1; objects 1 | 2; robot hands 2 (touch objects, not the table)
+OBJECT_BITS, HAND_BIT = 3, 2
+
+
 @dataclass(frozen=True)
 class TableObject:
     name: str
-    shape: str  # box | cylinder | sphere
+    shape: str  # box | cylinder | sphere | capsule | ellipsoid
     size: tuple[float, ...]  # MuJoCo geom size (half extents / radius, half height)
     xy: tuple[float, float]  # position on the table top, relative to the table centre
     rgba: tuple[float, float, float, float]
+    mass: float = 0.08  # kg; objects are free bodies resting on the table
+
+    def half_height(self) -> float:
+        """Height of the object's centre above the table top when it stands upright."""
+        s = self.size
+        return {"sphere": s[0], "capsule": s[0] + s[-1]}.get(self.shape, s[-1])
 
 
 DEFAULT_OBJECTS = (
@@ -45,17 +63,48 @@ DEFAULT_OBJECTS = (
 
 @dataclass(frozen=True)
 class TabletopConfig:
-    table_distance: float = 0.55  # table centre ahead of the agent (m, along +x)
+    """The table relative to the agent's head, its objects, and the lights. The defaults suit the
+    built-in example motion (`innon.space.example`); `innon.evaluation` tasks set a closer, higher
+    table that the head, pitched down at it, sees fill the image (docs/EVALUATION.md)."""
+
+    table_distance: float = 0.55  # table centre ahead of the agent's head (m, along +x)
     table_size: tuple[float, float] = (0.5, 1.0)  # (depth x, width y)
     table_below_head: float = 0.82  # table top this far below the head (fits each agent's height)
     objects: tuple[TableObject, ...] = DEFAULT_OBJECTS
     table_rgba: tuple[float, float, float, float] = (0.62, 0.66, 0.7, 1.0)
+    light: float = 1.0  # brightness of every light (and the headlight), a multiplier
+    light_azimuth: float = 0.0  # degrees: the key light turned about the vertical
+    shadows: bool = True  # the key light casts shadows (software GL: about half the frame time)
     camera: CameraSpec = field(default_factory=lambda: HEAD_CAMERA)
+
+
+# tabletop lights (directional: a table at any height, a short robot's or a tall human's, is lit
+# the same); diffuse per light and the headlight's (ambient, diffuse), times `TabletopConfig.light`
+LIGHTS = {"key": 0.45, "fill": 0.2}
+HEADLIGHT = (0.3, 0.3)
+
+
+def _set_lights(spec: mujoco.MjSpec, cfg: TabletopConfig) -> None:
+    k = float(cfg.light)
+    spec.visual.headlight.ambient = [min(1.0, HEADLIGHT[0] * k)] * 3
+    spec.visual.headlight.diffuse = [min(1.0, HEADLIGHT[1] * k)] * 3
+    a = np.deg2rad(cfg.light_azimuth)
+    rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    for light in spec.lights:
+        if light.name not in LIGHTS:
+            continue
+        light.type = mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
+        light.diffuse = [min(1.0, LIGHTS[light.name] * k)] * 3
+        if light.name == "key":
+            light.castshadow = bool(light.castshadow and cfg.shadows)
+            light.pos = list(rot @ np.asarray(light.pos))
+            light.dir = list(rot @ np.asarray(light.dir))
 
 
 def add_tabletop(spec: mujoco.MjSpec, cfg: TabletopConfig = TabletopConfig()) -> None:
     """Add the table (a body named ``table`` whose origin is the table top's centre), its
-    objects and a world camera ``head`` (moved every frame) to ``spec``."""
+    objects (free bodies named like the objects, each with one geom of the same name; placed
+    by `fit_table`) and a world camera ``head`` (moved every frame) to ``spec``."""
     dx, dy = cfg.table_size
     table = spec.worldbody.add_body(name="table", pos=[cfg.table_distance, 0.0, 0.8])
     top = 0.02
@@ -65,6 +114,7 @@ def add_tabletop(spec: mujoco.MjSpec, cfg: TabletopConfig = TabletopConfig()) ->
         size=[dx / 2, dy / 2, top],
         pos=[0, 0, -top],
         rgba=list(cfg.table_rgba),
+        friction=[1.0, 0.01, 0.001],
     )
     for i, (sx, sy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1))):
         table.add_geom(
@@ -73,28 +123,45 @@ def add_tabletop(spec: mujoco.MjSpec, cfg: TabletopConfig = TabletopConfig()) ->
             size=[0.02, 0.4],
             pos=[sx * (dx / 2 - 0.04), sy * (dy / 2 - 0.04), -0.42],
             rgba=[0.3, 0.22, 0.15, 1],
+            contype=0,
+            conaffinity=0,
         )
-    shapes = {"box": mujoco.mjtGeom.mjGEOM_BOX, "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
-              "sphere": mujoco.mjtGeom.mjGEOM_SPHERE}  # fmt: skip
     for o in cfg.objects:
-        if o.shape not in shapes:
-            raise ValueError(f"table object {o.name}: unknown shape {o.shape!r} (box, cylinder, sphere)")
-        half_h = o.size[0] if o.shape == "sphere" else o.size[-1]
-        table.add_geom(
+        if o.shape not in SHAPES:
+            raise ValueError(f"table object {o.name}: unknown shape {o.shape!r} ({', '.join(SHAPES)})")
+        body = spec.worldbody.add_body(name=o.name, pos=[cfg.table_distance + o.xy[0], o.xy[1], 0.8])
+        body.add_freejoint(name=f"{o.name}_free")
+        body.add_geom(
             name=o.name,
-            type=shapes[o.shape],
+            type=SHAPES[o.shape],
             size=list(o.size) + [0.0] * (3 - len(o.size)),
-            pos=[o.xy[0], o.xy[1], half_h],
             rgba=list(o.rgba),
+            mass=float(o.mass),
+            friction=[1.5, 0.02, 0.002],  # grippy, like the rubbery toys of tabletop benchmarks
+            condim=4,
+            contype=1,
+            conaffinity=OBJECT_BITS,
         )
+    _set_lights(spec, cfg)
     spec.worldbody.add_camera(name="head", pos=[0, 0, 1.6], fovy=float(cfg.camera.fovy))
 
 
 def fit_table(scene: Scene, head_height: float, cfg: TabletopConfig = TabletopConfig()) -> None:
-    """Move the table so its top is ``cfg.table_below_head`` below a head at ``head_height``."""
-    b = scene.model.body("table").id
-    scene.model.body_pos[b] = [cfg.table_distance, 0.0, max(head_height - cfg.table_below_head, 0.3)]
-    mujoco.mj_kinematics(scene.model, scene.data)
+    """Move the table so its top is ``cfg.table_below_head`` below a head at ``head_height``,
+    and set every object upright at its place on the table top (also as the model's qpos0, so
+    `mujoco.mj_resetData` puts them back)."""
+    m, d = scene.model, scene.data
+    b = m.body("table").id
+    top = max(head_height - cfg.table_below_head, 0.3)
+    m.body_pos[b] = [cfg.table_distance, 0.0, top]
+    for o in cfg.objects:
+        j = m.joint(f"{o.name}_free").id
+        adr, dof = m.jnt_qposadr[j], m.jnt_dofadr[j]
+        pose = [cfg.table_distance + o.xy[0], o.xy[1], top + o.half_height(), 1.0, 0.0, 0.0, 0.0]
+        d.qpos[adr : adr + 7] = pose
+        m.qpos0[adr : adr + 7] = pose
+        d.qvel[dof : dof + 6] = 0.0
+    mujoco.mj_kinematics(m, d)
 
 
 # --------------------------------------------------------------------------- the human view
@@ -202,6 +269,7 @@ def render_human(
     ends, radii, spheres = hand_primitives(lm_R)
     m, d = scene.model, scene.data
     mujoco.mj_kinematics(m, d)
+    mujoco.mj_camlight(m, d)  # light poses: without it the scene's lights stay unplaced (unlit)
     frames = np.empty((head_W.shape[0], camera.height, camera.width, 3), dtype=np.uint8)
     m.cam_fovy[m.camera("head").id] = camera.fovy
     with renderer(m, camera.width, camera.height) as r:

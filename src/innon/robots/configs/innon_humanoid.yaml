@@ -4,8 +4,13 @@ description:
   path: innon_humanoid/innon_humanoid.urdf
   builtin: true
 base_link: pelvis
+# the virtual head frame: the camera link (pitched 35 deg in the URDF) pitched 15 deg further, so
+# the head looks 50 deg down at the table like people handling things (EgoDex heads pitch down
+# steeply); the robot has no neck joints, so the pitch is fixed (innon.evaluation plans human
+# heads with the same mean pitch, docs/EVALUATION.md)
 head:
   link: head_camera
+  offset: {rpy: [0.0, 0.2618, 0.0]}
 hands:
   left:
     wrist_link: left_wrist_link

@@ -1,0 +1,174 @@
+"""`TaskEnv`: a task instance's scene with a simulated robot, and its staged success.
+
+`TaskEnv` is a `MujocoRobot` (so the runtime drives it like any `RobotInterface`) whose tabletop
+holds the instance's objects as free bodies with physics, and whose hands touch them. After
+every `step()` it updates the task's staged success, latched over the trial:
+
+- ``reach``: a hand came within ``reach_tol`` of the NAMED object's surface before it came that
+  close to any other object (the paper's language-following criterion).
+- ``lift``: the named object rose ``lift_height`` above its rest height while a hand was at it
+  (a grasp that holds it against gravity; physics judges it), after ``reach``.
+
+Images are rendered only when asked (`get_images`), so a closed loop renders at replans only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from innon.sim.interface import MujocoRobot, MujocoRobotConfig, hand_links_of
+
+from .planner import DEFAULT_PLANNER, SIDES, PlannerConfig, rest_pose, robot_head_A, robot_tips
+from .tasks import TaskInstance, get_task
+
+
+@dataclass(frozen=True)
+class TaskEnvConfig:
+    reach_tol: float = 0.03  # m from the object's surface
+    lift_height: float = 0.04  # m above the object's rest height
+    sim: MujocoRobotConfig = field(default_factory=MujocoRobotConfig)  # its tabletop is replaced
+    settle_steps: int = 3  # control ticks after reset, so objects rest on the table
+
+
+def object_distance(points: np.ndarray, pos: np.ndarray, R: np.ndarray, primitive: str, size) -> np.ndarray:
+    """Signed distance (P,) of points (P, 3) to a MuJoCo primitive at pose (pos, R); < 0 inside."""
+    p = (np.asarray(points, np.float64) - pos) @ R  # into the object's frame
+    s = np.asarray(size, np.float64)
+    if primitive == "sphere":
+        return np.linalg.norm(p, axis=-1) - s[0]
+    if primitive == "box":
+        q = np.abs(p) - s[:3]
+        return np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(-1), 0)
+    if primitive == "cylinder":
+        q = np.stack([np.linalg.norm(p[:, :2], axis=-1) - s[0], np.abs(p[:, 2]) - s[1]], -1)
+        return np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(-1), 0)
+    if primitive == "capsule":
+        z = np.clip(p[:, 2], -s[1], s[1])
+        return np.linalg.norm(p - np.stack([0 * z, 0 * z, z], -1), axis=-1) - s[0]
+    if primitive == "ellipsoid":
+        # scaled-sphere approximation: exact on the axes, within a few mm for our sizes
+        return (np.linalg.norm(p / s[:3], axis=-1) - 1.0) * s[:3].min()
+    raise ValueError(f"unknown primitive {primitive!r}")
+
+
+_HOME: dict[tuple[str, str], np.ndarray] = {}
+
+
+def home_q(robot: Any, cfg: PlannerConfig = DEFAULT_PLANNER) -> np.ndarray:
+    """The robot's start posture: its exact inverse of the planner's rest poses (hands at rest)."""
+    key = (robot.name, str(robot.description_path))
+    if key not in _HOME:
+        from innon.space import HumanCentricState, mask_from_parts
+
+        head = robot_head_A(robot)[None]
+        wr = np.stack([rest_pose(s, cfg) for s in SIDES])[None]
+        tips = np.stack([robot_tips(robot, np.array([cfg.curl_rest]), s)[0] for s in SIDES])[None]
+        grip = np.linalg.norm(tips[:, :, 0] - tips[:, :, 1], axis=-1)
+        ones = np.ones(1, bool)
+        mask = mask_from_parts(ones, np.ones((1, 2), bool), np.ones((1, 2, 5), bool), np.ones((1, 2), bool))
+        vec, mask = HumanCentricState(head, np.linalg.inv(head)[:, None] @ wr, tips, grip, mask).to_flat()
+        _HOME[key] = robot.inverse(vec, mask, source="robot")[0]
+    return _HOME[key].copy()
+
+
+class TaskEnv(MujocoRobot):
+    """A robot in MuJoCo at the table of ``instance``; `success()` is the task's staged success."""
+
+    def __init__(self, robot: Any, instance: TaskInstance, cfg: TaskEnvConfig = TaskEnvConfig(), q0=None):
+        from dataclasses import replace
+
+        self.instance = instance
+        self.env_cfg = cfg
+        self.task = get_task(instance.task)
+        self.robot = robot
+        q_start = home_q(robot) if q0 is None else np.asarray(q0, np.float64)
+        super().__init__(robot, replace(cfg.sim, tabletop=instance.tabletop()), q0=q_start)
+        self._q_start = q_start
+        m = self.model
+        prefix = f"{self.name}/"
+        links = hand_links_of(robot, self.source.description_path)
+        if not links:
+            raise ValueError(f"robot {self.name}: no hand links (needs a URDF and a robot config with hands)")
+        self._hand_bodies = np.array(
+            [
+                b
+                for b in range(m.nbody)
+                if m.body(b).name.startswith(prefix) and m.body(b).name[len(prefix) :] in links
+            ]
+        )
+        self._obj_bodies = np.array([m.body(o.name).id for o in instance.objects])
+        self._obj_qadr = np.array([m.jnt_qposadr[m.joint(f"{o.name}_free").id] for o in instance.objects])
+        self.reset()
+
+    # --- trial state
+    def reset(self, q: np.ndarray | None = None) -> None:
+        """Robot at ``q`` (default: its start posture), objects back on the table, success cleared."""
+        m, d = self.model, self.data
+        for adr in self._obj_qadr:
+            d.qpos[adr : adr + 7] = m.qpos0[adr : adr + 7]
+        super().reset(self._q_start if q is None else q)
+        self._first: int | None = None  # index of the first object reached
+        self._first_time: float | None = None
+        self._min_dist = np.full(len(self.instance.objects), np.inf)
+        self._lifted = False
+        self._max_rise = 0.0
+        for _ in range(self.env_cfg.settle_steps):
+            mujoco.mj_step(m, d, nstep=self.cfg.physics_substeps)
+        self._rest_z = d.xpos[self._obj_bodies, 2].copy()
+        self._t0 = float(d.time)
+        self._update()
+
+    def step(self) -> float:
+        t = super().step()
+        self._update()
+        return t
+
+    def hand_points(self) -> np.ndarray:
+        """(P, 3) positions of the hands' links (wrist, palm, phalanges, tips) in the room."""
+        return self.data.xpos[self._hand_bodies]
+
+    def distances(self) -> np.ndarray:
+        """(K,) distance of the closest hand point to each object's surface (m)."""
+        pts = self.hand_points()
+        d = self.data
+        return np.array(
+            [
+                object_distance(pts, d.xpos[b], d.xmat[b].reshape(3, 3), o.primitive, o.size).min()
+                for b, o in zip(self._obj_bodies, self.instance.objects)
+            ]
+        )
+
+    def _update(self) -> None:
+        dist = self.distances()
+        self._min_dist = np.minimum(self._min_dist, dist)
+        if self._first is None and (dist < self.env_cfg.reach_tol).any():
+            self._first = int(np.argmin(dist))
+            self._first_time = float(self.data.time) - self._t0
+        rise = float(
+            self.data.xpos[self._obj_bodies[self.instance.target], 2] - self._rest_z[self.instance.target]
+        )
+        self._max_rise = max(self._max_rise, rise)
+        # held up by a hand (not flung): the hand is still at the object
+        held = dist[self.instance.target] < self.env_cfg.reach_tol
+        if self._first == self.instance.target and rise > self.env_cfg.lift_height and held:
+            self._lifted = True
+
+    def success(self) -> dict[str, bool]:
+        """Staged success so far, latched: {"reach": ..., "lift": ...}."""
+        reach = self._first is not None and self._first == self.instance.target
+        return {"reach": bool(reach), "lift": bool(reach and self._lifted)}
+
+    def outcome(self) -> dict[str, Any]:
+        objs = self.instance.objects
+        return {
+            "success": self.success(),
+            "first_reached": None if self._first is None else objs[self._first].name,
+            "reach_time_s": self._first_time,
+            "target": objs[self.instance.target].name,
+            "min_distance_m": {o.name: float(v) for o, v in zip(objs, self._min_dist)},
+            "target_max_rise_m": float(self._max_rise),
+        }

@@ -1,0 +1,379 @@
+"""A scripted planner in the human-centric space: head, wrists, fingertips, gripper.
+
+Plans are made in the *agent frame* A: z up, origin at the head's first position, x forward
+towards the table (the table top `SceneVariation.table_below_head` below the origin, its centre
+`tasks.TABLE_DISTANCE` ahead), so the same plan fits a short robot and a tall human.
+A hand moves rest -> above the object -> down around it -> closes -> lifts, along minimum-jerk
+segments with human-like variation: speed, hover height, approach angle and wrist roll per
+episode; for humans also the head (pitched down at the table like the robot's fixed head, with a
+small sway and a glance towards the object) and the standing yaw.
+
+- Human plans carry hand landmarks (the built-in hand model, `innon.space.example.hand_landmarks`)
+  consistent with the planned wrists and fingertips, for `innon.sim.tabletop.render_human`.
+- Robot plans carry the robot's own fingertips (its forward kinematics at the same finger curl),
+  so the robot's exact inverse (``source="robot"``) can track them; the head is the robot's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from innon.space import HumanCentricState, mask_from_parts, so3_exp, so3_log, state_from_landmarks
+from innon.space.example import hand_landmarks
+from innon.space.rotations import yaw_rotation
+from innon.space.se3 import inverse as se3_inverse
+from innon.space.se3 import make_pose, transform_points
+
+from .tasks import TABLE_DISTANCE, TaskInstance
+
+HUMAN = "human"
+SIDES = ("left", "right")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    fps: float = 30.0
+    head_pitch_deg: float = 50.0  # the robot's fixed head pitch (innon_humanoid's head frame)
+    head_pitch_jitter_deg: float = 3.0  # per human episode
+    head_sway: float = 0.008  # m, human head motion amplitude
+    head_glance: float = 0.25  # fraction of the target's bearing the human head turns towards it
+    body_yaw_deg: float = 4.0  # human standing yaw, +-
+    human_head_height: tuple[float, float] = (1.55, 1.75)  # m, for rendering (floor distance)
+    speed: tuple[float, float] = (0.85, 1.2)  # multiplier of the nominal timing
+    hover: tuple[float, float] = (0.07, 0.11)  # m above the grasp height before descending
+    lift: tuple[float, float] = (0.08, 0.12)  # m
+    approach_pitch_deg: tuple[float, float] = (35.0, 50.0)  # fingers' down angle at the grasp
+    rest: tuple[float, float, float] = (
+        0.2,
+        0.22,
+        -0.3,
+    )  # wrist rest in A (y mirrored per side), clear of objects
+    rest_jitter: float = 0.02  # m
+    grasp_point: tuple[float, float, float] = (0.075, 0.0, 0.05)  # object centre in the wrist frame
+    curl_open: float = 0.35  # pre-shaped over the object: fingers half bent, so they do not overshoot it
+    curl_rest: float = 0.2
+    curl_human_grasp: float = 0.65  # where a human's fingers stop on the object (rendered)
+    curl_robot_grasp: float = 1.0  # the robot squeezes: its fingers stop on the object by contact
+    tail_s: float = 0.3  # hold after the lift
+    durations: dict[str, float] = field(
+        default_factory=lambda: {"start": 0.15, "reach": 0.9, "descend": 0.45, "close": 0.3, "lift": 0.5}
+    )
+
+
+DEFAULT_PLANNER = PlannerConfig()
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A planned episode (T + 1 frames at ``fps``), everything in the agent frame A unless named."""
+
+    instance: TaskInstance
+    embodiment: str
+    side: str  # the active hand
+    fps: float
+    head_A: np.ndarray  # (T+1, 4, 4)
+    wrists_A: np.ndarray  # (T+1, 2, 4, 4) canonical wrist frames
+    fingertips: np.ndarray  # (T+1, 2, 5, 3) in the wrist frames
+    curl: np.ndarray  # (T+1, 2)
+    T_A_W: np.ndarray  # (4, 4) the episode world W in A (W: first head position and heading)
+    state: np.ndarray  # (T+1, 59) human-centric, episode world W
+    mask: np.ndarray  # (T+1, 59)
+    landmarks_W: np.ndarray | None  # (T+1, 2, 9, 3) humans only
+    head_height: float  # m above the floor of A's origin (humans: sampled; robots: unknown, 0)
+    events: dict[str, int]  # frame index where each phase starts
+
+    @property
+    def num_frames(self) -> int:
+        return self.state.shape[0]
+
+    @property
+    def head_W(self) -> np.ndarray:
+        return se3_inverse(self.T_A_W)[None] @ self.head_A
+
+    def T_R_W(self) -> np.ndarray:
+        """W placed in a room whose floor is ``head_height`` below A (for `render_human`)."""
+        T_R_A = np.eye(4)
+        T_R_A[2, 3] = self.head_height
+        return T_R_A @ self.T_A_W
+
+
+def min_jerk(s: np.ndarray) -> np.ndarray:
+    s = np.clip(s, 0.0, 1.0)
+    return s**3 * (10 - 15 * s + 6 * s * s)
+
+
+def grasp_rotation(pitch: np.ndarray, yaw: np.ndarray, roll: np.ndarray) -> np.ndarray:
+    """Canonical wrist rotations in A (..., 3, 3): fingers (x) forward at ``yaw``, pitched ``pitch``
+    down, palm (z) facing down; then ``roll`` about the fingers. Left and right hands alike: the
+    hand models mirror, so the thumb is on the body's side for both."""
+    pitch, yaw, roll = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (pitch, yaw, roll)))
+    cp, sp, cy, sy = np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    x = np.stack([cp * cy, cp * sy, -sp], -1)
+    z = -np.stack([sp * cy, sp * sy, cp], -1)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z], -1)
+    return R @ so3_exp(np.stack([roll, np.zeros_like(roll), np.zeros_like(roll)], -1))
+
+
+def _interp_poses(T0: np.ndarray, T1: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Poses along s in [0, 1] (N,) from T0 to T1: linear position, geodesic rotation."""
+    w = so3_log(T0[:3, :3].T @ T1[:3, :3])
+    R = T0[:3, :3] @ so3_exp(s[:, None] * w[None])
+    p = T0[:3, 3] + s[:, None] * (T1[:3, 3] - T0[:3, 3])
+    return make_pose(R, p)
+
+
+def _segments(keys: list[tuple[int, np.ndarray]], n: int) -> np.ndarray:
+    """Piecewise minimum-jerk pose trajectory through key poses at frame indices -> (n, 4, 4)."""
+    out = np.empty((n, 4, 4))
+    t = np.arange(n)
+    out[: keys[0][0] + 1] = keys[0][1]
+    for (f0, P0), (f1, P1) in zip(keys[:-1], keys[1:]):
+        idx = t[f0 : f1 + 1]
+        out[idx] = _interp_poses(P0, P1, min_jerk((idx - f0) / max(f1 - f0, 1)))
+    out[keys[-1][0] :] = keys[-1][1]
+    return out
+
+
+def _curl_track(keys: list[tuple[int, float]], n: int) -> np.ndarray:
+    f = np.array([k for k, _ in keys], dtype=np.float64)
+    v = np.array([c for _, c in keys])
+    t = np.arange(n, dtype=np.float64)
+    # minimum-jerk between keys: map t to the segment's eased parameter
+    seg = np.clip(np.searchsorted(f, t, side="right") - 1, 0, len(f) - 2)
+    s = min_jerk((t - f[seg]) / np.maximum(f[seg + 1] - f[seg], 1))
+    return np.where(t >= f[-1], v[-1], v[seg] + s * (v[seg + 1] - v[seg]))
+
+
+# ------------------------------------------------------------------------------- hand models
+
+
+def human_tips(curl: np.ndarray, side: str) -> np.ndarray:
+    """(N,) curl -> (N, 5, 3) human fingertips in the canonical wrist frame."""
+    return hand_landmarks(curl, side)[:, 4:9]
+
+
+_HAND_TABLES: dict[tuple[str, str], dict[str, tuple[np.ndarray, np.ndarray]]] = {}
+
+
+def _robot_hand_table(robot: Any) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Fingertips (21, 5, 3) per side at curls 0, 0.05, ..., 1 (cached per robot)."""
+    key = (robot.name, str(robot.description_path))
+    if key not in _HAND_TABLES:
+        curls = np.linspace(0.0, 1.0, 21)
+        out = {}
+        for side in SIDES:
+            q = np.tile(robot.nominal_q, (len(curls), 1))
+            idx = robot.hands[side].independent
+            lo, hi = robot.lower[idx], robot.upper[idx]
+            q[:, idx] = lo + curls[:, None] * (hi - lo)
+            out[side] = (curls, robot.forward_state(robot.apply_mimic(q)).fingertips[:, SIDES.index(side)])
+        _HAND_TABLES[key] = out
+    return _HAND_TABLES[key]
+
+
+def robot_tips(robot: Any, curl: np.ndarray, side: str) -> np.ndarray:
+    """(N,) curl -> (N, 5, 3) the robot's fingertips in its canonical wrist frame (its FK with
+    the hand's independent joints at ``lower + curl * (upper - lower)``)."""
+    curls, tips = _robot_hand_table(robot)[side]
+    c = np.clip(np.asarray(curl, dtype=np.float64), 0, 1)
+    k = np.clip(np.searchsorted(curls, c) - 1, 0, len(curls) - 2)
+    a = ((c - curls[k]) / (curls[k + 1] - curls[k]))[:, None, None]
+    return (1 - a) * tips[k] + a * tips[k + 1]
+
+
+def robot_head_A(robot: Any) -> np.ndarray:
+    """The robot's head pose in A at its nominal posture (at the origin; its fixed pitch)."""
+    st = robot.forward_state(robot.nominal_q[None])
+    H = st.head[0].copy()
+    H[:3, 3] = 0.0
+    return H
+
+
+# ------------------------------------------------------------------------------- planning
+
+
+def plan(
+    instance: TaskInstance, embodiment: Any, rng_or_seed: Any = None, cfg: PlannerConfig = PlannerConfig()
+) -> Plan:
+    """A demonstration of ``instance`` for ``embodiment`` (``"human"`` or an `innon.robots` robot).
+
+    ``rng_or_seed``: a `numpy.random.Generator`, a seed, or None (the instance's seed).
+    """
+    rng = (
+        rng_or_seed
+        if isinstance(rng_or_seed, np.random.Generator)
+        else np.random.default_rng([0x9A7, instance.seed if rng_or_seed is None else int(rng_or_seed)])
+    )
+    if instance.task != "language":
+        raise NotImplementedError(f"no planner for task {instance.task!r} yet")
+    return _plan_reach_lift(instance, embodiment, rng, cfg)
+
+
+def _object_centre_A(instance: TaskInstance, k: int, cfg: PlannerConfig) -> np.ndarray:
+    o = instance.objects[k]
+    top = -instance.scene.table_below_head
+    return np.array([TABLE_DISTANCE + o.xy[0], o.xy[1], top + o.table_object().half_height()])
+
+
+def rest_pose(
+    side: str, cfg: PlannerConfig = PlannerConfig(), jitter: np.ndarray | None = None
+) -> np.ndarray:
+    """The canonical wrist rest pose of a hand in A (4, 4)."""
+    sgn = 1.0 if side == "left" else -1.0
+    p = np.array([cfg.rest[0], sgn * cfg.rest[1], cfg.rest[2]])
+    if jitter is not None:
+        p = p + jitter
+    R = grasp_rotation(np.deg2rad(20.0), sgn * np.deg2rad(-10.0), sgn * np.deg2rad(-20.0))
+    return make_pose(R, p)
+
+
+def _plan_reach_lift(
+    instance: TaskInstance, embodiment: Any, rng: np.random.Generator, cfg: PlannerConfig
+) -> Plan:
+    human = isinstance(embodiment, str)
+    if human and embodiment != HUMAN:
+        raise ValueError(f"embodiment must be 'human' or a robot, got {embodiment!r}")
+    fps = cfg.fps
+    c = _object_centre_A(instance, instance.target, cfg)
+    side = "left" if c[1] > 0 else "right"
+    a = SIDES.index(side)
+    sgn = 1.0 if side == "left" else -1.0
+    v = rng.uniform(*cfg.speed)
+    d = cfg.durations
+    frames = {k: max(int(round(fps * s / (v if k != "start" else 1.0))), 2) for k, s in d.items()}
+    frames["start"] = int(round(fps * rng.uniform(0.5, 1.5) * d["start"]))
+    t_reach = frames["start"]
+    t_descend = t_reach + frames["reach"]
+    t_close = t_descend + frames["descend"]
+    t_lift = t_close + frames["close"]
+    t_hold = t_lift + frames["lift"]
+    n = t_hold + int(round(cfg.tail_s * fps)) + 1  # T + 1 frames
+    # grasp pose: fingers towards the object from the shoulder's side, pitched down
+    shoulder = np.array([-0.04, sgn * 0.19, -0.2])
+    yaw = np.arctan2(c[1] - shoulder[1], c[0] - shoulder[0]) + rng.uniform(-0.1, 0.1)
+    pitch = np.deg2rad(rng.uniform(*cfg.approach_pitch_deg))
+    roll = sgn * np.deg2rad(rng.uniform(-15.0, 0.0))
+    R_g = grasp_rotation(pitch, yaw, roll)
+    grasp = make_pose(R_g, c - R_g @ np.asarray(cfg.grasp_point))
+    above = grasp.copy()
+    above[:3, 3] += [rng.uniform(-0.02, 0.0), rng.uniform(-0.015, 0.015), rng.uniform(*cfg.hover)]
+    lifted = grasp.copy()
+    lifted[:3, 3] += [0.0, 0.0, rng.uniform(*cfg.lift)]
+    wrists = np.empty((n, 2, 4, 4))
+    for k, s in enumerate(SIDES):
+        rest = rest_pose(
+            s, cfg, rng.normal(0, cfg.rest_jitter / 2, 3).clip(-cfg.rest_jitter, cfg.rest_jitter)
+        )
+        if k == a:
+            keys = [
+                (0, rest),
+                (t_reach, rest),
+                (t_descend, above),
+                (t_close, grasp),
+                (t_lift, grasp),
+                (t_hold, lifted),
+            ]
+        else:
+            drift = rest.copy()
+            drift[:3, 3] += rng.normal(0, 0.01, 3)
+            keys = [(0, rest), (n - 1, drift)]
+        wrists[:, k] = _segments(keys, n)
+    grasp_curl = cfg.curl_human_grasp if human else cfg.curl_robot_grasp
+    curl = np.empty((n, 2))
+    r0 = cfg.curl_rest + rng.uniform(-0.05, 0.05, 2)
+    curl[:, a] = _curl_track(
+        [
+            (0, r0[a]),
+            (t_reach, r0[a]),
+            (t_descend, cfg.curl_open),
+            (t_close, cfg.curl_open),
+            (t_lift, grasp_curl),
+        ],
+        n,
+    )
+    curl[:, 1 - a] = r0[1 - a]
+    events = {"reach": t_reach, "descend": t_descend, "close": t_close, "lift": t_lift, "hold": t_hold}
+    if human:
+        return _human_plan(instance, side, rng, cfg, wrists, curl, c, t_reach, t_hold, events)
+    return _robot_plan(instance, embodiment, side, cfg, wrists, curl, events)
+
+
+def _human_plan(instance, side, rng, cfg, wrists, curl, c, t0, t1, events) -> Plan:
+    n = wrists.shape[0]
+    t = np.arange(n) / cfg.fps
+    # head: pitched down at the table like the robot's, a small sway, a glance at the object
+    yaw0 = np.deg2rad(rng.uniform(-cfg.body_yaw_deg, cfg.body_yaw_deg))
+    glance = cfg.head_glance * np.arctan2(c[1], c[0]) * min_jerk((np.arange(n) - t0) / max(t1 - t0, 1))
+    ph = rng.uniform(0, 2 * np.pi, 4)
+    f = rng.uniform(0.3, 0.6, 2)
+    yaw = yaw0 + glance + np.deg2rad(1.0) * np.sin(2 * np.pi * f[0] * t + ph[0])
+    pitch = np.deg2rad(cfg.head_pitch_deg + rng.uniform(-1, 1) * cfg.head_pitch_jitter_deg) + np.deg2rad(
+        1.5
+    ) * np.sin(2 * np.pi * f[1] * t + ph[1])
+    R = yaw_rotation(yaw) @ so3_exp(np.stack([np.zeros(n), pitch, np.zeros(n)], -1))
+    sway = cfg.head_sway * np.stack(
+        [
+            np.sin(2 * np.pi * f[0] * t + ph[2]),
+            np.sin(2 * np.pi * f[1] * t + ph[3]),
+            0.3 * np.sin(2 * np.pi * f[0] * t),
+        ],
+        -1,
+    )
+    p = sway - sway[0]
+    head_A = make_pose(R, p)
+    # W: the first head position, heading = the first head's forward direction, horizontal
+    T_A_W = make_pose(yaw_rotation(np.array(yaw[0])), p[0])
+    lm_local = np.stack([hand_landmarks(curl[:, k], s) for k, s in enumerate(SIDES)], 1)  # (n, 2, 9, 3)
+    lm_A = transform_points(wrists, lm_local)
+    W_A = se3_inverse(T_A_W)
+    head_W = W_A[None] @ head_A
+    lm_W = lm_A @ W_A[:3, :3].T + W_A[:3, 3]
+    vec, mask = state_from_landmarks(head_W, lm_W).to_flat()
+    tips = np.stack([human_tips(curl[:, k], s) for k, s in enumerate(SIDES)], 1)
+    return Plan(
+        instance=instance,
+        embodiment=HUMAN,
+        side=side,
+        fps=cfg.fps,
+        head_A=head_A,
+        wrists_A=wrists,
+        fingertips=tips,
+        curl=curl,
+        T_A_W=T_A_W,
+        state=np.asarray(vec, np.float64),
+        mask=np.asarray(mask, bool),
+        landmarks_W=lm_W,
+        head_height=float(rng.uniform(*cfg.human_head_height)),
+        events=events,
+    )
+
+
+def _robot_plan(instance, robot, side, cfg, wrists, curl, events) -> Plan:
+    n = wrists.shape[0]
+    head_A = np.broadcast_to(robot_head_A(robot), (n, 4, 4)).copy()
+    wrists_H = se3_inverse(head_A)[:, None] @ wrists
+    tips = np.stack([robot_tips(robot, curl[:, k], s) for k, s in enumerate(SIDES)], 1)
+    grip = np.linalg.norm(tips[:, :, 0] - tips[:, :, 1], axis=-1)
+    ones = np.ones(n, dtype=bool)
+    mask = mask_from_parts(ones, np.ones((n, 2), bool), np.ones((n, 2, 5), bool), np.ones((n, 2), bool))
+    vec, mask = HumanCentricState(head_A, wrists_H, tips, grip, mask).to_flat()
+    return Plan(
+        instance=instance,
+        embodiment=robot.name,
+        side=side,
+        fps=cfg.fps,
+        head_A=head_A,
+        wrists_A=wrists,
+        fingertips=tips,
+        curl=curl,
+        T_A_W=np.eye(4),
+        state=np.asarray(vec, np.float64),
+        mask=np.asarray(mask, bool),
+        landmarks_W=None,
+        head_height=0.0,
+        events=events,
+    )

@@ -1,0 +1,277 @@
+"""Evaluation tasks: vocabularies with I.D. and O.O.D. parts, task instances, seed spaces.
+
+A task instance is everything random about one episode or trial: the objects on the table
+(shape, colour, size, place), which one the instruction names, the instruction's words, and
+the scene (table height, table colour, lighting). It is a pure function of ``(task, split,
+seed)``, so data generation and evaluation agree on what a seed means.
+
+I.D. / O.O.D.: O.O.D. colours, shapes, instruction verbs and scene variations (other table
+heights, table colours, lighting) only ever appear in O.O.D. instances, and robot data is
+generated from I.D. instances only (`innon.evaluation.data`), so everything O.O.D. reaches a
+model through human data alone. Training seeds are ``0 <= seed < EVAL_SEED_OFFSET``,
+evaluation seeds ``EVAL_SEED_OFFSET + k``; data generation refuses evaluation seeds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from innon.sim.tabletop import TableObject, TabletopConfig
+
+EVAL_SEED_OFFSET = 1_000_000
+SPLITS = ("id", "ood")
+
+# colour words -> rgba; each split's words are disjoint
+ID_COLOURS = {
+    "red": (0.85, 0.12, 0.10, 1.0),
+    "green": (0.12, 0.62, 0.18, 1.0),
+    "blue": (0.12, 0.28, 0.85, 1.0),
+    "yellow": (0.95, 0.82, 0.12, 1.0),
+}
+OOD_COLOURS = {
+    "purple": (0.55, 0.15, 0.75, 1.0),
+    "orange": (0.98, 0.50, 0.05, 1.0),
+    "white": (0.95, 0.95, 0.95, 1.0),
+}
+# shape words -> (MuJoCo primitive, base size); sizes are scaled by up to +-10 % per instance
+ID_SHAPES = {
+    "cube": ("box", (0.03, 0.03, 0.03)),
+    "cylinder": ("cylinder", (0.028, 0.042)),
+    "ball": ("sphere", (0.033,)),
+}
+OOD_SHAPES = {
+    "block": ("box", (0.05, 0.025, 0.02)),
+    "egg": ("ellipsoid", (0.026, 0.026, 0.038)),
+}
+# instruction templates ({obj} = "<colour> <shape>"); the verbs are the instruction words that differ
+ID_TEMPLATES = ("pick up the {obj}", "grab the {obj}")
+OOD_TEMPLATES = ("fetch the {obj}", "lift the {obj}")
+
+ID_WORDS = (
+    frozenset(w for t in ID_TEMPLATES for w in t.replace("{obj}", "").split())
+    | frozenset(ID_COLOURS)
+    | frozenset(ID_SHAPES)
+)
+# words that occur only in O.O.D. instances (the test checks robot data never holds them)
+OOD_WORDS = (
+    frozenset(w for t in OOD_TEMPLATES for w in t.replace("{obj}", "").split())
+    | frozenset(OOD_COLOURS)
+    | frozenset(OOD_SHAPES)
+) - ID_WORDS
+
+
+# the evaluation table, relative to the agent's head: close and high enough for the built-in
+# humanoid's reach, and, with the head pitched 50 deg down, filling the lower image
+TABLE_DISTANCE = 0.45  # m ahead of the head
+TABLE_SIZE = (0.45, 0.9)  # (depth, width) m
+
+
+@dataclass(frozen=True)
+class SceneVariation:
+    """The part of the scene that O.O.D. instances change (the paper's scene changes)."""
+
+    table_below_head: float = 0.55  # m
+    table_rgba: tuple[float, float, float, float] = (0.62, 0.66, 0.7, 1.0)
+    light: float = 1.0  # brightness multiplier
+    light_azimuth: float = 0.0  # degrees
+
+
+ID_TABLE_COLOURS = ((0.62, 0.66, 0.70, 1.0), (0.70, 0.70, 0.66, 1.0), (0.58, 0.62, 0.62, 1.0))
+OOD_TABLE_COLOURS = ((0.45, 0.30, 0.18, 1.0), (0.20, 0.35, 0.25, 1.0), (0.80, 0.75, 0.55, 1.0))
+
+
+@dataclass(frozen=True)
+class TaskObject:
+    name: str  # unique in the instance, e.g. "purple_cylinder"
+    shape: str  # the shape word ("cube", "egg", ...)
+    colour: str  # the colour word
+    primitive: str  # MuJoCo primitive (box, cylinder, sphere, ellipsoid)
+    rgba: tuple[float, float, float, float]
+    size: tuple[float, ...]  # MuJoCo geom size
+    xy: tuple[float, float]  # on the table top, relative to the table centre (m)
+
+    def table_object(self) -> TableObject:
+        return TableObject(self.name, self.primitive, self.size, self.xy, self.rgba)
+
+
+@dataclass(frozen=True)
+class TaskInstance:
+    task: str
+    split: str  # "id" | "ood"
+    seed: int
+    objects: tuple[TaskObject, ...]
+    target: int  # index into objects of the object the instruction names
+    instruction: str
+    scene: SceneVariation = SceneVariation()
+    container: int = -1  # pick_place: index of the container object (-1: none)
+
+    @property
+    def target_object(self) -> TaskObject:
+        return self.objects[self.target]
+
+    def tabletop(self) -> TabletopConfig:
+        """The sim's tabletop for this instance (same for human and robot episodes)."""
+        s = self.scene
+        return TabletopConfig(
+            table_distance=TABLE_DISTANCE,
+            table_size=TABLE_SIZE,
+            table_below_head=s.table_below_head,
+            table_rgba=s.table_rgba,
+            light=s.light,
+            light_azimuth=s.light_azimuth,
+            shadows=False,  # half the rendering time; the same for human and robot episodes
+            objects=tuple(o.table_object() for o in self.objects),
+        )
+
+
+def _check_split(split: str) -> None:
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+
+
+def _scene(rng: np.random.Generator, split: str) -> SceneVariation:
+    if split == "id":
+        return SceneVariation(
+            table_below_head=float(rng.uniform(0.53, 0.57)),
+            table_rgba=ID_TABLE_COLOURS[rng.integers(len(ID_TABLE_COLOURS))],
+            light=float(rng.uniform(0.9, 1.1)),
+            light_azimuth=float(rng.uniform(-15, 15)),
+        )
+    # other table heights (both sides of the I.D. range), colours and lights
+    side = rng.choice([-1.0, 1.0])
+    return SceneVariation(
+        table_below_head=float(0.55 + side * rng.uniform(0.04, 0.06)),
+        table_rgba=OOD_TABLE_COLOURS[rng.integers(len(OOD_TABLE_COLOURS))],
+        light=float(rng.choice([rng.uniform(0.6, 0.75), rng.uniform(1.25, 1.4)])),
+        light_azimuth=float(rng.choice([-1.0, 1.0]) * rng.uniform(60, 120)),
+    )
+
+
+# where objects go on the table (relative to its centre, m): in reach of both embodiments' hands
+PLACE_X = (-0.1, 0.08)
+PLACE_Y = (-0.2, 0.2)
+MIN_SEPARATION = 0.13  # centre to centre: a hand at one object is clear of the others
+
+
+def _places(rng: np.random.Generator, n: int) -> list[tuple[float, float]]:
+    for _ in range(1000):
+        xy = np.stack([rng.uniform(*PLACE_X, n), rng.uniform(*PLACE_Y, n)], -1)
+        d = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(n)
+        if d.min() >= MIN_SEPARATION:
+            return [(float(a), float(b)) for a, b in xy]
+    raise RuntimeError(f"cannot place {n} objects {MIN_SEPARATION} m apart")  # pragma: no cover
+
+
+def _object(rng, colour: str, rgba, shape: str, spec, xy) -> TaskObject:
+    primitive, size = spec
+    k = float(rng.uniform(0.9, 1.1))
+    return TaskObject(
+        name=f"{colour}_{shape}",
+        shape=shape,
+        colour=colour,
+        primitive=primitive,
+        rgba=tuple(float(c) for c in rgba),
+        size=tuple(round(k * s, 5) for s in size),
+        xy=xy,
+    )
+
+
+class Task:
+    """A task: its stages (staged success), trial length and instance sampler."""
+
+    name: str = ""
+    stages: tuple[str, ...] = ()
+    horizon_s: float = 4.0
+
+    def sample(self, seed: int, split: str) -> TaskInstance:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r}, stages={self.stages})"
+
+
+class LanguageTask(Task):
+    """2-3 objects of different colours and shapes; the instruction names one ("pick up the red
+    cube"). Places are random, so the words are the only cue to which object to reach for."""
+
+    name = "language"
+    stages = ("reach", "lift")
+    horizon_s = 4.0
+
+    def sample(self, seed: int, split: str) -> TaskInstance:
+        _check_split(split)
+        seed = int(seed)
+        rng = np.random.default_rng([0x1A96, seed, SPLITS.index(split)])
+        n = int(rng.integers(2, 4))
+        if split == "id":
+            colours, shapes, templates = dict(ID_COLOURS), dict(ID_SHAPES), ID_TEMPLATES
+            c_names = list(rng.choice(sorted(colours), n, replace=False))
+            s_names = list(rng.choice(sorted(shapes), n, replace=False))
+        else:
+            # the named object is O.O.D. in both words; the others come from every vocabulary,
+            # so "the one never seen" is no shortcut
+            colours = {**ID_COLOURS, **OOD_COLOURS}
+            shapes = {**ID_SHAPES, **OOD_SHAPES}
+            templates = ID_TEMPLATES + OOD_TEMPLATES
+            c0 = str(rng.choice(sorted(OOD_COLOURS)))
+            s0 = str(rng.choice(sorted(OOD_SHAPES)))
+            c_rest = [c for c in sorted(colours) if c != c0]
+            s_rest = [s for s in sorted(shapes) if s != s0]
+            c_names = [c0, *rng.choice(c_rest, n - 1, replace=False)]
+            s_names = [s0, *rng.choice(s_rest, n - 1, replace=False)]
+        xy = _places(rng, n)
+        objects = tuple(
+            _object(rng, str(c), colours[c], str(s), shapes[s], p) for c, s, p in zip(c_names, s_names, xy)
+        )
+        target = 0 if split == "ood" else int(rng.integers(n))
+        # shuffle so the target's index says nothing either
+        order = rng.permutation(n)
+        objects = tuple(objects[i] for i in order)
+        target = int(np.flatnonzero(order == target)[0])
+        obj = objects[target]
+        instruction = str(rng.choice(templates)).format(obj=f"{obj.colour} {obj.shape}")
+        return TaskInstance(
+            task=self.name,
+            split=split,
+            seed=seed,
+            objects=objects,
+            target=target,
+            instruction=instruction,
+            scene=_scene(rng, split),
+        )
+
+
+_TASKS: dict[str, Task] = {t.name: t for t in (LanguageTask(),)}
+
+
+def register_task(task: Task) -> Task:
+    _TASKS[task.name] = task
+    return task
+
+
+def list_tasks() -> list[str]:
+    return list(_TASKS)
+
+
+def get_task(name: str) -> Task:
+    if name not in _TASKS:
+        raise KeyError(f"unknown task {name!r}; known: {list_tasks()}")
+    return _TASKS[name]
+
+
+def train_seeds(n: int, start: int = 0) -> list[int]:
+    """``n`` training seeds from ``start`` (all below `EVAL_SEED_OFFSET`)."""
+    if start < 0 or start + n > EVAL_SEED_OFFSET:
+        raise ValueError(f"training seeds must lie in [0, {EVAL_SEED_OFFSET}); got [{start}, {start + n})")
+    return list(range(start, start + n))
+
+
+def eval_seeds(n: int, start: int = 0) -> list[int]:
+    """``n`` evaluation seeds (`EVAL_SEED_OFFSET` + k), disjoint from every training seed."""
+    return [EVAL_SEED_OFFSET + start + k for k in range(n)]
+
+
+def is_eval_seed(seed: int) -> bool:
+    return int(seed) >= EVAL_SEED_OFFSET

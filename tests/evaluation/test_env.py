@@ -1,0 +1,88 @@
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from innon.evaluation.env import TaskEnv, home_q, object_distance
+from innon.evaluation.planner import plan
+from innon.evaluation.tasks import get_task
+
+
+@pytest.fixture(scope="module")
+def robot():
+    from innon.robots import load_robot
+
+    return load_robot("innon_humanoid")
+
+
+def _replay(env: TaskEnv, q: np.ndarray) -> None:
+    env.reset(q[0])
+    for t in range(1, len(q)):
+        env.send_joint_targets(q[t])
+        env.step()
+
+
+def test_object_distance_per_primitive():
+    p = np.array([[0.1, 0, 0], [0, 0, 0], [0, 0, 0.2]])
+    R = np.eye(3)
+    assert np.allclose(object_distance(p, np.zeros(3), R, "sphere", (0.05,)), [0.05, -0.05, 0.15])
+    assert np.allclose(object_distance(p, np.zeros(3), R, "box", (0.05, 0.05, 0.05)), [0.05, -0.05, 0.15])
+    assert np.allclose(object_distance(p, np.zeros(3), R, "cylinder", (0.05, 0.1)), [0.05, -0.05, 0.1])
+    assert np.allclose(
+        object_distance(p, np.zeros(3), R, "ellipsoid", (0.05, 0.05, 0.1)), [0.05, -0.05, 0.05]
+    )
+    with pytest.raises(ValueError, match="primitive"):
+        object_distance(p, np.zeros(3), R, "torus", (0.1,))
+
+
+def test_reach_success_on_the_named_object_and_failure_on_another(robot):
+    inst = get_task("language").sample(3, "id")
+    with TaskEnv(robot, inst) as env:
+        assert env.success() == {"reach": False, "lift": False}
+        # objects rest on the table and stay there while nothing touches them
+        z0 = env.data.xpos[env._obj_bodies, 2].copy()
+        for _ in range(30):
+            env.step()
+        assert np.allclose(env.data.xpos[env._obj_bodies, 2], z0, atol=2e-3)
+        assert env.success() == {"reach": False, "lift": False} and env.outcome()["first_reached"] is None
+
+        p = plan(inst, robot)
+        _replay(env, robot.inverse(p.state, p.mask, source="robot"))
+        assert env.success()["reach"], env.outcome()
+        assert env.outcome()["first_reached"] == inst.target_object.name
+
+        # a demonstration for another object: that one is reached first, which fails the trial
+        other = (inst.target + 1) % len(inst.objects)
+        p = plan(replace(inst, target=other), robot)
+        _replay(env, robot.inverse(p.state, p.mask, source="robot"))
+        out = env.outcome()
+        assert out["first_reached"] == inst.objects[other].name
+        assert env.success() == {"reach": False, "lift": False}
+        assert out["min_distance_m"][inst.objects[other].name] < env.env_cfg.reach_tol
+
+
+def test_lift_needs_the_object_held_up_by_a_hand(robot):
+    inst = get_task("language").sample(3, "id")
+    with TaskEnv(robot, inst) as env:
+        p = plan(inst, robot)
+        q = robot.inverse(p.state, p.mask, source="robot")
+        _replay(env, q[: p.events["lift"]])  # reached, not lifted yet
+        assert env.success()["reach"] and not env.success()["lift"]
+        adr = env._obj_qadr[inst.target]
+        b_tgt = env._obj_bodies[inst.target]
+        # flung: high above its rest place, far from every hand -> not a lift
+        env.data.qpos[adr : adr + 3] = env.data.xpos[b_tgt] + [0.3, 0.0, 0.3]
+        env.step()
+        assert not env.success()["lift"]
+        # held: raised into the hand -> a lift
+        tip = env.hand_points()[np.argmax(env.hand_points()[:, 2])]
+        env.data.qpos[adr : adr + 3] = tip
+        env.data.qvel[:] = 0.0
+        assert tip[2] - env._rest_z[inst.target] > env.env_cfg.lift_height + 0.01
+        env.step()
+        assert env.success() == {"reach": True, "lift": True}, env.outcome()
+        env.reset()
+        assert env.success() == {"reach": False, "lift": False}
+        assert np.allclose(env.read_joint_positions(), home_q(robot), atol=1e-2)

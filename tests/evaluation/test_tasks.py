@@ -1,0 +1,70 @@
+from __future__ import annotations
+
+import pytest
+
+from innon.evaluation.tasks import (
+    EVAL_SEED_OFFSET,
+    ID_COLOURS,
+    ID_SHAPES,
+    OOD_COLOURS,
+    OOD_SHAPES,
+    OOD_WORDS,
+    eval_seeds,
+    get_task,
+    list_tasks,
+    train_seeds,
+)
+
+
+def test_registry_and_stages():
+    assert "language" in list_tasks()
+    t = get_task("language")
+    assert t.stages == ("reach", "lift") and t.horizon_s > 2
+    with pytest.raises(KeyError, match="unknown task"):
+        get_task("juggling")
+
+
+def test_sample_is_deterministic_in_the_seed_and_split():
+    t = get_task("language")
+    assert t.sample(7, "id") == t.sample(7, "id")
+    assert t.sample(7, "id") != t.sample(8, "id")
+    assert t.sample(7, "id") != t.sample(7, "ood")
+    with pytest.raises(ValueError, match="split"):
+        t.sample(0, "test")
+
+
+def test_instances_name_one_object_of_distinct_colours_and_shapes():
+    t = get_task("language")
+    targets = set()
+    for seed in range(200):
+        for split in ("id", "ood"):
+            inst = t.sample(seed, split)
+            objs = inst.objects
+            assert 2 <= len(objs) <= 3
+            assert len({o.colour for o in objs}) == len(objs) and len({o.shape for o in objs}) == len(objs)
+            tgt = inst.target_object
+            assert inst.instruction.endswith(f"{tgt.colour} {tgt.shape}")
+            # the words name exactly one object
+            assert sum(f"{o.colour} {o.shape}" in inst.instruction for o in objs) == 1
+            targets.add(inst.target)
+    assert targets == {0, 1, 2}  # the target's index is no cue
+
+
+def test_id_instances_hold_no_ood_word_colour_shape_or_scene():
+    t = get_task("language")
+    for seed in range(300):
+        inst = t.sample(seed, "id")
+        assert not set(inst.instruction.split()) & OOD_WORDS, inst.instruction
+        assert all(o.colour in ID_COLOURS and o.shape in ID_SHAPES for o in inst.objects)
+        assert 0.53 <= inst.scene.table_below_head <= 0.57 and 0.9 <= inst.scene.light <= 1.1
+        ood = t.sample(seed, "ood")
+        tgt = ood.target_object
+        assert tgt.colour in OOD_COLOURS and tgt.shape in OOD_SHAPES
+        assert abs(ood.scene.table_below_head - 0.55) >= 0.04 and not 0.75 < ood.scene.light < 1.25
+
+
+def test_seed_spaces_are_disjoint():
+    assert train_seeds(3) == [0, 1, 2] and train_seeds(2, start=10) == [10, 11]
+    assert min(eval_seeds(5)) == EVAL_SEED_OFFSET
+    with pytest.raises(ValueError):
+        train_seeds(10, start=EVAL_SEED_OFFSET - 5)
