@@ -32,7 +32,7 @@ def test_overrides_replace_fields_and_are_checked():
     with pytest.raises(PresetError, match="unknown variants"):
         with_overrides(p, {"variants": ("human1",)})
     with pytest.raises(PresetError, match="video_trials"):
-        with_overrides(p, {"trials": 1, "video_trials": 2})
+        with_overrides(p, {"video_trials": -1})
     assert "name" not in preset_fields() and "trials" in preset_fields()
 
 

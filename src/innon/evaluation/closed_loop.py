@@ -38,7 +38,7 @@ class ClosedLoopConfig:
     image_every: int = 0
     ensemble: bool = False
     velocity_scale: float = 0.8
-    max_accel: float = 6.0
+    max_accel: float = 30.0  # not the runtime's 6: there the filter decided lifts (docs/EVALUATION.md)
     max_replan_jump: float = 0.05
     limit_margin: float = 0.05
     stop_on_success: bool = True
@@ -58,6 +58,10 @@ class ClosedLoopConfig:
             ),
             image_every=1 if video else (self.image_every or self.replan_every),
         )
+
+
+class TrialError(RuntimeError):
+    """A trial that measured nothing (e.g. every policy call failed); names the trial."""
 
 
 class _Done(Exception):
@@ -165,6 +169,13 @@ def run_trial(
     finally:
         env.close()
     rec = rt.recording
+    first_error = rec.policy_errors[0][1] if rec.policy_errors else ""
+    if rec.latency_ms and len(rec.policy_errors) == len(rec.latency_ms):
+        # the robot held still all trial: a wiring fault, not a policy's failure to count
+        raise TrialError(
+            f"{variant or 'policy'} on {instance.task}/{instance.split} seed {instance.seed}: every one of "
+            f"{len(rec.latency_ms)} policy calls failed, first: {first_error}"
+        )
     safety = safety_summary(rec.arrays(), rt.safety.counts)
     head = headline_stage(task)
     return TrialRecord(
@@ -181,6 +192,7 @@ def run_trial(
         clip_fraction=safety["clip_fraction"],
         policy_calls=len(rec.latency_ms),
         policy_errors=len(rec.policy_errors),
+        policy_error=first_error,
         instruction=instance.instruction,
         outcome={
             **(outcome or {}),

@@ -57,11 +57,12 @@ class EvalPreset:
     # --- closed loop
     splits: tuple[str, ...] = _f(("id", "ood"), "evaluation splits")
     trials: int = _f(20, "trials per task and split (evaluation seeds EVAL_SEED_OFFSET + k)")
-    video_trials: int = _f(2, "trials per cell with a video (the first seeds)")
+    video_trials: int = _f(2, "trials per cell with a video (the first seeds; at most all trials)")
     seconds: float = _f(0.0, "trial length in robot seconds (0: the task's horizon)")
     replan_every: int = _f(10, "control ticks between policy calls")
     velocity_scale: float = _f(0.8, "safety: fraction of each joint's velocity limit")
-    max_accel: float = _f(6.0, "safety: command acceleration limit (rad/s^2)")
+    # 30, not the runtime's 6: at 6 rad/s^2 the filter, not the policy, decided lifts (docs/EVALUATION.md)
+    max_accel: float = _f(30.0, "safety: command acceleration limit (rad/s^2)")
     max_replan_jump: float = _f(0.05, "safety: largest joint step right after a replan (rad)")
     limit_margin: float = _f(0.05, "safety: distance kept from every joint limit (rad)")
     num_steps: int = _f(0, "flow-matching Euler steps when sampling (0: the model config's)")
@@ -142,7 +143,7 @@ _register(
         budget="~1 min",
         model_config="tiny",
         pi0_config="pi0-tiny",
-        human_episodes=4,
+        human_episodes=2,
         robot_episodes=2,
         steps=2,
         batch_size=4,

@@ -64,6 +64,7 @@ class TrialRecord:
     clip_fraction: float  # clipped joint-steps / (steps * joints)
     policy_calls: int
     policy_errors: int
+    policy_error: str = ""  # the first failed call's message
     instruction: str = ""
     outcome: dict[str, Any] | None = None
     video: str = ""

@@ -1,0 +1,371 @@
+"""``innon eval run``: data -> the variants' training -> probes -> closed-loop trials -> results.
+
+Layout of OUT (every stage resumes: a rerun skips finished datasets, trained variants, probes and
+trials, so an interrupted run continues where it stopped and a finished one only rewrites the
+tables):
+
+    OUT/preset.json                    the preset the run uses (a rerun must agree with it)
+    OUT/data/TASK/                     the task's unified dataset (human + robot episodes)
+    OUT/runs/VARIANT/                  training run (checkpoints, recipe.json, eval_train.json)
+    OUT/probe/VARIANT/                 the variant's probe (confusion matrix, probabilities, json)
+    OUT/probe/probe_probabilities.png  the probe box plot of every variant (paper Fig. 6)
+    OUT/probe/trivial/                 the trivial probes (mean pixel value; state alone)
+    OUT/trials/VARIANT/TASK/SPLIT/SEED.json   one closed-loop trial each
+    OUT/videos/VARIANT/TASK_SPLIT_SEED.mp4    head-camera videos of the first trials of each cell
+    OUT/results.md, OUT/results.json   the tables (results.py)
+
+Trials and trainings run in ``preset.workers`` processes (one torch thread each on the CPU):
+on 2 cores two processes do twice the work of one process with two threads. Outcomes do not
+depend on which process runs what: every trial is a function of (checkpoint, instance, config).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from .presets import EvalPreset, PresetError
+from .results import TrialRecord, write_results
+
+# fields a rerun into the same OUT may change: they select what to run, not how
+RESUMABLE_FIELDS = frozenset(
+    {
+        "description",
+        "budget",
+        "hardware",
+        "trials",
+        "video_trials",
+        "variants",
+        "tasks",
+        "splits",
+        "workers",
+        "device",
+        "server",
+        "cpu_threads",
+    }  # fmt: skip
+)
+
+
+@dataclass
+class EvalRun:
+    out: Path
+    preset: EvalPreset
+    timings: dict[str, float] = field(default_factory=dict)
+    trained: dict[str, dict[str, Any]] = field(default_factory=dict)
+    results: dict[str, Any] = field(default_factory=dict)
+
+
+def _log(msg: str) -> None:
+    print(msg, flush=True)
+
+
+def _write_json(path: Path, obj: Any) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    tmp.replace(path)
+    return path
+
+
+def check_preset_file(out: Path, preset: EvalPreset) -> None:
+    """Refuse to resume into OUT when the preset changed in a way that changes results."""
+    f = out / "preset.json"
+    if f.is_file():
+        old = json.loads(f.read_text())
+        new = preset.to_dict()
+        diff = sorted(
+            k for k in new if k not in RESUMABLE_FIELDS and json.dumps(old.get(k)) != json.dumps(new[k])
+        )
+        if diff:
+            raise PresetError(
+                f"{f}: this run used other values for {', '.join(diff)}; continue it with the same preset "
+                "or use another --out"
+            )
+    _write_json(f, preset.to_dict())
+
+
+# --------------------------------------------------------------------------- data
+
+
+def generate_data(out: Path, preset: EvalPreset, progress: bool = True) -> dict[str, dict[str, Any]]:
+    """One unified dataset per task under OUT/data (skipped when its marker says it is complete)."""
+    from .data import generate
+    from .tasks import is_eval_seed
+
+    done: dict[str, dict[str, Any]] = {}
+    for task in preset.tasks:
+        root = out / "data" / task
+        marker = out / "data" / f"{task}.json"
+        if marker.is_file() and (root / "meta" / "info.json").is_file():
+            done[task] = json.loads(marker.read_text())
+            _log(f"data: reusing {root}")
+            continue
+        _log(
+            f"data: {task}: {preset.human_episodes} human + {preset.robot_episodes} robot episodes -> {root}"
+        )
+        t0 = time.perf_counter()
+        info = generate(
+            root,
+            task,
+            n_human=preset.human_episodes,
+            n_robot=preset.robot_episodes,
+            seed=preset.data_seed,
+            robot=preset.robot,
+            human_splits=preset.human_splits,
+            robot_splits=("id",),
+            progress=progress,
+        )
+        info = {k: v for k, v in dict(info or {}).items() if _is_json(v)}
+        seeds = [int(s) for s in info.get("seeds", [])]
+        if any(is_eval_seed(s) for s in seeds):  # the data generator refuses these; never trust, check
+            raise PresetError(f"{root}: training data holds evaluation seeds")
+        done[task] = {**info, "seconds": time.perf_counter() - t0}
+        _write_json(marker, done[task])
+    return done
+
+
+def _is_json(v: Any) -> bool:
+    try:
+        json.dumps(v)
+        return True
+    except TypeError:
+        return False
+
+
+# --------------------------------------------------------------------------- workers
+
+
+def _worker_init(threads: int) -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    if threads > 0:
+        import torch
+
+        torch.set_num_threads(threads)
+
+
+def _run_jobs(fn: Callable, jobs: Sequence[tuple], workers: int, threads: int) -> list:
+    """``fn(*job)`` for every job, in ``workers`` spawned processes (in this one when 1)."""
+    if workers <= 1 or len(jobs) <= 1:
+        _worker_init(threads)
+        return [fn(*j) for j in jobs]
+    import multiprocessing as mp
+
+    # spawn, not fork: torch, MuJoCo's GL context and the video decoders do not survive a fork
+    with ProcessPoolExecutor(
+        min(workers, len(jobs)), mp.get_context("spawn"), _worker_init, (threads,)
+    ) as ex:
+        return [f.result() for f in [ex.submit(fn, *j) for j in jobs]]
+
+
+def _train_job(variant: str, preset: EvalPreset, data: list[str], run_dir: str, progress: bool) -> dict:
+    from .variants import train_variant
+
+    return train_variant(variant, preset, data, Path(run_dir), progress=progress)
+
+
+def train_variants(out: Path, preset: EvalPreset, progress: bool = True) -> dict[str, dict[str, Any]]:
+    data = [str(out / "data" / t) for t in preset.tasks]
+    par = preset.workers > 1 and len(preset.variants) > 1
+    jobs = [(v, preset, data, str(out / "runs" / v), progress and not par) for v in preset.variants]
+    _log(
+        f"train: {', '.join(preset.variants)} ({preset.steps} steps each, {min(preset.workers, len(jobs))} at a time)"
+    )
+    res = _run_jobs(_train_job, jobs, preset.workers, preset.cpu_threads)
+    for r in res:
+        how = "trained" if r["trained"] else "reused"
+        _log(f"train: {r['variant']}: {how} {r['checkpoint']} ({r['seconds']:.0f} s)")
+    return {r["variant"]: r for r in res}
+
+
+# --------------------------------------------------------------------------- probes
+
+
+def run_probes(out: Path, preset: EvalPreset, trained: dict[str, dict[str, Any]], progress: bool = False):
+    """Model probe per variant and the trivial probes (skipping any already written)."""
+    from innon.analysis.probe import ProbeResult, plot_probabilities
+
+    from .probes import model_probe, trivial_probes
+
+    data = [out / "data" / t for t in preset.tasks]
+    probe: dict[str, dict[str, Any]] = {}
+    results: dict[str, ProbeResult] = {}
+    names = {f.name for f in fields(ProbeResult)}
+    from .variants import get_variant
+
+    # a variant trained without human data has no human statistics to read human frames with
+    for v in (v for v in preset.variants if get_variant(v).human_data):
+        d = out / "probe" / v
+        js = d / "probe.json"
+        if js.is_file() and (d / "eval_probe.json").is_file():
+            meta = json.loads((d / "eval_probe.json").read_text())
+            r = ProbeResult(**{k: x for k, x in json.loads(js.read_text()).items() if k in names})
+        else:
+            r, paths, used = model_probe(
+                Path(trained[v]["checkpoint"]), data, d, features=preset.probe_features, name=v,
+                samples_per_episode=preset.probe_samples_per_episode, seed=preset.train_seed, progress=progress,
+            )  # fmt: skip
+            meta = {
+                "features": used,
+                "confusion_png": str(paths["confusion"]),
+                "checkpoint": trained[v]["checkpoint"],
+            }
+            _write_json(d / "eval_probe.json", meta)
+        results[v] = r
+        probe[v] = {"accuracy": r.accuracy, "balanced_accuracy": r.balanced_accuracy, "n_train": r.n_train,
+                    "n_test": r.n_test, "confusion": r.confusion, **meta}  # fmt: skip
+        _log(f"probe: {v}: held-out accuracy {r.accuracy:.3f} on {meta['features']}")
+    box = plot_probabilities(results, out / "probe" / "probe_probabilities.png") if results else None
+    tfile = out / "probe" / "trivial" / "trivial.json"
+    if tfile.is_file():
+        trivial = json.loads(tfile.read_text())
+    else:
+        # the datasets' own per-embodiment statistics: what the variants with human data normalise by
+        trivial = trivial_probes(
+            data, tfile.parent, None, preset.probe_samples_per_episode, preset.train_seed
+        )
+        _write_json(tfile, trivial)
+    for k, t in trivial.items():
+        _log(f"probe: trivial {k}: held-out accuracy {t['accuracy']:.3f}")
+    return probe, trivial, box
+
+
+# --------------------------------------------------------------------------- trials
+
+
+def closed_loop_config(preset: EvalPreset):
+    from .closed_loop import ClosedLoopConfig
+
+    return ClosedLoopConfig(
+        seconds=preset.seconds,
+        replan_every=preset.replan_every,
+        velocity_scale=preset.velocity_scale,
+        max_accel=preset.max_accel,
+        max_replan_jump=preset.max_replan_jump,
+        limit_margin=preset.limit_margin,
+    )
+
+
+def trial_path(out: Path, variant: str, task: str, split: str, seed: int) -> Path:
+    return out / "trials" / variant / task / split / f"{seed}.json"
+
+
+def _eval_job(variant: str, checkpoint: str, task: str, split: str, seeds: list[int], preset: EvalPreset,
+              out: str) -> list[dict]:  # fmt: skip
+    """Run (and store) the missing trials of one cell with one loaded policy."""
+    import contextlib
+
+    from innon.robots import load_robot
+    from innon.serve import LocalClient, load_policy
+
+    from .closed_loop import run_trial
+    from .tasks import get_task
+
+    out_p = Path(out)
+    todo = [s for s in seeds if not trial_path(out_p, variant, task, split, s).is_file()]
+    if not todo:
+        return []
+    policy = load_policy(
+        checkpoint, device=preset.device, seed=preset.policy_seed, num_steps=preset.num_steps or None,
+        embodiments=(preset.robot,),
+    )  # fmt: skip
+    robot = load_robot(preset.robot)
+    cfg = closed_loop_config(preset)
+    video_seeds = set(seeds[: preset.video_trials])
+    done = []
+    with contextlib.ExitStack() as stack:
+        if preset.server:  # through `innon serve`'s websocket server, as a robot would reach it
+            from openpi_client.websocket_client_policy import WebsocketClientPolicy
+
+            from innon.serve import serve_in_thread
+
+            srv = stack.enter_context(serve_in_thread(policy))
+            client = WebsocketClientPolicy(host=srv.url)
+        else:
+            client = LocalClient(policy)
+        for s in todo:
+            inst = get_task(task).sample(s, split)
+            video = out_p / "videos" / variant / f"{task}_{split}_{s}.mp4" if s in video_seeds else None
+            rec = run_trial(client, inst, robot, cfg, variant=variant, video_path=video)
+            _write_json(trial_path(out_p, variant, task, split, s), rec.to_dict())
+            done.append(rec.to_dict())
+            print(f"trial {variant} {task}/{split} seed {s}: {'success' if rec.success else 'failure'} "
+                  f"{rec.stages} ({rec.wall_s:.1f} s)", flush=True)  # fmt: skip
+    return done
+
+
+def eval_seeds_for(preset: EvalPreset) -> list[int]:
+    from .tasks import eval_seeds, is_eval_seed
+
+    seeds = eval_seeds(preset.trials)
+    assert all(is_eval_seed(s) for s in seeds)
+    return seeds
+
+
+def run_trials(out: Path, preset: EvalPreset, trained: dict[str, dict[str, Any]]) -> list[TrialRecord]:
+    seeds = eval_seeds_for(preset)
+    jobs = [(v, trained[v]["checkpoint"], t, s, seeds, preset, str(out))
+            for v in preset.variants for t in preset.tasks for s in preset.splits]  # fmt: skip
+    missing = sum(not trial_path(out, v, t, s, k).is_file() for v, _, t, s, *_ in jobs for k in seeds)
+    _log(f"trials: {len(jobs) * len(seeds)} ({missing} to run) in {min(preset.workers, len(jobs))} processes")
+    _run_jobs(_eval_job, [j for j in jobs if any(not trial_path(out, j[0], j[2], j[3], k).is_file() for k in seeds)],
+              preset.workers, preset.cpu_threads)  # fmt: skip
+    return [TrialRecord.from_dict(json.loads(trial_path(out, v, t, s, k).read_text()))
+            for v, _, t, s, *_ in jobs for k in seeds]  # fmt: skip
+
+
+# --------------------------------------------------------------------------- all
+
+
+def run_eval(preset: EvalPreset, out: Path, progress: bool = True, title: str = "") -> EvalRun:
+    """The whole evaluation of ``preset`` into ``out`` (see the module docstring)."""
+    from .tasks import EVAL_SEED_OFFSET, get_task
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    check_preset_file(out, preset)
+    run = EvalRun(out, preset)
+    t_all = time.perf_counter()
+    t0 = time.perf_counter()
+    data = generate_data(out, preset, progress)
+    run.timings["data_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run.trained = train_variants(out, preset, progress)
+    run.timings["train_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    probe, trivial, box = run_probes(out, preset, run.trained)
+    run.timings["probe_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    trials = run_trials(out, preset, run.trained)
+    run.timings["trials_s"] = time.perf_counter() - t0
+    run.timings["total_s"] = time.perf_counter() - t_all
+    stage_order = {t: get_task(t).stages for t in preset.tasks}
+    clip = max((t.clip_fraction for t in trials), default=0.0)
+    header = [
+        f"# {title or f'innon eval: preset {preset.name}'}",
+        "",
+        f"{preset.description}. Robot {preset.robot}; {preset.trials} closed-loop trials per task and split "
+        f"on evaluation seeds {EVAL_SEED_OFFSET}..{EVAL_SEED_OFFSET + preset.trials - 1} (training data: seeds "
+        f"< {EVAL_SEED_OFFSET}); {preset.human_episodes} human + {preset.robot_episodes} robot episodes per task; "
+        f"{preset.steps} training steps per variant (model {preset.model_config}, pi0 twin {preset.pi0_config}).",
+    ]
+    notes = [
+        f"probe box plot: {box}; confusion matrices: {out / 'probe'}/VARIANT/probe_confusion.png",
+        f"videos: {out / 'videos'}",
+        f"largest share of joint-steps the safety filter changed in one trial: {clip:.1%}",
+        "wall time: " + ", ".join(f"{k.removesuffix('_s')} {v:.0f} s" for k, v in run.timings.items()),
+    ]
+    meta = {"preset": preset.to_dict(), "timings": run.timings, "data": data,
+            "train": {v: {k: r[k] for k in ("checkpoint", "seconds", "steps_per_s", "final_metrics") if k in r}
+                      for v, r in run.trained.items()},
+            "probe_box_plot": str(box)}  # fmt: skip
+    run.results = write_results(
+        out, trials, tasks=preset.tasks, splits=preset.splits, stage_order=stage_order, probe=probe,
+        trivial_probes=trivial, header=header, notes=notes, meta=meta,
+    )  # fmt: skip
+    return run
