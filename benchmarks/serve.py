@@ -44,6 +44,7 @@ def observation(rng, embodiment: bool, kin=None) -> dict:
         obs["embodiment"] = ROBOT
     else:
         obs["observation/state"] = (rng.normal(size=59) * 0.1).astype(np.float32)
+        obs["embodiment"] = "human"
     return obs
 
 

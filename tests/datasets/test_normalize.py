@@ -117,3 +117,73 @@ def test_errors_are_clear(tmp_path):
         Normalizer.load(tmp_path / "bad.json")
     with pytest.raises(NormalizeError, match="missing.json"):
         Normalizer.load(tmp_path / "missing.json")
+
+
+def _constant_head_robot(rng, n=500):
+    """Robot data whose head never moves (its head is bolted to the torso): q01 == q99 there."""
+    x = rng.normal(0.0, 0.2, (n, layout.DIM))
+    x[:, layout.HEAD_POSITION] = (0.05, 0.0, 1.2)
+    return x
+
+
+@pytest.mark.parametrize("mode", ["zscore", "quantile"])
+def test_near_constant_slots_get_a_minimum_scale(mode, tmp_path):
+    rng = np.random.default_rng(6)
+    x = _constant_head_robot(rng)
+    norm = Normalizer.from_running({"g1_inspire": {"action": RunningStats(layout.DIM).update(x)}}, mode=mode)
+    # a 0.1 mm offset of the head (tracking noise, another unit of the same robot) stays small:
+    # it normalised to ~199 with a scale of eps/2
+    probe = x[:1].copy()
+    probe[0, layout.HEAD_POSITION] += 1e-4
+    y = norm.normalize(probe, "g1_inspire")
+    assert np.abs(y[0, layout.HEAD_POSITION]).max() <= 0.011
+    assert np.abs(y[0, layout.HEAD_POSITION]).max() >= 0.009  # 1e-4 m / the 1 cm floor
+    # slots that vary keep their own scale, and the inverse stays exact
+    ref = Normalizer.from_running(
+        {"g1_inspire": {"action": RunningStats(layout.DIM).update(x)}},
+        mode=mode,
+        min_scale={"action": np.full(layout.DIM, 1e-9)},
+    )
+    np.testing.assert_array_equal(
+        y[:, layout.WRIST["left"]], ref.normalize(probe, "g1_inspire")[:, layout.WRIST["left"]]
+    )
+    np.testing.assert_allclose(norm.unnormalize(y, "g1_inspire"), probe, atol=1e-12)
+    # the minima travel with the statistics
+    back = Normalizer.load(norm.save(tmp_path / "n.json"))
+    np.testing.assert_array_equal(back.normalize(probe, "g1_inspire"), y)
+    custom = Normalizer.load(ref.save(tmp_path / "custom.json"))
+    np.testing.assert_array_equal(custom.min_scale["action"], 1e-9)
+
+
+def test_minimum_scales_per_slot_kind_and_old_files():
+    from innon.datasets.normalize import default_min_scale
+
+    floor = default_min_scale(layout.DIM)
+    assert floor[layout.HEAD_POSITION].tolist() == [0.01] * 3
+    assert floor[layout.WRIST_ROTATION["right"]].tolist() == [0.01] * 6
+    assert floor[layout.FINGERTIPS["left"]].tolist() == [0.005] * 15
+    assert floor[layout.GRIPPER["right"]] == 0.005
+    rng = np.random.default_rng(7)
+    norm = Normalizer.from_running(
+        {"g1_inspire": {"action": RunningStats(layout.DIM).update(_constant_head_robot(rng))}}
+    )
+    old = norm.to_dict()
+    del old["min_scale"]  # written before the minima existed: the defaults apply
+    np.testing.assert_array_equal(Normalizer.from_dict(old).min_scale["action"], floor)
+
+
+def test_bad_minimum_scales_and_non_finite_statistics_are_errors(tmp_path):
+    rng = np.random.default_rng(8)
+    groups, _, _ = _groups(rng)
+    with pytest.raises(NormalizeError, match="min_scale must be 59 positive"):
+        Normalizer.from_running(groups, min_scale={"action": np.zeros(layout.DIM)})
+    with pytest.raises(NormalizeError, match="without statistics.*'acton'"):
+        Normalizer.from_running(groups, min_scale={"acton": np.ones(layout.DIM)})
+    d = Normalizer.from_running(groups).to_dict()
+    d["embodiments"]["human"]["action"]["q99"][5] = float("nan")
+    path = tmp_path / "nan.json"
+    path.write_text(json.dumps(d))  # Python's json writes and reads NaN
+    with pytest.raises(
+        NormalizeError, match=r"nan.json: human/action: non-finite statistics \(first at dim 5\)"
+    ):
+        Normalizer.load(path)

@@ -48,6 +48,7 @@ def test_training_run_directory_resolves_to_the_newest_checkpoint_with_ema_weigh
         "observation/images/head": np.zeros((240, 320, 3), np.uint8),
         "observation/state": np.zeros(59),
         "prompt": "",
+        "embodiment": "human",
     }
     assert policy.infer(parse_request(obs))["actions"].shape == (policy.action_horizon, 59)
 

@@ -40,7 +40,12 @@ def test_server_and_evaluation_loader_give_bit_identical_model_inputs(serve_poli
     frame = FrameDecoder().frame(path, frame_index)
     assert frame.shape == (240, 320, 3)
 
-    obs = {"observation/images/head": frame, "observation/state": np.zeros(DIM, np.float32), "prompt": "x"}
+    obs = {
+        "observation/images/head": frame,
+        "observation/state": np.zeros(DIM, np.float32),
+        "prompt": "x",
+        "embodiment": "human",
+    }
     state, mask = np.zeros(DIM, np.float32), np.ones(DIM, bool)
     batch = serve_policy.predict.batch({"head": frame}, "x", state, mask, "human")
     assert torch.equal(batch["images"][0, 0].float(), loader_input)

@@ -24,6 +24,7 @@ def observation(seed: int = 0, prompt: str = "pick up the cup") -> dict:
         "observation/images/head": rng.integers(0, 256, (240, 320, 3), dtype=np.uint8),
         "observation/state": rng.normal(size=DIM).astype(np.float32) * 0.1,
         "prompt": prompt,
+        "embodiment": "human",
     }
 
 
@@ -56,7 +57,8 @@ def test_openpi_client_gets_a_well_formed_chunk(server, serve_policy):
     nested = {
         "observation": {"images": {"head": obs["observation/images/head"]}, "state": obs["observation/state"]}
     }
-    np.testing.assert_allclose(client.infer({**nested, "prompt": obs["prompt"]})["actions"], a, atol=1e-5)
+    nested["prompt"], nested["embodiment"] = obs["prompt"], "human"
+    np.testing.assert_allclose(client.infer(nested)["actions"], a, atol=1e-5)
 
 
 def test_healthz(server):
@@ -90,7 +92,7 @@ def bad_messages(tmp_path) -> list[tuple[str, object]]:
     ]
     for v in (1, "x", [1, 2], None, 3.5, True):
         out.append(("not a map", pack(v)))
-    for key in ("observation/images/head", "observation/state", "prompt"):
+    for key in ("observation/images/head", "observation/state", "prompt", "embodiment"):
         out.append((f"missing {key}", pack({k: v for k, v in good.items() if k != key})))
     wrong_types = {
         "observation/images/head": ["img", 3, img.astype(np.float32), img.astype(np.int16), {"a": 1}],
@@ -125,7 +127,10 @@ def bad_messages(tmp_path) -> list[tuple[str, object]]:
             out.append((f"wrong shape {key}", pack({**good, key: v})))
     out.append(("unknown embodiment", pack({**good, "embodiment": "../../etc/passwd"})))
     out.append(("unknown embodiment", pack({**good, "embodiment": "not_a_robot"})))
-    out.append(("joints without embodiment", pack({**good, "observation/joint_positions": np.zeros(7)})))
+    no_embodiment = {k: v for k, v in good.items() if k != "embodiment"}
+    out.append(
+        ("joints without embodiment", pack({**no_embodiment, "observation/joint_positions": np.zeros(7)}))
+    )
     out.append(
         ("human joints", pack({**good, "embodiment": "human", "observation/joint_positions": np.zeros(7)}))
     )

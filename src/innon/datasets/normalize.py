@@ -5,6 +5,11 @@ Modes (as openpi):
 - ``quantile``: y = 2 (x - q01) / (q99 - q01 + eps) - 1   (q01 -> -1, q99 -> +1; not clipped, so
   the inverse is exact)
 
+Every scale (``std + eps``, or the half range ``(q99 - q01 + eps) / 2``) is at least a minimum per
+slot (:func:`default_min_scale`: 1 cm for positions, 0.01 for 6D rotation entries, 5 mm for
+fingertips and grippers): a slot that barely varies in the data (a robot's fixed head) would
+otherwise turn sub-millimetre noise into hundreds. The minima are saved with the statistics.
+
 Masked slots (mask False) pass through untouched in both directions, and dimensions that were
 never valid for an embodiment (count 0, e.g. the fingertips of a parallel-gripper robot) are
 left as they are. A batch may mix embodiments: pass one name, or a sequence of names / an int
@@ -25,6 +30,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from innon.space import layout
+
 from .stats import RunningStats
 
 Mode = Literal["zscore", "quantile"]
@@ -34,6 +41,29 @@ _KEYS = ("mean", "std", "q01", "q99", "count")
 
 class NormalizeError(ValueError):
     """Unknown embodiment or feature, bad shapes, malformed normaliser file."""
+
+
+# Per-unit floors of the scale for the 59-d layout's slots (see the module docstring).
+_MIN_SCALE_POSITION = 0.01  # m
+_MIN_SCALE_ROTATION = 0.01  # 6D entry, ~0.6 degrees
+_MIN_SCALE_FINGERS = 0.005  # m: fingertips relative to the wrist, gripper widths
+# Features of another width (not the 59-d space) get one floor for every dimension.
+MIN_SCALE_OTHER = 1e-3
+
+
+def default_min_scale(dim: int) -> np.ndarray:
+    """The smallest scale of each of ``dim`` slots: per slot of the 59-d layout, else uniform."""
+    if dim != layout.DIM:
+        return np.full(dim, MIN_SCALE_OTHER)
+    out = np.empty(dim)
+    for slot in layout.SLOTS:
+        if "fingertips" in slot.name or "gripper" in slot.name:
+            out[slot.slice] = _MIN_SCALE_FINGERS
+        elif slot.name.endswith("rotation_6d"):
+            out[slot.slice] = _MIN_SCALE_ROTATION
+        else:
+            out[slot.slice] = _MIN_SCALE_POSITION
+    return out
 
 
 @dataclass(frozen=True)
@@ -81,6 +111,7 @@ class Normalizer:
         stats: Mapping[str, Mapping[str, FeatureStats]],
         mode: Mode = "quantile",
         eps: float = 1e-6,
+        min_scale: Mapping[str, Sequence[float]] | None = None,
     ):
         if mode not in ("zscore", "quantile"):
             raise NormalizeError(f"unknown normalisation mode {mode!r} (zscore or quantile)")
@@ -91,13 +122,23 @@ class Normalizer:
         self.stats = {e: dict(f) for e, f in stats.items()}
         self.embodiments: tuple[str, ...] = tuple(sorted(self.stats))
         features = set().union(*(f.keys() for f in self.stats.values()))
+        unknown = sorted(set(min_scale or {}) - features)
+        if unknown:
+            raise NormalizeError(
+                f"min_scale for features without statistics: {unknown} (have {sorted(features)})"
+            )
         # (E, D) tables per feature: offset and scale, y = (x - offset) / scale * a + b.
         self._tables: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.min_scale: dict[str, np.ndarray] = {}
         for feat in sorted(features):
             dims = {f[feat].dim for f in self.stats.values() if feat in f}
             if len(dims) != 1:
                 raise NormalizeError(f"feature {feat!r} has different dims across embodiments: {dims}")
             (d,) = dims
+            floor = np.asarray((min_scale or {}).get(feat, default_min_scale(d)), np.float64)
+            if floor.shape != (d,) or not np.all(np.isfinite(floor)) or np.any(floor <= 0):
+                raise NormalizeError(f"feature {feat!r}: min_scale must be {d} positive numbers")
+            self.min_scale[feat] = floor
             offset = np.zeros((len(self.embodiments), d))
             scale = np.ones((len(self.embodiments), d))
             known = np.zeros((len(self.embodiments), d), bool)
@@ -112,21 +153,29 @@ class Normalizer:
                     # Map [q01, q99] to [-1, 1]: offset = centre, scale = half range.
                     q01, q99 = np.asarray(fs.q01), np.asarray(fs.q99)
                     off, sc = (q01 + q99) / 2 + self.eps / 2, (q99 - q01 + self.eps) / 2
+                if not (np.all(np.isfinite(off[has])) and np.all(np.isfinite(sc[has]))):
+                    bad = int(np.flatnonzero(has & ~(np.isfinite(off) & np.isfinite(sc)))[0])
+                    raise NormalizeError(f"{e}/{feat}: non-finite statistics (first at dim {bad})")
                 offset[i] = np.where(has, off, 0.0)
-                scale[i] = np.where(has, sc, 1.0)
+                scale[i] = np.where(has, np.maximum(sc, floor), 1.0)
                 known[i] = has
             self._tables[feat] = (offset, scale, known)
 
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_running(
-        cls, groups: Mapping[str, Mapping[str, RunningStats]], mode: Mode = "quantile", eps: float = 1e-6
+        cls,
+        groups: Mapping[str, Mapping[str, RunningStats]],
+        mode: Mode = "quantile",
+        eps: float = 1e-6,
+        min_scale: Mapping[str, Sequence[float]] | None = None,
     ) -> Normalizer:
         """From ``{embodiment: {feature: RunningStats}}`` (e.g. merged over datasets)."""
         return cls(
             {e: {f: FeatureStats.from_running(s) for f, s in feats.items()} for e, feats in groups.items()},
             mode,
             eps,
+            min_scale,
         )
 
     @property
@@ -206,6 +255,7 @@ class Normalizer:
             "format": FORMAT,
             "mode": self.mode,
             "eps": self.eps,
+            "min_scale": {f: v.tolist() for f, v in self.min_scale.items()},
             "embodiments": {e: {f: s.to_dict() for f, s in feats.items()} for e, feats in self.stats.items()},
         }
 
@@ -218,9 +268,14 @@ class Normalizer:
                 e: {f: FeatureStats.from_summary(s, where=f"{where}: {e}/{f}") for f, s in feats.items()}
                 for e, feats in d["embodiments"].items()
             }
-            return cls(stats, d["mode"], d["eps"])
+            mode, eps = d["mode"], d["eps"]
         except KeyError as e:
             raise NormalizeError(f"{where}: missing key {e}") from e
+        try:
+            # files written before the minima existed get the defaults (docs/PIPELINE.md)
+            return cls(stats, mode, eps, d.get("min_scale"))
+        except NormalizeError as e:
+            raise NormalizeError(f"{where}: {e}") from None
 
     def save(self, path) -> Path:
         """Write JSON atomically (temp name, then rename)."""

@@ -16,10 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
+from innon.errors import UserError
 from innon.space.images import image_to_model
 from innon.space.layout import DIM
 
-from .policy import Policy, RobotCache
+from .policy import HUMAN, Policy, RobotCache, ServeConfigError
+from .protocol import PolicyError
 
 NORMALIZER_FILE = "normalizer.json"
 SERVE_FILE = "serve.json"
@@ -27,7 +29,7 @@ STATE_FEATURE = "observation.state"
 ACTION_FEATURE = "action"
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UserError, ValueError):
     """A checkpoint directory that cannot be served; names the file and the problem."""
 
 
@@ -36,9 +38,9 @@ class Human0Predictor:
 
     Images are resized with padding to the model's resolution (openpi's resize_with_pad) and scaled
     to [-1, 1]; cameras the model has slots for but the client did not send are masked out. The
-    state is normalised with the embodiment's statistics (falling back to ``fallback_embodiment``
-    for embodiments the checkpoint has no statistics for) and the actions are unnormalised with the
-    same. ``seed`` fixes the flow-matching noise of every request (reproducible replies).
+    state is normalised with the embodiment's statistics and the actions are unnormalised with the
+    same; an embodiment the checkpoint has no statistics for is refused (never another's stats).
+    ``seed`` fixes the flow-matching noise of every request (reproducible replies).
     """
 
     def __init__(
@@ -49,9 +51,16 @@ class Human0Predictor:
         cameras: Sequence[str] = ("head",),
         num_steps: int | None = None,
         seed: int | None = None,
-        fallback_embodiment: str = "human",
     ):
         import torch
+
+        if num_steps is not None and (
+            isinstance(num_steps, bool) or not isinstance(num_steps, int) or num_steps < 1
+        ):
+            # 0 or fewer Euler steps would return the seed noise as the action chunk
+            raise ServeConfigError(
+                f"num_steps {num_steps!r}: must be a positive integer (or None: the config's)"
+            )
 
         self.torch = torch
         self.model = model.eval()
@@ -59,7 +68,6 @@ class Human0Predictor:
         self.cameras = tuple(cameras)
         self.num_steps = num_steps
         self.seed = seed
-        self.fallback = fallback_embodiment
         cfg = model.cfg
         self.horizon, self.action_dim = cfg.action_horizon, cfg.action_dim
         self.image_size = cfg.vision.image_size
@@ -70,9 +78,11 @@ class Human0Predictor:
 
     def stats_embodiment(self, embodiment: str) -> str:
         have = self.normalizer.embodiments
-        if embodiment in have:
-            return embodiment
-        return self.fallback if self.fallback in have else have[0]
+        if embodiment not in have:
+            raise PolicyError(
+                f"field 'embodiment': the checkpoint has no statistics for {embodiment[:64]!r}; it knows {list(have)}"
+            )
+        return embodiment
 
     def batch(
         self, images: dict[str, np.ndarray], prompt: str, state: np.ndarray, mask: np.ndarray, embodiment: str
@@ -165,16 +175,58 @@ def load_model(path: Path, device: str = "cpu", weights: str = "auto"):
 
 
 def load_normalizer(path: Path):
-    from innon.datasets.normalize import Normalizer
+    from innon.datasets.normalize import NormalizeError, Normalizer
 
     for cand in (path / NORMALIZER_FILE, path.parent / NORMALIZER_FILE):
         if cand.is_file():
-            norm = Normalizer.load(cand)
+            try:
+                norm = Normalizer.load(cand)
+            except NormalizeError as e:  # names the file: a one-line error for `innon serve`
+                raise CheckpointError(str(e)) from None
             for feat in (STATE_FEATURE, ACTION_FEATURE):
                 if feat not in norm.features:
                     raise CheckpointError(f"{cand}: no statistics for {feat!r} (have {list(norm.features)})")
             return norm
     raise CheckpointError(f"{path}: no {NORMALIZER_FILE} in the checkpoint or beside it")
+
+
+def served_robots(normalizer, embodiments: Sequence[str] | None, where: str) -> tuple[str, ...]:
+    """The robots to serve: ``embodiments`` checked against the checkpoint's statistics and the
+    built-in robots, or by default every built-in robot the checkpoint has statistics for."""
+    from innon.robots import list_robots
+
+    known, builtin = normalizer.embodiments, set(list_robots())
+    if embodiments is None:
+        return tuple(e for e in known if e in builtin)
+    out = []
+    for e in embodiments:
+        if e == HUMAN and e in known:
+            continue  # human is served whenever the checkpoint knows it
+        if e not in known:
+            raise ServeConfigError(
+                f"embodiment {e!r}: {where} has no statistics for it; it knows {list(known)}"
+            )
+        if e not in builtin:
+            raise ServeConfigError(
+                f"embodiment {e!r}: not a built-in robot (innon robots list: {sorted(builtin)})"
+            )
+        out.append(e)
+    return tuple(dict.fromkeys(out))
+
+
+def check_finite(model, where) -> None:
+    """Refuse weights with NaN or infinite values: such a model answers NaN (or garbage) to every
+    request, which the server could only report one request at a time."""
+    import torch
+
+    with torch.no_grad():
+        for name, t in model.state_dict().items():
+            if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+                bad = int((~torch.isfinite(t)).sum())
+                raise CheckpointError(
+                    f"{where}: weights {name!r} hold {bad} non-finite values of {t.numel()}: the checkpoint "
+                    "is corrupt, refusing to serve it"
+                )
 
 
 def load_policy(
@@ -187,10 +239,19 @@ def load_policy(
     assets=None,
     weights: str = "auto",
 ) -> Policy:
-    """A servable :class:`Policy` from a checkpoint directory (see the module docstring)."""
+    """A servable :class:`Policy` from a checkpoint directory (see the module docstring).
+
+    ``embodiments``: the robots clients may name (default: every robot the checkpoint has
+    statistics for); each must be a built-in robot with statistics in the checkpoint, and all are
+    loaded here (descriptions resolved before anything is served). ``human`` is served when the
+    checkpoint has human statistics. Raises :class:`CheckpointError` / :class:`ServeConfigError`.
+    """
     path = resolve_checkpoint(checkpoint_dir)
-    model = load_model(path, device, weights)
     normalizer = load_normalizer(path)
+    # robots first: a missing description fails in seconds, not after loading a 3B model
+    robots = RobotCache(served_robots(normalizer, embodiments, where=str(path)), assets=assets)
+    model = load_model(path, device, weights)
+    check_finite(model, path)
     cameras = ("head",)
     if (path / SERVE_FILE).is_file():
         cameras = tuple(json.loads((path / SERVE_FILE).read_text()).get("cameras", cameras))
@@ -199,7 +260,8 @@ def load_policy(
         predictor,
         action_horizon=model.cfg.action_horizon,
         cameras=cameras,
-        robots=RobotCache(embodiments, assets=assets),
+        robots=robots,
+        human=HUMAN in normalizer.embodiments,
         name=f"human0:{model.cfg.name}",
         extra_metadata={
             "checkpoint": str(path),

@@ -26,31 +26,54 @@ class Serve:
     checkpoint: Path = arg(help="checkpoint directory (or a training run directory)", positional=True)
     port: int = arg(8000, help="TCP port (0: any free port)", min=0, max=65535)
     host: str = arg("127.0.0.1", help="address to listen on (0.0.0.0 exposes it to the network)")
-    embodiments: str = arg("", help="comma-separated robots clients may name (default: all built-in)")
+    embodiments: str = arg(
+        "",
+        help="comma-separated robots clients may name (default: every robot the checkpoint has statistics for)",
+    )
     assets: str = arg("", help="folder of official robot descriptions")
     device: str = arg("cpu", help="torch device")
     seed: int = arg(-1, help="fixed flow-matching noise seed for reproducible replies (-1: random)")
-    num_steps: int = arg(0, help="Euler steps (0: the model config's)", min=0)
+    num_steps: int | None = arg(None, help="Euler steps (default: the model config's)", min=1)
     max_message_mb: float = arg(32.0, help="largest accepted message (MiB)", above=0.0)
+    max_connections: int = arg(16, help="most open connections (more get HTTP 503)", min=1)
+    max_inflight_mb: float = arg(
+        64.0, help="most message bytes decoded or waiting for the model (MiB)", above=0.0
+    )
+    allow_origins: str = arg(
+        "",
+        help="comma-separated browser origins allowed to connect (default: none; non-browser clients always)",
+    )
 
     def run(self) -> int:
         import asyncio
         import logging
 
+        from innon.errors import UserError
+
         from .checkpoint import load_policy
-        from .server import PolicyServer, ServerConfig
+        from .server import PolicyServer, ServerConfig, limit_heap_retention
 
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+        try:  # every limit is checked before the (slow) model load
+            config = ServerConfig(
+                host=self.host,
+                port=self.port,
+                max_message_bytes=int(self.max_message_mb * 2**20),
+                max_connections=self.max_connections,
+                max_inflight_bytes=int(self.max_inflight_mb * 2**20),
+                allowed_origins=_split(self.allow_origins) or (),
+            )
+        except ValueError as e:
+            raise UserError(str(e)) from None
+        limit_heap_retention()
+        # robots are loaded (descriptions resolved) here, before the server listens
         policy = load_policy(
             self.checkpoint,
             device=self.device,
             seed=None if self.seed < 0 else self.seed,
-            num_steps=self.num_steps or None,
+            num_steps=self.num_steps,
             embodiments=_split(self.embodiments),
             assets=self.assets or None,
-        )
-        config = ServerConfig(
-            host=self.host, port=self.port, max_message_bytes=int(self.max_message_mb * 2**20)
         )
         server = PolicyServer(policy, config)
         name = policy.metadata["policy"]

@@ -10,12 +10,12 @@ names an embodiment, and checks that what leaves the server is finite and well s
 from __future__ import annotations
 
 import re
-import threading
 import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from innon.errors import UserError
 from innon.space.layout import DIM
 
 from .protocol import JOINTS, STATE, PolicyError, Request
@@ -26,38 +26,43 @@ _NAME = re.compile(r"^[a-z0-9][a-z0-9_\-]{0,63}$")
 Predictor = Callable[[dict[str, np.ndarray], str, np.ndarray, np.ndarray, str], np.ndarray]
 
 
-class RobotCache:
-    """Robots the server may retarget to, loaded once on first use (names only, never paths)."""
+class ServeConfigError(UserError, ValueError):
+    """The server cannot start as configured (a flag, a robot, the checkpoint's embodiments)."""
 
-    def __init__(self, allowed: Sequence[str] | None = None, assets=None, loader=None):
-        self.allowed = tuple(allowed) if allowed is not None else None
-        self.assets = assets
-        self._loader = loader
+
+class RobotCache:
+    """The robots the server retargets to, every one loaded when the cache is made (at startup).
+
+    A request only looks a robot up: a missing description is found (or downloaded) before the
+    server listens, never inside a request while the model lock is held. Names only, never paths.
+    """
+
+    def __init__(self, names: Sequence[str] = (), assets=None, loader=None):
+        if loader is None:
+            from innon.robots import load_robot as loader
         self._robots: dict = {}
-        self._lock = threading.Lock()
+        for name in names:
+            if not isinstance(name, str) or not _NAME.match(name):
+                raise ServeConfigError(
+                    f"robot name {name!r}: expected a built-in robot name (innon robots list)"
+                )
+            if name in self._robots:
+                continue
+            try:
+                self._robots[name] = loader(name, assets=assets) if assets else loader(name)
+            except (FileNotFoundError, ValueError) as e:  # no description, unknown robot, bad config
+                raise ServeConfigError(f"robot {name!r}: {e}") from e
 
     def names(self) -> tuple[str, ...]:
-        if self.allowed is not None:
-            return self.allowed
-        try:
-            from innon.robots import list_robots
-
-            return tuple(list_robots())
-        except ImportError:
-            return ()
+        return tuple(self._robots)
 
     def get(self, name: str):
-        if not _NAME.match(name) or name not in self.names():
+        robot = self._robots.get(name)
+        if robot is None:
             raise PolicyError(
-                f"field 'embodiment': unknown robot {name!r}; this server knows {list(self.names())}"
+                f"field 'embodiment': unknown robot {name[:64]!r}; this server knows {list(self.names())}"
             )
-        with self._lock:
-            if name not in self._robots:
-                loader = self._loader
-                if loader is None:
-                    from innon.robots import load_robot as loader
-                self._robots[name] = loader(name, assets=self.assets) if self.assets else loader(name)
-            return self._robots[name]
+        return robot
 
 
 class Policy:
@@ -70,6 +75,7 @@ class Policy:
         action_horizon: int,
         cameras: Sequence[str] = ("head",),
         robots: RobotCache | None = None,
+        human: bool = True,
         name: str = "policy",
         extra_metadata: dict | None = None,
     ):
@@ -77,6 +83,10 @@ class Policy:
         self.action_horizon = int(action_horizon)
         self.cameras = tuple(cameras)
         self.robots = robots or RobotCache()
+        # what a request may name: human (when the predictor has human statistics) and the robots
+        self.embodiments: tuple[str, ...] = ((HUMAN,) if human else ()) + self.robots.names()
+        if not self.embodiments:
+            raise ServeConfigError("a policy must serve at least one embodiment")
         self.metadata = {
             "server": "innon",
             "policy": name,
@@ -85,13 +95,22 @@ class Policy:
             "state_dim": DIM,
             "action_space": "human-centric v1 (docs/SPACE.md)",
             "cameras": list(self.cameras),
-            "embodiments": [HUMAN, *self.robots.names()],
+            "embodiments": list(self.embodiments),
             **(extra_metadata or {}),
         }
 
     def infer(self, request: Request) -> dict:
         timing: dict[str, float] = {}
-        embodiment = request.embodiment or HUMAN
+        embodiment = request.embodiment
+        # no default: statistics and retargeting of the wrong embodiment give a plausible but wrong
+        # answer, so the client must say which one it is
+        if embodiment is None:
+            raise PolicyError(f"field 'embodiment': missing; this server serves {list(self.embodiments)}")
+        if embodiment not in self.embodiments:
+            raise PolicyError(
+                f"field 'embodiment': unknown embodiment {embodiment[:64]!r}; this server serves "
+                f"{list(self.embodiments)}"
+            )
         robot = None if embodiment == HUMAN else self.robots.get(embodiment)
         if robot is None and request.joint_positions is not None:
             raise PolicyError(

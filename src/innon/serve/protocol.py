@@ -8,8 +8,9 @@ An observation is a msgpack map; nested maps are flattened with ``/`` so that bo
   are ignored, those it uses and that are absent are masked out).
 - ``observation/state`` (59,) float and optional ``observation/state_mask`` (59,) bool, OR
   ``observation/joint_positions`` (nq,) float with ``embodiment`` (forward kinematics on the server).
-- ``embodiment``: a robot name the server allows (or ``human``); with a robot the reply also
-  carries the joint-target chunk.
+- ``embodiment``: ``human`` or a robot name the server serves, required (the policy refuses a
+  missing or unknown one, naming those it serves); with a robot the reply also carries the
+  joint-target chunk.
 - ``prompt``: the language instruction, required (openpi's key); ``instruction`` is an alias.
 """
 
@@ -51,6 +52,9 @@ class RequestLimits:
     max_joints: int = 256
     max_prompt_chars: int = 2000
     max_keys: int = 64
+    # |value| bound for states (m, 6D entries) and joints (rad, m): finite but absurd values (3e38)
+    # overflow in normalisation and kinematics and would come back as internal errors
+    max_abs_value: float = 1e4
 
 
 @dataclass
@@ -100,7 +104,7 @@ def _image(key: str, v, limits: RequestLimits) -> np.ndarray:
     return v
 
 
-def _vector(key: str, v, n: int | None, max_n: int = DIM) -> np.ndarray:
+def _vector(key: str, v, n: int | None, max_n: int = DIM, max_abs: float = np.inf) -> np.ndarray:
     if isinstance(v, list | tuple) and all(type(x) in (int, float) for x in v):
         v = np.asarray(v, dtype=np.float64)
     if not isinstance(v, np.ndarray) or v.dtype.kind not in "iuf":
@@ -112,6 +116,10 @@ def _vector(key: str, v, n: int | None, max_n: int = DIM) -> np.ndarray:
         raise RequestError(key, f"expected shape {want}, got {v.shape}")
     if not np.all(np.isfinite(v)):
         raise RequestError(key, "contains NaN or infinite values")
+    big = np.abs(v.astype(np.float64)) > max_abs
+    if np.any(big):
+        i = int(np.flatnonzero(big)[0])
+        raise RequestError(key, f"value {float(v[i]):.3g} at index {i} is outside ±{max_abs:g}")
     return v
 
 
@@ -154,7 +162,7 @@ def parse_request(obs, limits: RequestLimits = RequestLimits()) -> Request:
 
     state = mask = joints = None
     if STATE in flat:
-        state = _vector(STATE, flat[STATE], DIM).astype(np.float32)
+        state = _vector(STATE, flat[STATE], DIM, DIM, limits.max_abs_value).astype(np.float32)
         if STATE_MASK in flat:
             m = flat[STATE_MASK]
             if not isinstance(m, np.ndarray) or m.dtype != np.bool_ or m.reshape(-1).shape != (DIM,):
@@ -166,7 +174,9 @@ def parse_request(obs, limits: RequestLimits = RequestLimits()) -> Request:
     elif STATE_MASK in flat:
         raise RequestError(STATE_MASK, f"given without {STATE}")
     if JOINTS in flat:
-        joints = _vector(JOINTS, flat[JOINTS], None, limits.max_joints).astype(np.float64)
+        joints = _vector(JOINTS, flat[JOINTS], None, limits.max_joints, limits.max_abs_value).astype(
+            np.float64
+        )
         if not embodiment:
             raise RequestError(EMBODIMENT, f"required with {JOINTS} (which robot are these joints of?)")
     if state is None and joints is None:

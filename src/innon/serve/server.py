@@ -8,6 +8,13 @@ each binary msgpack observation with one msgpack reply carrying the policy's out
 are refused by the websocket layer (close code 1009) before they are buffered. ``GET /healthz``
 answers ``OK``.
 
+Memory is bounded: at most ``max_connections`` connections (more handshakes get HTTP 503), each
+buffering at most one message beyond the one being answered; at most ``max_inflight_bytes`` of
+messages are decoded or waiting for the model at once (the others wait, unread); the decoded size
+of a message is bounded before decoding (``wire.check_structure``). Browser handshakes (an
+``Origin`` header) are refused with HTTP 403 unless the origin is in ``allowed_origins``: a web
+page on the robot's PC must not reach a server on 127.0.0.1.
+
 Model calls run in one worker thread behind a lock, so clients are served in turn while the
 event loop keeps every connection (handshakes, pings, other clients' messages) alive.
 """
@@ -49,8 +56,25 @@ class ServerConfig:
     host: str = "127.0.0.1"
     port: int = 8000
     max_message_bytes: int = 32 * 2**20
+    max_connections: int = 16
+    # messages being decoded or waiting for the model, over all connections (one message is always
+    # let through, whatever its size)
+    max_inflight_bytes: int = 64 * 2**20
+    # browser origins (e.g. "http://localhost:3000") allowed to connect; clients that send no
+    # Origin header (robots, openpi's client) are always allowed
+    allowed_origins: tuple[str, ...] = ()
     wire: wire.WireLimits = wire.WireLimits()
     request: RequestLimits = RequestLimits()
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.port <= 65535:
+            raise ValueError(f"ServerConfig.port {self.port}: must be 0..65535")
+        for name in ("max_message_bytes", "max_connections", "max_inflight_bytes"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"ServerConfig.{name} {value!r}: must be a positive integer")
+        if isinstance(self.allowed_origins, str):
+            raise ValueError("ServerConfig.allowed_origins: a tuple of origins, not one string")
 
 
 @dataclass
@@ -58,19 +82,19 @@ class ServerStats:
     requests: int = 0
     replies: int = 0
     errors: int = 0
-    connections: int = 0
+    connections: int = 0  # accepted so far
+    open_connections: int = 0
+    refused_connections: int = 0  # over max_connections
+    refused_origins: int = 0
+    inflight_bytes: int = 0
+    peak_inflight_bytes: int = 0
+    budget_waits: int = 0  # messages that waited for max_inflight_bytes
     last_errors: list[str] = field(default_factory=list)
 
     def error(self, message: str) -> None:
         self.errors += 1
         message = message[:MAX_ERROR_CHARS]
         self.last_errors = (self.last_errors + [message])[-20:]
-
-
-def _health_check(connection: ServerConnection, request):
-    if request.path == "/healthz":
-        return connection.respond(http.HTTPStatus.OK, "OK\n")
-    return None
 
 
 class PolicyServer:
@@ -84,12 +108,79 @@ class PolicyServer:
         self._executor = concurrent.futures.ThreadPoolExecutor(
             max_workers=1, thread_name_prefix="innon-infer"
         )
+        # big messages are decoded off the event loop, by few threads (each thread's malloc arena
+        # keeps its peak; the in-flight budget bounds what they hold anyway)
+        self._decoder = concurrent.futures.ThreadPoolExecutor(
+            max_workers=2, thread_name_prefix="innon-decode"
+        )
+        self._admitted: set[ServerConnection] = set()
+        self._watchers: set[asyncio.Task] = set()
+        self._budget_waiters: list[asyncio.Future] = []
         self.metadata = {
             **policy.metadata,
             "protocol": "openpi-msgpack-numpy",
             "max_message_bytes": config.max_message_bytes,
         }
         self._metadata_bytes = wire.packb(self.metadata)
+
+    def _process_request(self, connection: ServerConnection, request):
+        """Handshake gate: /healthz, the Origin allow-list, the connection cap."""
+        if request.path == "/healthz":
+            return connection.respond(http.HTTPStatus.OK, "OK\n")
+        origins = request.headers.get_all("Origin")
+        if any(o not in self.config.allowed_origins for o in origins):
+            self.stats.refused_origins += 1
+            log.warning("refused a browser handshake from origin %s", origins[0][:200])
+            return connection.respond(
+                http.HTTPStatus.FORBIDDEN,
+                "innon serve: cross-origin websocket connections are refused (allow an origin with "
+                "--allow-origins)\n",
+            )
+        # counted from here (not from the handler), so that concurrent handshakes cannot overshoot
+        if len(self._admitted) >= self.config.max_connections:
+            self.stats.refused_connections += 1
+            return connection.respond(
+                http.HTTPStatus.SERVICE_UNAVAILABLE,
+                f"innon serve: busy, at most {self.config.max_connections} connections\n",
+            )
+        self._admitted.add(connection)
+        task = asyncio.get_running_loop().create_task(self._release_when_closed(connection))
+        self._watchers.add(task)
+        task.add_done_callback(self._watchers.discard)
+        return None
+
+    async def _release_when_closed(self, connection: ServerConnection) -> None:
+        try:
+            await connection.wait_closed()
+        finally:
+            self._admitted.discard(connection)
+
+    async def _acquire(self, n: int) -> None:
+        """Wait until ``n`` more message bytes fit into ``max_inflight_bytes`` (or nothing is in flight).
+
+        Event-loop only (no lock needed); waiters are woken by :meth:`_release` and re-check.
+        """
+        cap = self.config.max_inflight_bytes
+        if self.stats.inflight_bytes and self.stats.inflight_bytes + n > cap:
+            self.stats.budget_waits += 1
+        while self.stats.inflight_bytes and self.stats.inflight_bytes + n > cap:
+            waiter = asyncio.get_running_loop().create_future()
+            self._budget_waiters.append(waiter)
+            try:
+                await waiter
+            finally:
+                if waiter in self._budget_waiters:
+                    self._budget_waiters.remove(waiter)
+        self.stats.inflight_bytes += n
+        self.stats.peak_inflight_bytes = max(self.stats.peak_inflight_bytes, self.stats.inflight_bytes)
+
+    def _release(self, n: int) -> None:
+        # synchronous: a cancelled handler (its client gone) still returns its bytes
+        self.stats.inflight_bytes -= n
+        waiters, self._budget_waiters = self._budget_waiters, []
+        for w in waiters:
+            if not w.done():
+                w.set_result(None)
 
     def _decode(self, message: bytes) -> Request:
         return parse_request(wire.unpackb(message, self.config.wire), self.config.request)
@@ -109,7 +200,7 @@ class PolicyServer:
             loop = asyncio.get_running_loop()
             if len(message) > DECODE_IN_THREAD_BYTES:
                 # a big message of many small objects takes long to decode: keep the loop free
-                request = await loop.run_in_executor(None, self._decode, message)
+                request = await loop.run_in_executor(self._decoder, self._decode, message)
             else:
                 request = self._decode(message)
             t1 = time.monotonic()
@@ -144,18 +235,27 @@ class PolicyServer:
 
     async def handler(self, ws: ServerConnection) -> None:
         self.stats.connections += 1
+        self.stats.open_connections += 1
         log.info("connection from %s", ws.remote_address)
-        await ws.send(self._metadata_bytes)
         prev_total_ms = None
         try:
+            await ws.send(self._metadata_bytes)
             while True:
                 message = await ws.recv()
                 t0 = time.monotonic()
-                out = await self._answer(message, prev_total_ms)
+                n = len(message)
+                await self._acquire(n)
+                try:
+                    out = await self._answer(message, prev_total_ms)
+                finally:
+                    del message  # not held while the reply is sent
+                    self._release(n)
                 await ws.send(out)
                 prev_total_ms = (time.monotonic() - t0) * 1000
         except websockets.ConnectionClosed:
             pass
+        finally:
+            self.stats.open_connections -= 1
 
     async def serve(self, on_ready=None, stop: asyncio.Event | None = None) -> None:
         """Serve until ``stop`` is set (forever without one); ``on_ready(port)`` once listening."""
@@ -165,7 +265,10 @@ class PolicyServer:
             self.config.port,
             compression=None,
             max_size=self.config.max_message_bytes,
-            process_request=_health_check,
+            # stop reading a connection's socket while one of its messages waits unread: a client
+            # cannot queue up more than one message beyond the one being answered
+            max_queue=(0, 0),
+            process_request=self._process_request,
         ) as server:
             port = server.sockets[0].getsockname()[1]
             log.info("serving on ws://%s:%d", self.config.host, port)
@@ -181,6 +284,28 @@ class PolicyServer:
 
     def close(self) -> None:
         self._executor.shutdown(wait=False, cancel_futures=True)
+        self._decoder.shutdown(wait=False, cancel_futures=True)
+
+
+def limit_heap_retention(mmap_threshold: int = 4 * 2**20) -> bool:
+    """Have glibc serve allocations above ``mmap_threshold`` with mmap, returned to the OS on free.
+
+    glibc raises its mmap threshold after a big block is freed (up to 32 MiB), so the buffers of
+    large messages afterwards come from the heap, which keeps its peak: the server's RSS would stay
+    at its worst moment. Process-wide, Linux/glibc only (returns False elsewhere); `innon serve`
+    calls it at startup.
+    """
+    import ctypes
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return False
+    m_mmap_threshold = -3  # mallopt parameter, malloc.h
+    return bool(libc.mallopt(m_mmap_threshold, int(mmap_threshold)))
 
 
 @dataclass

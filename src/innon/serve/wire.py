@@ -39,6 +39,11 @@ class WireLimits:
     max_ndim: int = 8
     max_container_len: int = 4096
     max_str_len: int = 1 << 20
+    # Whole-message bounds, checked on the raw bytes before anything is decoded: msgpack spends 1
+    # byte on a small int or an empty list that Python stores in 28-56, so a 30 MB message of
+    # nested lists would inflate to gigabytes. An openpi observation has a few dozen objects.
+    max_objects: int = 65536
+    max_depth: int = 16
 
 
 def _pack_default(obj):
@@ -95,10 +100,83 @@ def _decode_generic(obj: dict):
         raise WireError(f"npgeneric: {value!r} does not fit {dtype}") from e
 
 
+# msgpack type bytes -> (kind, width): "skip" n bytes, "str"/"bin" with a width-byte length,
+# "array"/"map" with a width-byte count, "ext" refused (see the msgpack spec's format table).
+_HEADERS: dict[int, tuple[str, int]] = {
+    0xC0: ("skip", 0), 0xC2: ("skip", 0), 0xC3: ("skip", 0),
+    0xC4: ("bin", 1), 0xC5: ("bin", 2), 0xC6: ("bin", 4),
+    0xC7: ("ext", 0), 0xC8: ("ext", 0), 0xC9: ("ext", 0),
+    0xCA: ("skip", 4), 0xCB: ("skip", 8),
+    0xCC: ("skip", 1), 0xCD: ("skip", 2), 0xCE: ("skip", 4), 0xCF: ("skip", 8),
+    0xD0: ("skip", 1), 0xD1: ("skip", 2), 0xD2: ("skip", 4), 0xD3: ("skip", 8),
+    0xD4: ("ext", 0), 0xD5: ("ext", 0), 0xD6: ("ext", 0), 0xD7: ("ext", 0), 0xD8: ("ext", 0),
+    0xD9: ("bin", 1), 0xDA: ("bin", 2), 0xDB: ("bin", 4),
+    0xDC: ("array", 2), 0xDD: ("array", 4), 0xDE: ("map", 2), 0xDF: ("map", 4),
+}  # fmt: skip
+
+
+def check_structure(data, limits: WireLimits = WireLimits()) -> int:
+    """Walk the msgpack headers of ``data`` without building anything; return the object count.
+
+    Raises :class:`WireError` when the message holds more than ``max_objects`` objects or nests
+    deeper than ``max_depth``, before a single object is allocated. Costs one step per object
+    (stops at the limit); strings and binaries are skipped by their length.
+    """
+    buf = memoryview(data).cast("B")
+    n, pos, objects = len(buf), 0, 0
+    pending = [1]  # items still to read at each open container level
+    while pending:
+        if pending[-1] == 0:
+            pending.pop()
+            continue
+        pending[-1] -= 1
+        if pos >= n:
+            raise WireError("not a valid msgpack message: truncated")
+        objects += 1
+        if objects > limits.max_objects:
+            raise WireError(
+                f"more than {limits.max_objects} msgpack objects in one message (refused before decoding)"
+            )
+        b = buf[pos]
+        pos += 1
+        if b <= 0x7F or b >= 0xE0:  # positive / negative fixint
+            continue
+        if b <= 0x8F:  # fixmap
+            count = 2 * (b & 0x0F)
+        elif b <= 0x9F:  # fixarray
+            count = b & 0x0F
+        elif b <= 0xBF:  # fixstr
+            pos += b & 0x1F
+            continue
+        else:
+            kind, width = _HEADERS.get(b, ("invalid", 0))
+            if kind == "invalid":
+                raise WireError(f"not a valid msgpack message: byte 0x{b:02x} at offset {pos - 1}")
+            if kind == "ext":
+                raise WireError("msgpack extension types are not accepted")
+            if kind == "skip":
+                pos += width
+                continue
+            if pos + width > n:
+                raise WireError("not a valid msgpack message: truncated")
+            size = int.from_bytes(buf[pos : pos + width], "big")
+            pos += width
+            if kind == "bin":
+                pos += size
+                continue
+            count = size if kind == "array" else 2 * size
+        if count:
+            if len(pending) > limits.max_depth:
+                raise WireError(f"msgpack containers nested deeper than {limits.max_depth} levels")
+            pending.append(count)
+    return objects
+
+
 def unpackb(data: bytes, limits: WireLimits = WireLimits()):
     """Decode one message; raises :class:`WireError` on anything malformed or unsafe."""
     if not isinstance(data, bytes | bytearray | memoryview):
         raise WireError(f"expected a binary message, got {type(data).__name__}")
+    check_structure(data, limits)
 
     def hook(obj: dict):
         if b"__ndarray__" in obj:
