@@ -86,3 +86,24 @@ def test_lift_needs_the_object_held_up_by_a_hand(robot):
         env.reset()
         assert env.success() == {"reach": False, "lift": False}
         assert np.allclose(env.read_joint_positions(), home_q(robot), atol=1e-2)
+
+
+def test_human_and_robot_views_of_the_same_table_match(robot):
+    """Same head pose, same instance: the table and objects look the same in the human render
+    and the robot's head camera (same lights, camera, table), away from the arms."""
+    from innon.sim.tabletop import build_human_scene, render_human
+
+    inst = get_task("language").sample(2, "id")
+    with TaskEnv(robot, inst) as env:
+        img_r = env.get_images()["head"].astype(float)
+        H = env.head_pose()
+    h = float(H[2, 3])
+    T_R_W = np.eye(4)
+    T_R_W[2, 3] = h
+    head_W = np.linalg.inv(T_R_W) @ H
+    img_h = render_human(
+        build_human_scene(inst.tabletop(), head_height=h), head_W[None], np.full((1, 2, 9, 3), np.nan), T_R_W
+    )[0].astype(float)
+    band = (slice(60, 110), slice(120, 200))  # the far middle of the table: no arm there at rest
+    assert np.abs(img_r[band] - img_h[band]).mean() < 4.0
+    assert img_h[band].mean() > 100  # lit by the scene's lights, not the headlight alone
