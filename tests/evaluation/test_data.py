@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from innon.evaluation.data import episode_specs, execute, generate, human_episode
+from innon.evaluation.env import matched_planner
 from innon.evaluation.planner import plan
 from innon.evaluation.tasks import EVAL_SEED_OFFSET, OOD_WORDS, get_task
 
@@ -48,6 +49,27 @@ def test_generated_dataset_loads_with_both_embodiments(dataset):
     s, a = robot_ep["observation.state"], robot_ep["action"]
     assert np.abs(s[1:] - a[:-1]).max() > 1e-4 and np.abs(s[1:, 9:27] - a[:-1, 9:27]).mean() < 0.02
     assert np.allclose(s[:, :9], s[0, :9], atol=1e-5)  # the robot's head is fixed
+
+
+def test_human_and_robot_heads_have_the_same_pose_distribution(dataset, robot):
+    """The normalised head slots (episode world) of human and robot episodes agree (the robot's
+    head cannot move, so human heads hold its pose), and so do head heights above the table."""
+    from innon.datasets.lerobot import LeRobotDataset
+    from innon.evaluation.env import robot_head
+
+    ds = LeRobotDataset(dataset[0])
+    heads = {"human": [], "innon_humanoid": []}
+    for e in ds.episodes():
+        fr = ds.frames(e["episode_index"])
+        heads[e["embodiment"]].append(fr["observation.state"][:, :9])
+    h, r = (np.concatenate(heads[k]) for k in ("human", "innon_humanoid"))
+    assert len(h) > 50 and len(r) > 50
+    for q in (0.0, 0.5, 1.0):  # position (m) and rotation (6D) slots, distribution quantiles
+        assert np.abs(np.quantile(h, q, axis=0) - np.quantile(r, q, axis=0)).max() < 1e-4
+    # rendering: the human head stands as high above the floor as the robot's (table: the same)
+    inst = get_task("language").sample(0, "id")
+    p = plan(inst, "human", cfg=matched_planner(robot))
+    assert abs(p.head_height - robot_head(robot)[1]) < 1e-3
 
 
 def test_rerun_resumes_and_rewrites_nothing(dataset, robot):

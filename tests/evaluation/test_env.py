@@ -42,10 +42,11 @@ def test_reach_success_on_the_named_object_and_failure_on_another(robot):
     with TaskEnv(robot, inst) as env:
         assert env.success() == {"reach": False, "lift": False}
         # objects rest on the table and stay there while nothing touches them
-        z0 = env.data.xpos[env._obj_bodies, 2].copy()
+        z0 = env.object_positions()[:, 2]
+        assert np.allclose(env.rest_heights, z0)
         for _ in range(30):
             env.step()
-        assert np.allclose(env.data.xpos[env._obj_bodies, 2], z0, atol=2e-3)
+        assert np.allclose(env.object_positions()[:, 2], z0, atol=2e-3)
         assert env.success() == {"reach": False, "lift": False} and env.outcome()["first_reached"] is None
 
         p = plan(inst, robot)
@@ -70,17 +71,15 @@ def test_lift_needs_the_object_held_up_by_a_hand(robot):
         q = robot.inverse(p.state, p.mask, source="robot")
         _replay(env, q[: p.events["lift"]])  # reached, not lifted yet
         assert env.success()["reach"] and not env.success()["lift"]
-        adr = env._obj_qadr[inst.target]
-        b_tgt = env._obj_bodies[inst.target]
+        k = inst.target
         # flung: high above its rest place, far from every hand -> not a lift
-        env.data.qpos[adr : adr + 3] = env.data.xpos[b_tgt] + [0.3, 0.0, 0.3]
+        env.place_object(k, env.object_positions()[k] + [0.3, 0.0, 0.3])
         env.step()
-        assert not env.success()["lift"]
+        assert not env.success()["lift"] and env.outcome()["target_max_rise_m"] > 0.25
         # held: raised into the hand -> a lift
         tip = env.hand_points()[np.argmax(env.hand_points()[:, 2])]
-        env.data.qpos[adr : adr + 3] = tip
-        env.data.qvel[:] = 0.0
-        assert tip[2] - env._rest_z[inst.target] > env.env_cfg.lift_height + 0.01
+        env.place_object(k, tip)
+        assert tip[2] - env.rest_heights[k] > env.env_cfg.lift_height + 0.01
         env.step()
         assert env.success() == {"reach": True, "lift": True}, env.outcome()
         env.reset()

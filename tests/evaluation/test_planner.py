@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from innon.evaluation.env import TaskEnv, object_distance
-from innon.evaluation.planner import plan
+from innon.evaluation.planner import PlannerConfig, plan
 from innon.evaluation.tasks import get_task
 from innon.space import HumanCentricState, state_from_landmarks
 
@@ -54,9 +54,9 @@ def test_human_plans_are_consistent_and_reach_the_target():
         wr_W = np.linalg.inv(p.T_A_W)[None, None] @ p.wrists_A
         assert np.allclose(st.head[:, None] @ st.wrists, wr_W, atol=1e-6)
         assert np.allclose(p.head_W[0, :3, 3], 0.0) and abs(p.head_W[0, 1, 0]) < 1e-9  # episode world
-        # the head looks down at the table like the robot's (50 deg), moving a little
+        # the head holds the robot's pose by default: 50 deg down at the table, not moving
         pitch = np.rad2deg(np.arcsin(-p.head_A[:, 2, 0]))
-        assert 44 < pitch.min() and pitch.max() < 56 and pitch.std() > 0.1
+        assert np.allclose(pitch, 50.0) and np.allclose(p.head_A, p.head_A[0])
         # fingertips (in A) come within 3 cm of the named object, never of another one first
         lm_A = p.landmarks_W @ p.T_A_W[:3, :3].T + p.T_A_W[:3, 3]
         d = []
@@ -69,6 +69,18 @@ def test_human_plans_are_consistent_and_reach_the_target():
         d = np.stack(d, -1)  # (n, K)
         first = np.argmax((d < 0.03).any(-1))
         assert (d[first] < 0.03)[inst.target] and np.argmin(d[first]) == inst.target
+
+
+def test_head_motion_is_an_option():
+    inst = get_task("language").sample(0, "id")
+    p = plan(inst, "human", cfg=PlannerConfig(head_motion=True))
+    pitch = np.rad2deg(np.arcsin(-p.head_A[:, 2, 0]))
+    assert 44 < pitch.min() and pitch.max() < 56 and pitch.std() > 0.1
+    sway = np.linalg.norm(p.head_A[:, :3, 3] - p.head_A[0, :3, 3], axis=-1)
+    assert 1e-3 < sway.max() < 0.03
+    # the state is still the landmarks' in the episode world of the moving head
+    vec, _ = state_from_landmarks(p.head_W, p.landmarks_W).to_flat()
+    assert np.allclose(vec, p.state)
 
 
 def test_plans_reproduce_from_seeds_and_vary_between_them(robot):

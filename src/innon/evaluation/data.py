@@ -8,7 +8,8 @@
   camera before the command. A demo that fails the task's first stage is re-planned (another
   draw of the planner's variation, up to ``retries`` times) and counted in the summary.
 
-Both use the same camera, head pitch, table, objects and lights for the same instance; the
+Both use the same camera, head pose (human heads hold the robot's fixed head pose and height,
+`env.matched_planner`), table, objects and lights for the same instance; the
 instruction is the episode's task. Episodes are written as numbered parts (slot = position in
 a fixed interleaved order), so an interrupted run resumes where it stopped and rerunning with
 the same arguments rewrites nothing. Evaluation seeds are refused.
@@ -171,11 +172,15 @@ def generate(
     from innon.datasets.lerobot import LeRobotWriter, list_parts
     from innon.robots import load_robot
 
+    from .env import matched_planner
+
     if "ood" in robot_splits:
         raise ValueError("robot data must not hold O.O.D. instances (robot_splits has 'ood')")
     t_task = get_task(task)
     specs = episode_specs(n_human, n_robot, seed, human_splits, robot_splits)
     rb = load_robot(robot) if isinstance(robot, str) else robot
+    # human heads at the robot's head pitch and height: one head-pose distribution for both
+    planner = matched_planner(rb, planner)
     root = Path(root)
     done = set(list_parts(root)) if (root / ".innon" / "parts").is_dir() else set()
     todo = [s for s in specs if s.slot not in done]

@@ -75,6 +75,36 @@ def home_q(robot: Any, cfg: PlannerConfig = DEFAULT_PLANNER) -> np.ndarray:
     return _HOME[key].copy()
 
 
+_HEAD: dict[tuple[str, str], tuple[float, float]] = {}
+
+
+def robot_head(robot: Any) -> tuple[float, float]:
+    """(pitch in degrees, height above the floor in m) of the robot's head in a `TaskEnv` (a head
+    frame that is also rolled is matched in pitch only)."""
+    key = (robot.name, str(robot.description_path))
+    if key not in _HEAD:
+        from innon.sim.tabletop import TabletopConfig
+
+        R = robot_head_A(robot)[:3, :3]  # its pitch: the forward axis' angle below the horizon
+        with MujocoRobot(
+            robot, MujocoRobotConfig(tabletop=TabletopConfig(objects=())), q0=home_q(robot)
+        ) as sim:
+            height = float(sim.head_pose()[2, 3])
+        _HEAD[key] = (float(np.rad2deg(np.arcsin(-R[2, 0]))), height)
+    return _HEAD[key]
+
+
+def matched_planner(robot: Any, cfg: PlannerConfig = DEFAULT_PLANNER) -> PlannerConfig:
+    """``cfg`` with human heads at the robot's head pitch and height (a no-op with head motion on:
+    then human heads move on purpose)."""
+    if cfg.head_motion:
+        return cfg
+    from dataclasses import replace
+
+    pitch, height = robot_head(robot)
+    return replace(cfg, head_pitch_deg=pitch, human_head_height=(height, height))
+
+
 class TaskEnv(MujocoRobot):
     """A robot in MuJoCo at the table of ``instance``; `success()` is the task's staged success."""
 
@@ -126,6 +156,24 @@ class TaskEnv(MujocoRobot):
         t = super().step()
         self._update()
         return t
+
+    def object_positions(self) -> np.ndarray:
+        """(K, 3) object centres in the room, in the instance's object order."""
+        return self.data.xpos[self._obj_bodies].copy()
+
+    @property
+    def rest_heights(self) -> np.ndarray:
+        """(K,) object centre heights after the reset's settling (what a lift is measured from)."""
+        return self._rest_z.copy()
+
+    def place_object(self, k: int, pos: np.ndarray) -> None:
+        """Put object ``k`` at ``pos`` (room frame, same orientation) at rest, e.g. to script a
+        situation; success updates at the next `step()`."""
+        adr = self._obj_qadr[k]
+        self.data.qpos[adr : adr + 3] = np.asarray(pos, np.float64)
+        dof = self.model.jnt_dofadr[self.model.joint(f"{self.instance.objects[k].name}_free").id]
+        self.data.qvel[dof : dof + 6] = 0.0
+        mujoco.mj_kinematics(self.model, self.data)
 
     def hand_points(self) -> np.ndarray:
         """(P, 3) positions of the hands' links (wrist, palm, phalanges, tips) in the room."""

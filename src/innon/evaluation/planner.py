@@ -5,8 +5,9 @@ towards the table (the table top `SceneVariation.table_below_head` below the ori
 `tasks.TABLE_DISTANCE` ahead), so the same plan fits a short robot and a tall human.
 A hand moves rest -> above the object -> down around it -> closes -> lifts, along minimum-jerk
 segments with human-like variation: speed, hover height, approach angle and wrist roll per
-episode; for humans also the head (pitched down at the table like the robot's fixed head, with a
-small sway and a glance towards the object) and the standing yaw.
+episode. Human heads hold the robot's fixed head pose by default (pitched down at the table, no
+motion), so human and robot episodes share one head-pose distribution; ``head_motion=True``
+adds a small sway, a glance towards the object and a standing yaw.
 
 - Human plans carry hand landmarks (the built-in hand model, `innon.space.example.hand_landmarks`)
   consistent with the planned wrists and fingertips, for `innon.sim.tabletop.render_human`.
@@ -37,11 +38,17 @@ SIDES = ("left", "right")
 class PlannerConfig:
     fps: float = 30.0
     head_pitch_deg: float = 50.0  # the robot's fixed head pitch (innon_humanoid's head frame)
-    head_pitch_jitter_deg: float = 3.0  # per human episode
-    head_sway: float = 0.008  # m, human head motion amplitude
-    head_glance: float = 0.25  # fraction of the target's bearing the human head turns towards it
-    body_yaw_deg: float = 4.0  # human standing yaw, +-
-    human_head_height: tuple[float, float] = (1.55, 1.75)  # m, for rendering (floor distance)
+    # Human head motion. Off by default: the evaluation robot's head cannot move, so human heads
+    # hold the robot's pose (its pitch, no sway, glance or standing yaw) and the head pose is
+    # no cue that tells human from robot episodes. On: the variation below, for other uses.
+    head_motion: bool = False
+    head_pitch_jitter_deg: float = 3.0  # per human episode (head_motion only)
+    head_sway: float = 0.008  # m, human head motion amplitude (head_motion only)
+    head_glance: float = 0.25  # fraction of the target's bearing the head turns to (head_motion only)
+    body_yaw_deg: float = 4.0  # human standing yaw, +- (head_motion only)
+    # m, floor to head, for rendering: innon_humanoid's head height in a TaskEnv by default
+    # (`env.matched_planner` sets another robot's); people stand at 1.55-1.75
+    human_head_height: tuple[float, float] = (1.37, 1.37)
     speed: tuple[float, float] = (0.85, 1.2)  # multiplier of the nominal timing
     hover: tuple[float, float] = (0.07, 0.11)  # m above the grasp height before descending
     lift: tuple[float, float] = (0.08, 0.12)  # m
@@ -304,27 +311,9 @@ def _plan_reach_lift(
 
 def _human_plan(instance, side, rng, cfg, wrists, curl, c, t0, t1, events) -> Plan:
     n = wrists.shape[0]
-    t = np.arange(n) / cfg.fps
-    # head: pitched down at the table like the robot's, a small sway, a glance at the object
-    yaw0 = np.deg2rad(rng.uniform(-cfg.body_yaw_deg, cfg.body_yaw_deg))
-    glance = cfg.head_glance * np.arctan2(c[1], c[0]) * min_jerk((np.arange(n) - t0) / max(t1 - t0, 1))
-    ph = rng.uniform(0, 2 * np.pi, 4)
-    f = rng.uniform(0.3, 0.6, 2)
-    yaw = yaw0 + glance + np.deg2rad(1.0) * np.sin(2 * np.pi * f[0] * t + ph[0])
-    pitch = np.deg2rad(cfg.head_pitch_deg + rng.uniform(-1, 1) * cfg.head_pitch_jitter_deg) + np.deg2rad(
-        1.5
-    ) * np.sin(2 * np.pi * f[1] * t + ph[1])
-    R = yaw_rotation(yaw) @ so3_exp(np.stack([np.zeros(n), pitch, np.zeros(n)], -1))
-    sway = cfg.head_sway * np.stack(
-        [
-            np.sin(2 * np.pi * f[0] * t + ph[2]),
-            np.sin(2 * np.pi * f[1] * t + ph[3]),
-            0.3 * np.sin(2 * np.pi * f[0] * t),
-        ],
-        -1,
-    )
-    p = sway - sway[0]
-    head_A = make_pose(R, p)
+    head_A = _human_head(rng, cfg, c, t0, t1, n)
+    p = head_A[:, :3, 3]
+    yaw = np.arctan2(head_A[:, 1, 0], head_A[:, 0, 0])
     # W: the first head position, heading = the first head's forward direction, horizontal
     T_A_W = make_pose(yaw_rotation(np.array(yaw[0])), p[0])
     lm_local = np.stack([hand_landmarks(curl[:, k], s) for k, s in enumerate(SIDES)], 1)  # (n, 2, 9, 3)
@@ -350,6 +339,33 @@ def _human_plan(instance, side, rng, cfg, wrists, curl, c, t0, t1, events) -> Pl
         head_height=float(rng.uniform(*cfg.human_head_height)),
         events=events,
     )
+
+
+def _human_head(rng, cfg: PlannerConfig, c: np.ndarray, t0: int, t1: int, n: int) -> np.ndarray:
+    """Human head poses in A (n, 4, 4): pitched down at the table like the robot's head; with
+    ``cfg.head_motion`` also a pitch jitter, a small sway, a glance at the object, standing yaw."""
+    if not cfg.head_motion:
+        R = so3_exp(np.array([0.0, np.deg2rad(cfg.head_pitch_deg), 0.0]))
+        return np.broadcast_to(make_pose(R, np.zeros(3)), (n, 4, 4)).copy()
+    t = np.arange(n) / cfg.fps
+    yaw0 = np.deg2rad(rng.uniform(-cfg.body_yaw_deg, cfg.body_yaw_deg))
+    glance = cfg.head_glance * np.arctan2(c[1], c[0]) * min_jerk((np.arange(n) - t0) / max(t1 - t0, 1))
+    ph = rng.uniform(0, 2 * np.pi, 4)
+    f = rng.uniform(0.3, 0.6, 2)
+    yaw = yaw0 + glance + np.deg2rad(1.0) * np.sin(2 * np.pi * f[0] * t + ph[0])
+    pitch = np.deg2rad(cfg.head_pitch_deg + rng.uniform(-1, 1) * cfg.head_pitch_jitter_deg) + np.deg2rad(
+        1.5
+    ) * np.sin(2 * np.pi * f[1] * t + ph[1])
+    R = yaw_rotation(yaw) @ so3_exp(np.stack([np.zeros(n), pitch, np.zeros(n)], -1))
+    sway = cfg.head_sway * np.stack(
+        [
+            np.sin(2 * np.pi * f[0] * t + ph[2]),
+            np.sin(2 * np.pi * f[1] * t + ph[3]),
+            0.3 * np.sin(2 * np.pi * f[0] * t),
+        ],
+        -1,
+    )
+    return make_pose(R, sway - sway[0])
 
 
 def _robot_plan(instance, robot, side, cfg, wrists, curl, events) -> Plan:
