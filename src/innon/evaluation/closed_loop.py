@@ -194,11 +194,8 @@ def run_trial(
         policy_errors=len(rec.policy_errors),
         policy_error=first_error,
         instruction=instance.instruction,
-        outcome={
-            **(outcome or {}),
-            "safety_gap": {k: safety[k] for k in ("gap_mean", "gap_p95", "gap_max")},
-            "latency_ms_median": float(np.median(rec.latency_ms)) if rec.latency_ms else 0.0,
-        },  # fmt: skip
+        outcome={**(outcome or {}), "safety_gap": {k: safety[k] for k in ("gap_mean", "gap_p95", "gap_max")}},
+        latency_ms=float(np.median(rec.latency_ms)) if rec.latency_ms else 0.0,
         video=video,
     )
 

@@ -65,6 +65,7 @@ class TrialRecord:
     policy_calls: int
     policy_errors: int
     policy_error: str = ""  # the first failed call's message
+    latency_ms: float = 0.0  # median policy call (wall clock: not reproducible, like wall_s)
     instruction: str = ""
     outcome: dict[str, Any] | None = None
     video: str = ""
