@@ -1,0 +1,97 @@
+"""`innon eval` end to end on the tiny preset: data, training, probes, closed-loop trials, tables.
+
+One real run (MuJoCo data, two 2-step trainings, probes, trials through the runtime), then a second
+one from the same data through `innon serve`'s websocket server in two worker processes: the same
+seeds must give the same table. Numbers are meaningless at this size; the code path is what CI keeps alive.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+
+import pytest
+
+from innon.cli import main
+from innon.evaluation.results import check_results
+from innon.evaluation.tasks import EVAL_SEED_OFFSET
+
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
+VARIANTS = ("human0", "human0-no-human")
+ARGS = ["eval", "run", "--preset", "tiny", "--variants", *VARIANTS, "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def first_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval_a")
+    assert main([*ARGS, "--out", str(out)]) == 0
+    return out
+
+
+def test_eval_list_shows_presets(capsys):
+    assert main(["eval", "list"]) == 0
+    text = capsys.readouterr().out
+    assert all(p in text for p in ("quick", "full", "demo", "tiny"))
+    assert main(["eval", "list", "--preset", "quick"]) == 0
+    assert "--trials" in capsys.readouterr().out
+
+
+def test_bad_preset_is_a_message(capsys):
+    assert main(["eval", "run", "--preset", "quik", "--dry-run"]) == 2
+    assert "did you mean quick" in capsys.readouterr().err
+
+
+def test_run_writes_tables_plots_and_videos(first_run):
+    out = first_run
+    doc = json.loads((out / "results.json").read_text())
+    check_results(doc)
+    assert tuple(doc["variants"]) == VARIANTS
+    for v in VARIANTS:
+        assert set(doc["variants"][v]) == {"language/id", "language/ood"}
+        for cell in doc["variants"][v].values():
+            assert (
+                cell["trials"] == 2 and 0 <= cell["successes"] <= 2 and "velocity_clipped" in cell["safety"]
+            )
+    # every trial has its safety counts; the probe only runs where there is human data
+    assert len(doc["trials"]) == 8 and all("clip_fraction" in t for t in doc["trials"])
+    assert set(doc["probe"]) == {"human0"} and set(doc["trivial_probes"]) == {"mean_pixel", "state"}
+    assert (out / "probe" / "human0" / "probe_confusion.png").is_file()
+    assert (out / "probe" / "probe_probabilities.png").is_file()
+    assert len(list((out / "videos").rglob("*.mp4"))) == 4  # the first trial of each cell
+    md = (out / "results.md").read_text()
+    assert "| human0-no-human |" in md and "language O.O.D." in md
+
+
+def test_eval_seeds_are_disjoint_from_training_seeds(first_run):
+    from innon.datasets.lerobot import LeRobotDataset
+
+    doc = json.loads((first_run / "results.json").read_text())
+    trial_seeds = {t["seed"] for t in doc["trials"]}
+    eps = LeRobotDataset(first_run / "data" / "language").episodes()
+    train = {int(re.search(r"seed=(\d+)", e["original_file"]).group(1)) for e in eps}
+    assert train and all(s < EVAL_SEED_OFFSET for s in train)
+    assert all(s >= EVAL_SEED_OFFSET for s in trial_seeds) and not train & trial_seeds
+
+
+def test_rerun_resumes_and_same_seeds_give_the_same_table(first_run, tmp_path, capsys):
+    # resume: nothing is trained or run again, the table is rewritten identically
+    before = json.loads((first_run / "results.json").read_text())
+    assert main([*ARGS, "--out", str(first_run)]) == 0
+    log = capsys.readouterr().out
+    assert "reused" in log and "(0 to run)" in log
+    assert json.loads((first_run / "results.json").read_text())["variants"] == before["variants"]
+    # from scratch (same data), through the websocket server, two worker processes: same table
+    shutil.copytree(first_run / "data", tmp_path / "data")
+    assert main([*ARGS, "--out", str(tmp_path), "--server", "--workers", "2"]) == 0
+    again = json.loads((tmp_path / "results.json").read_text())
+    assert again["variants"] == before["variants"]
+    assert again["probe"]["human0"]["accuracy"] == before["probe"]["human0"]["accuracy"]
+    key = lambda t: (t["variant"], t["task"], t["split"], t["seed"])  # noqa: E731
+    a = {key(t): (t["stages"], t["safety"]) for t in before["trials"]}
+    assert a == {key(t): (t["stages"], t["safety"]) for t in again["trials"]}
+
+
+def test_changed_preset_refuses_to_resume(first_run, capsys):
+    assert main([*ARGS, "--out", str(first_run), "--steps", "3"]) == 2
+    assert "steps" in capsys.readouterr().err
