@@ -1,36 +1,38 @@
-"""The end-to-end demo at its smallest: MuJoCo data, two trainings, probes, a rendered chunk."""
+"""`innon demo` is a shortened `innon eval run` (preset `demo`) and says how short it is."""
 
 from __future__ import annotations
 
 import json
 
-import numpy as np
+import pytest
 
-from innon.datasets.lerobot import LeRobotDataset
-from innon.demo.data import ROBOT, DemoDataConfig
-from innon.demo.pipeline import DemoConfig, run_demo
+from innon.cli import main
+from innon.evaluation.presets import get_preset
+
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
 
-def test_demo_end_to_end_small(tmp_path):
-    cfg = DemoConfig(data=DemoDataConfig(human_episodes=2, robot_episodes=2, frames=8), steps=2, batch_size=4,
-                     probe_samples_per_episode=4, progress=False)  # fmt: skip
-    s = run_demo(tmp_path, cfg)
-    ds = LeRobotDataset(tmp_path / "data")
-    assert sorted(e["embodiment"] for e in ds.episodes()) == ["human", "human", ROBOT, ROBOT]
-    # robot episodes carry the robot's own FK state: the next state is the action (chunk of 1)
-    f = ds.frames(1)
-    np.testing.assert_allclose(f["observation.state"][1:], f["action"][:-1], atol=1e-6)
-    frames = ds.video_frames(1, [0])
-    assert frames.shape == (1, 240, 320, 3) and frames.std() > 10  # a rendered image, not a blank
-    with_d, without_d = s["runs"]
-    assert with_d["discriminator"] and not without_d["discriminator"] and without_d["disc_acc"] is None
-    for r in s["runs"]:
-        assert np.isfinite(r["final_loss"]) and 0 <= r["probe_accuracy"] <= 1
-        for p in r["probe_pngs"].values():
-            assert (tmp_path / p).is_file() or __import__("pathlib").Path(p).is_file()
-    c = s["chunk"]
-    assert c["chunk_steps"] >= 1 and np.isfinite(c["wrist_position_error_m"])
-    npz = np.load(c["png"].replace(".png", "").replace("predicted_chunk_robot", "predicted_chunk") + ".npz")
-    assert npz["q"].shape[0] == c["chunk_steps"] and np.isfinite(npz["q"]).all()
-    assert "| with discriminator" in s["table"] and "| without discriminator" in s["table"]
-    assert json.loads((tmp_path / "summary.json").read_text())["timings"]["total_s"] > 0
+def test_demo_presets_are_a_shortened_quick():
+    demo, quick = get_preset("demo"), get_preset("quick")
+    assert demo.tasks == quick.tasks and demo.variants == quick.variants and demo.splits == quick.splits
+    assert demo.trials < quick.trials and demo.steps < quick.steps
+    assert demo.human_episodes < quick.human_episodes and demo.robot_episodes < quick.robot_episodes
+
+
+def test_space_only(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--space-only", "--frames", "12"]) == 0
+    assert (tmp_path / "example_human.npz").is_file() and (tmp_path / "example_human.png").is_file()
+    assert "unified human-centric" in capsys.readouterr().out
+
+
+def test_demo_runs_the_evaluation_at_its_smallest(tmp_path, capsys):
+    args = ["demo", "--out", str(tmp_path), "--no-progress", "--model-config", "tiny", "--human-episodes", "2",
+            "--robot-episodes", "2", "--steps", "2", "--batch-size", "4", "--trials", "1", "--seconds", "0.5",
+            "--variants", "human0", "human0-no-disc", "--probe-samples-per-episode", "3", "--workers", "1"]  # fmt: skip
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "1 trials per cell and 2 training steps" in out and "--preset quick" in out
+    doc = json.loads((tmp_path / "results.json").read_text())
+    assert set(doc["variants"]) == {"human0", "human0-no-disc"}
+    assert doc["meta"]["preset"]["name"] == "demo" and doc["meta"]["preset"]["trials"] == 1
+    assert "innon demo (1 trials per cell" in (tmp_path / "results.md").read_text()

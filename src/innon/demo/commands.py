@@ -1,37 +1,30 @@
-"""`innon demo`: the main job, offline, on the built-in example and the built-in robot."""
+"""`innon demo`: the main job, offline — a shortened `innon eval run` on the built-in robot."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+import sys
 from pathlib import Path
 
 from innon.cli import arg, command
+from innon.evaluation.commands import preset_flag_fields
 
 
-@command("demo")
-@dataclass(frozen=True)
-class Demo:
-    """Run innon end to end offline on CPU and write the results to OUT.
+class _DemoBase:
+    """Run innon end to end offline on the CPU and write the results to OUT.
 
     1. the built-in human sequence in the unified space (saved and plotted);
-    2. a mixed human + robot (innon_humanoid) dataset rendered in MuJoCo, written as LeRobot v3;
-    3. the tiny Human0 trained with and without the embodiment discriminator (recipe `demo`);
-    4. both probed for the embodiment (held-out accuracy, confusion matrix, probability box plot);
-    5. one predicted action chunk retargeted to the robot and rendered.
-    Prints the table (final loss, discriminator accuracy, probe accuracy); OUT/summary.md has it all.
+    2. the evaluation's `demo` preset (`innon eval list --preset demo`): the language-following
+       task's human + robot demonstrations rendered in MuJoCo (one LeRobot dataset), the four
+       variants trained (human0, human0-no-disc, human0-no-human, pi0), their embodiment probes
+       beside the trivial probes, and closed-loop trials through the deployment runtime;
+    3. the paper's Table 1 layout on those few trials, with Wilson 95 % intervals (OUT/results.md).
+    It is `innon eval run --preset quick` shortened: its numbers come from few trials and short
+    training, and say so. Every preset field is a flag (`--trials 2`, `--steps 50`).
     """
 
-    out: Path = arg(Path("demo_out"), help="output folder")
-    frames: int = arg(90, help="length of the built-in sequence (frames at 30 Hz)", min=1)
-    human_episodes: int = arg(8, help="rendered human episodes", min=1)
-    robot_episodes: int = arg(8, help="rendered robot episodes", min=1)
-    episode_frames: int = arg(30, help="frames per rendered episode", min=1)
-    steps: int = arg(0, help="training steps per model (0: the demo recipe's)", min=0)
-    batch_size: int = arg(0, help="global batch (0: the demo recipe's)", min=0)
-    space_only: bool = arg(False, help="only step 1 (the unified space), seconds")
-    progress: bool = arg(True, help="progress bars")
-
     def run(self) -> int:
+        from innon.evaluation.presets import PresetError, get_preset, with_overrides
         from innon.space import layout
         from innon.space.commands import format_layout_table
 
@@ -45,31 +38,43 @@ class Demo:
         print(f"saved a plot of its frames: {png}")
         if self.space_only:
             return 0
-        from .data import DemoDataConfig
-        from .pipeline import DemoConfig, run_demo
+        try:
+            preset = with_overrides(get_preset("demo"), {k: getattr(self, k) for k in self.preset_flags})
+        except PresetError as e:
+            print(f"innon demo: {e}", file=sys.stderr)
+            return 2
+        from innon.evaluation.pipeline import run_eval
 
-        cfg = DemoConfig(
-            data=DemoDataConfig(self.human_episodes, self.robot_episodes, self.episode_frames),
-            steps=self.steps,
-            batch_size=self.batch_size,
-            progress=self.progress,
+        few = (
+            f"{preset.trials} trials per cell and {preset.steps} training steps: a shortened run whose "
+            f"intervals are wide; `innon eval run --preset quick` runs {get_preset('quick').trials} trials"
         )
-        s = run_demo(self.out, cfg)
+        run = run_eval(preset, self.out, progress=self.progress, title=f"innon demo ({few})")
         print()
-        print(s["table"])
-        print()
-        for r in s["runs"]:
-            print(f"{r['name']}: {r['probe_pngs']['confusion']}  {r['probe_pngs']['probabilities']}")
-        print(f"both models' probe probabilities: {s['probe_probabilities_both']}")
-        c = s["chunk"]
+        print((self.out / "results.md").read_text())
+        print(f"innon demo: {few}.")
+        print("timings: " + ", ".join(f"{k.removesuffix('_s')} {v:.0f} s" for k, v in run.timings.items()))
         print(
-            f"predicted chunk ({c['chunk_steps']} steps) retargeted to innon_humanoid: {c['mp4']}, {c['png']} "
-            f"(wrist position error vs recorded: {c['wrist_position_error_m'] * 100:.1f} cm)"
-        )
-        t = s["timings"]
-        print(
-            "timings: "
-            + ", ".join(f"{k.removesuffix('_s')} {v:.0f} s" for k, v in t.items())
-            + f"; summary: {self.out / 'summary.md'}"
+            f"results: {self.out / 'results.md'}, {self.out / 'results.json'}; videos: {self.out / 'videos'}"
         )
         return 0
+
+
+_FLAGS = preset_flag_fields()
+Demo = command("demo")(
+    dataclasses.make_dataclass(
+        "Demo",
+        [
+            ("out", Path, arg(Path("demo_out"), help="output folder (reused to resume)")),
+            ("frames", int, arg(90, help="length of the built-in sequence (frames at 30 Hz)")),
+            ("space_only", bool, arg(False, help="only step 1 (the unified space), seconds")),
+            ("progress", bool, arg(True, help="progress bars")),
+            *_FLAGS,
+        ],
+        bases=(_DemoBase,),
+        frozen=True,
+        namespace={"preset_flags": tuple(f[0] for f in _FLAGS)},
+    )
+)
+Demo.__doc__ = _DemoBase.__doc__
+Demo.__module__ = __name__
