@@ -54,7 +54,7 @@ class _Convert:
             for r in s["skipped"]:
                 print(f"  skipped {r['file']}: {r['reason']}")
             print(
-                f"dataset {'assembled' if s['finalized'] else 'not assembled yet (waiting for other shards)'}: {self.out}"
+                f"dataset {'assembled' if s['finalized'] else 'not assembled yet (' + s['not_finalized_because'] + ')'}: {self.out}"
             )
         return 0
 

@@ -4,26 +4,72 @@ Every source lists its episodes in a deterministic sorted order; episode i of th
 of the output (see innon.datasets.lerobot). Shard I/N converts the slots with i % N == I, so a job
 array can share one output folder; the shard that completes last (all N shard reports present)
 assembles the dataset's meta files. A rerun skips the slots whose part already exists and produces
-byte-identical files. A bad episode never stops the run: it is skipped and listed, with its file
-and the reason, in `conversion_summary.json` and the shard's report.
+byte-identical files.
+
+What may happen to OUT: it must be empty (or missing) or hold a previous run of the same
+conversion (`.innon/manifest.json`: same source, same listing, same options); anything else is
+refused before anything is written, and nothing is deleted that innon did not write.
+
+Faults: a bad episode (its own files unreadable, corrupt, inconsistent) never stops the run: it
+is skipped and listed, with its file and the reason, in `conversion_summary.json` and the shard's
+report. An environment error (disk full, read-only or unwritable output, out of file handles)
+stops the run with `ConversionStopped`; every finished part stays, so the same command resumes.
+A worker process that dies (killed, out of memory) is detected; each episode it may have been
+converting is retried once, alone, and reported as skipped if its worker dies again.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import multiprocessing as mp
 import os
-import shutil
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from innon.errors import UserError
+
 from .common import EpisodeError, SyncConfig
-from .lerobot import EpisodeData, finalize, part_dir, part_exists, write_part
+from .lerobot import (
+    EpisodeData,
+    finalize,
+    finalize_lock,
+    part_dir,
+    part_exists,
+    part_temporaries,
+    write_part,
+)
+from .locks import LockHeld, OwnerLock, describe_owner, remove_temporaries, tmp_pid
 from .video import DEFAULT_SPEC, VideoSpec
 
 SUMMARY_FILE = "conversion_summary.json"
+MANIFEST_FORMAT = "innon.convert_manifest/2"
+# OSError codes that say nothing about the episode being read: the machine or the output is at fault.
+ENVIRONMENT_ERRNOS = frozenset(
+    {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG, errno.ENOMEM, errno.EMFILE, errno.ENFILE}
+)
+# Temporary files of a run killed between writing and renaming them, removed when this old.
+STALE_TMP_S = 600.0
+
+
+class OutputRefused(UserError, ValueError):
+    """OUT holds something other than a previous run of the same conversion: nothing was written."""
+
+
+class ConversionStopped(UserError):
+    """An environment error (disk full, read-only output, ...) stopped the run; rerun to resume."""
+
+    def __init__(self, message: str, reason: str = ""):
+        self.reason = reason
+        super().__init__(message)
+
+
+class ConversionBusy(UserError):
+    """Another live process is converting the same shard into OUT."""
 
 
 @dataclass(frozen=True)
@@ -69,20 +115,196 @@ def parse_shard(text: str) -> tuple[int, int]:
     return i, n
 
 
+def _is_environment(e: BaseException, writing: bool) -> bool:
+    """An error of the machine or the output, not of the episode: any OSError while writing the
+    output; while reading the source only errors no file can cause (disk full, out of memory...)."""
+    if not isinstance(e, OSError):
+        return False
+    return writing or e.errno in ENVIRONMENT_ERRNOS
+
+
+def _error_text(e: BaseException) -> str:
+    if isinstance(e, OSError) and e.errno is not None:
+        code = errno.errorcode.get(e.errno, str(e.errno))
+        where = f": {e.filename}" if e.filename else ""
+        return f"{e.strerror or e} ({code}){where}"
+    return f"{type(e).__name__}: {e}"
+
+
 def _convert_one(args) -> dict:
     source_name, src, out, slot, item, opts = args
-    src_p = Path(src)
-    file = item.path
+    base = {"slot": slot, "key": item.key, "file": item.path}
     try:
         source = get_source(source_name)
-        ep, report = source.convert(src_p, item, opts)
+        ep, report = source.convert(Path(src), item, opts)
+    except Exception as e:  # one bad episode must never stop a 1,000-hour run: skip and report it
+        if _is_environment(e, writing=False):
+            return {**base, "status": "environment", "reason": f"reading the episode: {_error_text(e)}"}
+        reason = e.reason if isinstance(e, EpisodeError) else f"{type(e).__name__}: {e}"
+        return {**base, "status": "skipped", "reason": reason}
+    try:
         # Stored relative to SRC, so the output does not depend on where the source is mounted.
         ep.original_file = item.key
-        write_part(out, slot, ep, spec=opts.video, where=f"{file} (episode {item.key})", extra=report)
-        return {"slot": slot, "key": item.key, "file": file, "status": "ok", **report}
-    except Exception as e:  # one bad episode must never stop a 1,000-hour run: skip and report it
-        reason = e.reason if isinstance(e, EpisodeError) else f"{type(e).__name__}: {e}"
-        return {"slot": slot, "key": item.key, "file": file, "status": "skipped", "reason": reason}
+        write_part(out, slot, ep, spec=opts.video, where=f"{item.path} (episode {item.key})", extra=report)
+    except Exception as e:
+        if _is_environment(e, writing=True):
+            return {**base, "status": "environment", "reason": f"writing {out}: {_error_text(e)}"}
+        # The writer's own checks of the episode's data (shapes, NaN in valid slots, ...).
+        return {**base, "status": "skipped", "reason": f"{type(e).__name__}: {e}"}
+    return {**base, "status": "ok", **report}
+
+
+def _run_pool(args: list, workers: int, handle: Callable[[dict], bool]) -> list:
+    """Run `_convert_one` over `args` in `workers` spawned processes, at most `workers` episodes in
+    flight. `handle(result)` returning False stops new submissions (episodes in flight finish).
+    A worker that dies breaks the pool (BrokenProcessPool): the episodes in flight are returned as
+    lost and a fresh pool takes the rest of the queue."""
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    ctx = mp.get_context("spawn")
+    queue = deque(args)
+    lost: list = []
+    stop = False
+    while queue and not stop:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        inflight: dict = {}
+        broken = False
+        try:
+            while (queue and not stop and not broken) or inflight:
+                while queue and not stop and not broken and len(inflight) < workers:
+                    a = queue.popleft()
+                    try:
+                        inflight[pool.submit(_convert_one, a)] = a
+                    except BrokenProcessPool:
+                        queue.appendleft(a)
+                        broken = True
+                if not inflight:
+                    break
+                # Once broken, every future in flight completes (with BrokenProcessPool) promptly.
+                done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                for f in done:
+                    a = inflight.pop(f)
+                    try:
+                        r = f.result()
+                    except BrokenProcessPool:
+                        lost.append(a)
+                        broken = True
+                        continue
+                    if not handle(r):
+                        stop = True
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+    return lost
+
+
+def _check_output(out: Path, manifest: dict) -> bool:
+    """Refuse an OUT that is neither empty nor a previous run of this conversion (nothing written
+    yet). Returns True when OUT holds such a previous run."""
+    if out.exists() and not out.is_dir():
+        raise OutputRefused(f"{out} is a file, not an output folder")
+    if not out.exists():
+        return False
+    mpath = out / ".innon" / "manifest.json"
+    if mpath.is_file():
+        _compare_manifest(out, mpath, manifest)
+        return True
+    # Empty, or holding only a manifest being created by another shard starting at the same time.
+    first = next(
+        (p for p in out.rglob("*") if not p.is_dir() and not _manifest_tmp(out, p)),
+        None,
+    )
+    if first is None:
+        return False
+    if (out / ".innon" / "parts").is_dir():
+        what = "holds innon episode parts but no conversion manifest (.innon/manifest.json)"
+    elif (out / "meta" / "info.json").is_file():
+        what = "holds a LeRobot dataset that this conversion did not write"
+    else:
+        what = f"is not empty ({first.relative_to(out)}, ...)"
+    raise OutputRefused(
+        f"{out} {what}: refusing to convert into it (nothing was written); use an empty or new output folder"
+    )
+
+
+def _manifest_tmp(out: Path, p: Path) -> bool:
+    return p.parent == out / ".innon" and p.name.startswith(".manifest.json.tmp-")
+
+
+def _compare_manifest(out: Path, mpath: Path, manifest: dict) -> None:
+    try:
+        old = json.loads(mpath.read_text())
+    except (OSError, ValueError) as e:
+        raise OutputRefused(f"{mpath}: unreadable conversion manifest ({e}); use a new output folder") from e
+    if old == manifest:
+        return
+    if not isinstance(old, dict) or old.get("format") != manifest["format"]:
+        got = old.get("format") if isinstance(old, dict) else None
+        raise OutputRefused(
+            f"{mpath}: format {got!r}, expected {manifest['format']!r} (written by another innon "
+            "version); use a new output folder"
+        )
+    if old.get("source") != manifest["source"] or old.get("keys") != manifest["keys"]:
+        raise OutputRefused(
+            f"{out} holds a conversion of a different listing ({old.get('source')}, "
+            f"{len(old.get('keys') or [])} episodes; now {manifest['source']}, {len(manifest['keys'])}); "
+            "use a new output folder"
+        )
+    differ = sorted(k for k in manifest["options"] if old.get("options", {}).get(k) != manifest["options"][k])
+    raise OutputRefused(
+        f"{out} holds a conversion with different options ("
+        + "; ".join(
+            f"{k}: {old.get('options', {}).get(k)!r} then, {manifest['options'][k]!r} now" for k in differ
+        )
+        + "): rerun with the same options or use a new output folder"
+    )
+
+
+def _create_manifest(out: Path, manifest: dict) -> None:
+    """Create the manifest exclusively; a shard that lost the race checks the winner's instead."""
+    mpath = out / ".innon" / "manifest.json"
+    mpath.parent.mkdir(parents=True, exist_ok=True)
+    tmp = mpath.with_name(f".{mpath.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(manifest, indent=1) + "\n")
+    try:
+        os.link(tmp, mpath)
+    except FileExistsError:
+        _compare_manifest(out, mpath, manifest)
+    except OSError as e:  # a filesystem without hard links: a plain atomic rename
+        if e.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EMLINK):
+            raise
+        os.replace(tmp, mpath)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _options_record(opts: ConvertOptions) -> dict:
+    """Everything in the options that changes the output (compared on resume)."""
+    assets = str(Path(opts.robot_assets).resolve()) if opts.robot_assets else None
+    return {
+        "robot_assets": assets,
+        "sync": asdict(opts.sync),
+        "video": asdict(opts.video),
+        "confidence_threshold": float(opts.confidence_threshold),
+    }
+
+
+def _remove_leftovers(out: Path, slots: Sequence[int], i: int, n: int) -> int:
+    """Temporary files of killed runs that this shard may remove: its own slots' part folders and
+    its report (no one else writes those while it holds its shard lock), and manifest/lock
+    temporaries old enough that no live writer is still renaming them."""
+    found = part_temporaries(out, slots)
+    found += [p for p in _shard_dir(out).glob(f".shard-{i:05d}-of-{n:05d}.json.tmp-*")]
+    now = time.time()
+    for folder in (out / ".innon", out / ".innon" / "locks"):
+        for p in folder.glob(".*.tmp-*"):
+            try:
+                old = now - p.stat().st_mtime > STALE_TMP_S
+            except FileNotFoundError:
+                continue
+            if old and tmp_pid(p.name) is not None:
+                found.append(p)
+    return remove_temporaries(found)
 
 
 def _shard_dir(out: Path) -> Path:
@@ -99,7 +321,11 @@ def convert_dataset(
     progress: bool = True,
     limit: int | None = None,
 ) -> dict:
-    """Convert `src` into the LeRobot v3 dataset `out`. Returns this shard's summary."""
+    """Convert `src` into the LeRobot v3 dataset `out`. Returns this shard's summary.
+
+    Raises OutputRefused (OUT holds something else), ConversionBusy (this shard is being converted
+    by another live process) and ConversionStopped (an environment error; rerun to resume).
+    """
     src, out = Path(src), Path(out)
     if not src.exists():
         raise FileNotFoundError(f"source folder {src} does not exist")
@@ -107,37 +333,85 @@ def convert_dataset(
     items = source.items(src)
     if not items:
         raise ValueError(f"{src}: no {source_name} episodes found")
+    manifest = {
+        "format": MANIFEST_FORMAT,
+        "source": source_name,
+        "options": _options_record(opts),
+        "keys": [it.key for it in items],
+    }
+    resumed_run = _check_output(out, manifest)  # before a byte is written
     out.mkdir(parents=True, exist_ok=True)
-    manifest = {"format": "innon.convert_manifest/1", "source": source_name, "keys": [it.key for it in items]}
-    mpath = out / ".innon" / "manifest.json"
-    if mpath.is_file():
-        old = json.loads(mpath.read_text())
-        if old != manifest:
-            raise ValueError(
-                f"{out} holds a conversion of a different listing ({old.get('source')}, "
-                f"{len(old.get('keys', []))} episodes); use a new output folder"
-            )
-    else:
-        _write_json(mpath, manifest)
+    if not resumed_run:
+        _create_manifest(out, manifest)
+    i, n = shard
+    try:
+        lock = OwnerLock(out / ".innon" / "locks" / f"shard-{i:05d}-of-{n:05d}.lock").acquire()
+    except LockHeld as e:
+        raise ConversionBusy(
+            f"{out}: shard {i}/{n} is being converted by {describe_owner(e.owner)}; if that job is "
+            f"dead (on another machine), remove {e.path}"
+        ) from None
+    try:
+        return _convert_shard(source_name, src, out, items, workers, (i, n), opts, progress, limit)
+    finally:
+        lock.release()
+
+
+def _convert_shard(source_name, src, out, items, workers, shard, opts, progress, limit) -> dict:
     i, n = shard
     # --limit restricts the slots converted, never the listing (a quick look can be resumed in full).
     mine = [k for k in range(len(items) if limit is None else min(limit, len(items))) if k % n == i]
+    _remove_leftovers(out, [k for k in range(len(items)) if k % n == i], i, n)
     todo = [k for k in mine if not part_exists(out, k)]
     reused = [k for k in mine if k not in set(todo)]
     args = [(source_name, str(src), str(out), k, items[k], opts) for k in todo]
     results: list[dict] = []
+    stopped: list[dict] = []
     bar = _progress(len(args), f"convert {source_name} [{i}/{n}]", progress)
-    if workers > 1 and len(args) > 1:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(workers) as pool:
-            for r in pool.imap_unordered(_convert_one, args):
-                results.append(r)
-                bar.update(1)
-    else:
-        for a in args:
-            results.append(_convert_one(a))
-            bar.update(1)
-    bar.close()
+
+    def handle(r: dict) -> bool:
+        if r["status"] == "environment":
+            stopped.append(r)
+            return False
+        results.append(r)
+        bar.update(1)
+        return True
+
+    try:
+        if workers > 1 and len(args) > 1:
+            lost = _run_pool(args, workers, handle)
+            if lost and not stopped:
+                # Which of the episodes in flight killed its worker is unknown: retry each once,
+                # alone in a one-worker pool, so that a second death names the episode.
+                remove_temporaries(part_temporaries(out, [a[3] for a in lost]))
+                for a in _run_pool(sorted(lost, key=lambda a: a[3]), 1, handle):
+                    handle(
+                        {
+                            "slot": a[3],
+                            "key": a[4].key,
+                            "file": a[4].path,
+                            "status": "skipped",
+                            "reason": "the worker process died twice while converting this episode "
+                            "(killed, or out of memory)",
+                        }
+                    )
+        else:
+            for a in args:
+                if not handle(_convert_one(a)):
+                    break
+    finally:
+        bar.close()
+        # Part folders of workers that died (all workers have exited by now).
+        remove_temporaries(part_temporaries(out, todo))
+    if stopped:
+        first = min(stopped, key=lambda r: r["slot"])
+        done = sum(r["status"] == "ok" for r in results) + len(reused)
+        raise ConversionStopped(
+            f"stopped: {first['reason']} (episode {first['key']}). {done} of {len(mine)} episodes of "
+            f"shard {i}/{n} are done and kept; nothing was recorded as skipped. Fix the cause and "
+            "rerun the same command to resume",
+            reason=first["reason"],
+        )
     for k in reused:
         extra = json.loads((part_dir(out, k) / "part.json").read_text()).get("extra", {})
         results.append(
@@ -156,32 +430,45 @@ def convert_dataset(
         "dropped_frames": sum(int(r.get("dropped_frames", 0)) for r in results),
         "resumed": len(reused),
     }
-    _write_json(
-        _shard_dir(out) / f"shard-{i:05d}-of-{n:05d}.json",
-        {k: v for k, v in shard_report.items() if k != "resumed"},
-    )
-    summary = dict(shard_report)
-    summary["finalized"] = _maybe_finalize(out, n, source_name, len(items), opts)
+    try:
+        _write_json(
+            _shard_dir(out) / f"shard-{i:05d}-of-{n:05d}.json",
+            {k: v for k, v in shard_report.items() if k != "resumed"},
+        )
+        summary = dict(shard_report)
+        summary["finalized"], summary["not_finalized_because"] = _maybe_finalize(
+            out, n, source_name, len(items), opts
+        )
+    except OSError as e:
+        raise ConversionStopped(
+            f"stopped: writing {out}: {_error_text(e)}. Every converted episode is kept; fix the cause "
+            "and rerun the same command to finish",
+            reason=_error_text(e),
+        ) from e
     return summary
 
 
-def _maybe_finalize(out: Path, n: int, source_name: str, total: int, opts: ConvertOptions) -> bool:
+def _maybe_finalize(
+    out: Path, n: int, source_name: str, total: int, opts: ConvertOptions
+) -> tuple[bool, str]:
+    """Assemble the dataset if every shard has reported. Returns (assembled, why not)."""
     reports = sorted(_shard_dir(out).glob(f"shard-*-of-{n:05d}.json"))
     if len(reports) < n:
-        return False
-    lock = out / ".innon" / "finalize.lock"
+        return False, f"waiting for other shards ({len(reports)} of {n} have finished)"
     try:
-        lock.mkdir()
-    except FileExistsError:
-        return False  # another shard is assembling right now
+        lock = finalize_lock(out).acquire()
+    except LockHeld as e:
+        # Its owner started after every shard had reported: it assembles everything there is.
+        return False, f"being assembled now by {describe_owner(e.owner)}"
     try:
+        remove_temporaries(out.glob(f".{SUMMARY_FILE}.tmp-*"))
         skipped, dropped = [], 0
         for p in reports:
             r = json.loads(p.read_text())
             skipped += r["skipped"]
             dropped += r["dropped_frames"]
         skipped.sort(key=lambda r: r["slot"])
-        info = finalize(out, robot_type=None, spec=opts.video)
+        info = finalize(out, robot_type=None, spec=opts.video, lock=False)
         # Per-episode notes (dropped frames) are kept in the parts; the summary is deterministic.
         _write_json(
             out / SUMMARY_FILE,
@@ -196,8 +483,8 @@ def _maybe_finalize(out: Path, n: int, source_name: str, total: int, opts: Conve
             },
         )
     finally:
-        shutil.rmtree(lock, ignore_errors=True)
-    return True
+        lock.release()
+    return True, ""
 
 
 def _write_json(path: Path, obj: Any) -> None:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import socket
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,7 @@ import pyarrow.parquet as pq
 
 from innon.space import DIM, FINGERS, SIDES, SLOTS
 
+from .locks import OwnerLock, owner_alive, remove_temporaries, tmp_pid
 from .stats import (
     LEROBOT_QUANTILES,
     RunningStats,
@@ -47,6 +49,7 @@ from .stats import (
 from .video import DEFAULT_SPEC, VideoReader, VideoSpec, encode_video
 
 CODEBASE_VERSION = "v3.0"
+_HOST = socket.gethostname()
 HEAD_IMAGE = "observation.images.head"
 STATE = "observation.state"
 STATE_MASK = "observation.state_mask"
@@ -287,10 +290,13 @@ def write_part(
     where: str = "",
     extra: Mapping[str, Any] | None = None,
 ) -> Path:
-    """Write one episode as a part (frames parquet, part.json) plus its final video files.
+    """Write one episode as a part (frames parquet, part.json, videos) and move its videos into place.
 
-    Everything goes to temporary names first; the part folder is renamed last, so a part exists
-    only when it is complete. Safe to call from worker processes (each slot is its own files).
+    Everything is written inside the temporary folder `slot-XXXXXXXXX.tmp-<pid>` which is renamed
+    when complete, so a part exists only when it is complete and a killed writer leaves nothing but
+    that folder. The videos then move from the part to their final paths (a rename; if the writer
+    dies before that, `finalize` completes the move). Safe to call from worker processes (each slot
+    is its own files).
     """
     root = Path(root)
     where = where or ep.original_file or f"slot {slot}"
@@ -306,7 +312,7 @@ def write_part(
     tmp.mkdir(parents=True)
     try:
         for key in image_keys:
-            encode_video(root / video_path(key, chunk, file), ep.images[key], fps=fps, spec=spec)
+            encode_video(tmp / _pending_video(key), ep.images[key], fps=fps, spec=spec)
         T = len(ep)
         cols = {
             STATE: _fixed_list(np.asarray(ep.state, np.float32), pa.float32()),
@@ -342,11 +348,31 @@ def write_part(
         os.replace(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
-        if not final.exists():  # no complete part: its videos must not survive either
-            for key in image_keys:
-                (root / video_path(key, chunk, file)).unlink(missing_ok=True)
         raise
+    settle_videos(root, slot, image_keys, chunks_size)
     return final
+
+
+def _pending_video(key: str) -> str:
+    return f"{key}.mp4"
+
+
+def settle_videos(root, slot: int, image_keys: Sequence[str], chunks_size: int = DEFAULT_CHUNKS_SIZE) -> None:
+    """Move a complete part's videos to their dataset paths (if not done yet); check they exist."""
+    root = Path(root)
+    chunk, file = chunk_file(slot, chunks_size)
+    for key in image_keys:
+        pending = part_dir(root, slot) / _pending_video(key)
+        target = root / video_path(key, chunk, file)
+        if pending.is_file():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(pending, target)
+        elif not target.is_file():
+            raise DatasetError(
+                str(part_dir(root, slot)),
+                key,
+                f"video missing ({target}): remove the part to redo the episode",
+            )
 
 
 def _read_part(root: Path, slot_dir: Path) -> dict:
@@ -454,12 +480,21 @@ def finalize(
     robot_type: str | None = None,
     spec: VideoSpec = DEFAULT_SPEC,
     chunks_size: int = DEFAULT_CHUNKS_SIZE,
+    lock: bool = True,
 ) -> dict:
     """Assemble every complete part under `root` into the LeRobot v3 files. Returns info.json's dict.
 
     Deterministic: depends only on the parts present, not on the order they were written in.
+    Runs under `OUT/.innon/finalize.lock` (raises locks.LockHeld while a live process assembles;
+    `lock=False` when the caller holds it). Deletes only files an earlier assembly recorded in
+    `.innon/assembled.json` (data, videos and episode-table files of slots that lost their part)
+    and temporary files of killed assemblies: never a file it did not write.
     """
     root = Path(root)
+    if lock:
+        with finalize_lock(root):
+            return finalize(root, fps, robot_type, spec, chunks_size, lock=False)
+    remove_temporaries(assembly_temporaries(root))
     slots = list_parts(root)
     parts = [_read_part(root, part_dir(root, s)) for s in slots]
     image_keys: list[str] = parts[0]["image_keys"] if parts else [HEAD_IMAGE]
@@ -470,6 +505,19 @@ def finalize(
             )
         if abs(p["fps"] - fps) > 1e-9:
             raise DatasetError(f"slot {p['slot']}", "fps", f"{p['fps']} differs from the dataset's {fps}")
+    for slot in slots:
+        settle_videos(root, slot, image_keys, chunks_size)  # a writer killed before moving them
+    # What this assembly writes; recorded (with the previous record) before writing, so that a
+    # killed assembly still knows every file it may have to remove later.
+    episode_files = [
+        "meta/episodes/chunk-{:03d}/file-{:03d}.parquet".format(*chunk_file(b, chunks_size))
+        for b in range((len(slots) + chunks_size - 1) // chunks_size)
+    ]
+    new_files = {data_path(*chunk_file(s, chunks_size)) for s in slots}
+    new_files |= {video_path(k, *chunk_file(s, chunks_size)) for s in slots for k in image_keys}
+    new_files |= set(episode_files)
+    old_files = _read_assembled(root)
+    _write_assembled(root, old_files | new_files)
     tasks: list[str] = []
     task_index: dict[str, int] = {}
     for p in parts:
@@ -480,7 +528,6 @@ def finalize(
     rows = []
     emb_stats: dict[str, dict[str, RunningStats]] = {}
     entries: dict[str, list[dict]] = {}
-    written_data: set[str] = set()
     offset = 0
     for ep_idx, (slot, p) in enumerate(zip(slots, parts)):
         T = int(p["length"])
@@ -499,7 +546,6 @@ def finalize(
             cols["task_index"] = pa.array(np.full(T, task_index[p["task"]], np.int64))
             _atomic_write_table(root / rel, pa.table([cols[f.name] for f in schema], schema=schema))
             _atomic_write_bytes(marker, json.dumps(assigned).encode())
-        written_data.add(rel)
         ep_entries = dict(p["lerobot_stats"])
         ep_entries["episode_index"] = _exact_entry(np.full(T, ep_idx, np.float64))
         ep_entries["index"] = _exact_entry(np.arange(offset, offset + T, dtype=np.float64))
@@ -532,18 +578,10 @@ def finalize(
             row[k] = p["task"] if k == "instruction" else p[k]
         rows.append(row)
         offset += T
-    # Remove data files of slots that no longer have a part (stale output of an older run).
-    for old in sorted((root / "data").glob("chunk-*/file-*.parquet")):
-        if str(old.relative_to(root)) not in written_data:
-            old.unlink()
-    # Videos of slots without a complete part (a run killed between video and part) are removed.
-    kept = {video_path(k, *chunk_file(s, chunks_size)) for s in slots for k in image_keys}
-    for old in sorted((root / "videos").glob("*/chunk-*/file-*.mp4")):
-        if str(old.relative_to(root)) not in kept:
-            old.unlink()
+    # Files an earlier assembly wrote for slots that no longer have a part (stale output).
+    for rel in sorted(old_files - new_files):
+        (root / rel).unlink(missing_ok=True)
     # Episode table: one file per `chunks_size` episodes.
-    for old in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
-        old.unlink()
     for start in range(0, len(rows), chunks_size):
         block = rows[start : start + chunks_size]
         c, f = chunk_file(start // chunks_size, chunks_size)
@@ -588,7 +626,69 @@ def finalize(
         "splits": {"train": f"0:{len(parts)}"},
     }
     _atomic_write_json(root / "meta" / "info.json", info)
+    _write_assembled(root, new_files)
     return info
+
+
+ASSEMBLED_FILE = "assembled.json"
+
+
+def finalize_lock(root) -> OwnerLock:
+    """The lock one assembly of `root` holds (names its owner; broken when the owner is gone)."""
+    return OwnerLock(Path(root) / ".innon" / "finalize.lock")
+
+
+def _read_assembled(root: Path) -> set[str]:
+    path = root / ".innon" / ASSEMBLED_FILE
+    if not path.is_file():
+        return set()
+    try:
+        files = json.loads(path.read_text())["files"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise DatasetError(str(path), "files", f"unreadable record of assembled files: {e}") from e
+    # Only paths inside the dataset's own folders (a hand-edited record must not delete elsewhere).
+    return {
+        f
+        for f in files
+        if isinstance(f, str) and f.split("/")[0] in ("data", "videos", "meta") and ".." not in f
+    }
+
+
+def _write_assembled(root: Path, files: set[str]) -> None:
+    _atomic_write_json(
+        root / ".innon" / ASSEMBLED_FILE, {"format": "innon.assembled/1", "files": sorted(files)}
+    )
+
+
+def assembly_temporaries(root) -> list[Path]:
+    """Temporary files of a killed assembly (data, meta, videos, part markers). Only the holder of
+    the finalize lock writes there, so the holder may remove them all."""
+    root = Path(root)
+    found = []
+    for folder in ("data", "meta", "videos"):
+        if (root / folder).is_dir():
+            found += [p for p in (root / folder).rglob(".*.tmp-*") if tmp_pid(p.name) is not None]
+    for part in (root / ".innon" / "parts").glob("slot-*/.*.tmp-*"):
+        if tmp_pid(part.parent.name) is None and tmp_pid(part.name) is not None:
+            found.append(part)
+    return sorted(found)
+
+
+def part_temporaries(root, slots=None) -> list[Path]:
+    """Temporary part folders `slot-X.tmp-<pid>` (of the given slots, or all) left by killed writers.
+    Only the process converting a slot writes its part, so it may remove these before it starts."""
+    d = Path(root) / ".innon" / "parts"
+    if not d.is_dir():
+        return []
+    wanted = None if slots is None else {int(s) for s in slots}
+    found = []
+    for p in d.glob("slot-*.tmp-*"):
+        head = p.name.split(".tmp-")[0]
+        if tmp_pid(p.name) is None or not head[5:].isdigit():
+            continue
+        if wanted is None or int(head[5:]) in wanted:
+            found.append(p)
+    return sorted(found)
 
 
 def _episodes_table(rows: list[dict]) -> pa.Table:
@@ -642,7 +742,20 @@ class LeRobotWriter:
         self.robot_type = robot_type
         self.spec = video_spec
         self.chunks_size = chunks_size
+        if (self.root / "meta" / "info.json").is_file() and not (self.root / ".innon" / "parts").is_dir():
+            # Appending would rewrite its meta files and episode table from our (absent) parts.
+            raise DatasetError(
+                str(self.root),
+                ".innon/parts",
+                "holds a LeRobot dataset that innon's writer did not write: refusing to append to it",
+            )
         self.root.mkdir(parents=True, exist_ok=True)
+        # Part folders of a killed writer on this host (a live writer elsewhere keeps its own).
+        remove_temporaries(
+            p
+            for p in part_temporaries(self.root)
+            if owner_alive({"pid": tmp_pid(p.name), "host": _HOST}) is False
+        )
         existing = list_parts(self.root)
         self._next_slot = existing[-1] + 1 if existing else 0
         self._num_episodes = len(existing)
