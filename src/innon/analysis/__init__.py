@@ -12,11 +12,17 @@ __getattr__, __all__ = lazy_exports(
     {
         "probe": (
             "CLASSES",
+            "FEATURE_SETS",
+            "Features",
             "ProbeConfig",
             "ProbeError",
             "ProbeResult",
+            "episode_frames",
             "extract_features",
+            "feature_vector",
+            "features_of",
             "fit_probe",
+            "load_for_probe",
             "plot_confusion",
             "plot_probabilities",
             "probe_checkpoint",

@@ -1,16 +1,33 @@
 """Linear probing of the embodiment (paper Figs. 5 and 6): can an MLP tell human from robot from the
 model's intermediate visual and proprioceptive tokens?
 
-``extract_features`` runs ``model.extract_features`` over dataset frames and concatenates the visual
-tokens (mean-pooled over valid tokens, or flattened as in the paper) with the state latent and the
-state token; ``fit_probe`` trains a small MLP on the episodes of one split and reports held-out
-accuracy, the confusion matrix and each sample's predicted probabilities; ``plot_confusion`` and
-``plot_probabilities`` draw the paper's two figures. Splits are by EPISODE, so that neighbouring
-(near-identical) frames of one episode never sit on both sides.
+Feature sets (``FEATURE_SETS``), read by ``model.extract_features`` on dataset frames:
+
+- ``disc_input`` (default): exactly what the discriminator reads, the projected SigLIP visual
+  tokens and the state latent (the state token's input embedding); the gradient reversal acts on
+  these, so a model trained with the discriminator should hide the embodiment here. It exists for
+  every model, so a model without a discriminator is probed on the same features.
+- ``tokens``: ``disc_input`` plus the state token after the last expert layer (the former default;
+  that token gets no reversed gradient, so it cannot show the effect by itself).
+- ``state_token``: that final state token alone.
+- ``disc_pooled``: the discriminator's attention-pooled vector m (models with a discriminator only).
+
+Visual tokens are mean-pooled over valid tokens (``pool="mean"``) or flattened as in the paper
+(``pool="flatten"``: every token, nothing summarised). ``fit_probe`` trains a small MLP on the
+episodes of one split and reports held-out accuracy, the confusion matrix and each sample's
+predicted probabilities; ``plot_confusion`` and ``plot_probabilities`` draw the paper's two figures.
+Splits are by EPISODE, so that neighbouring (near-identical) frames of one episode never sit on
+both sides.
+
+Python API (what the evaluation calls)::
+
+    feats = extract_features("runs/x", ["data/task"], feature_set="disc_input")
+    res = fit_probe(feats, seed=0)   # res.accuracy, res.confusion, res.probabilities
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -22,6 +39,9 @@ import torch
 from torch import nn
 
 CLASSES = ("robot", "human")  # label 0, 1 (the discriminator's convention: human = 1)
+FeatureSet = Literal["disc_input", "tokens", "state_token", "disc_pooled"]
+FEATURE_SETS: tuple[str, ...] = ("disc_input", "tokens", "state_token", "disc_pooled")
+Pool = Literal["mean", "flatten"]
 
 
 class ProbeError(ValueError):
@@ -49,9 +69,34 @@ class ProbeResult:
     feature_dim: int
     p_human: list[float] = field(default_factory=list)  # held-out predicted P(human)
     labels: list[int] = field(default_factory=list)  # held-out labels
+    feature_set: str = ""  # which features (FEATURE_SETS, with the pooling), when known
+
+    @property
+    def probabilities(self) -> list[float]:
+        """Held-out predicted P(human), one per held-out sample (aligned with ``labels``)."""
+        return self.p_human
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+@dataclass
+class Features:
+    """Probe inputs: ``X`` (N, F), ``labels`` (N,) human = 1, ``groups`` (N,) episode ids for the split."""
+
+    X: np.ndarray
+    labels: np.ndarray
+    groups: np.ndarray
+    feature_set: str = ""
+    pool: str = ""
+    episodes: list[str] = field(default_factory=list)  # group id -> "source/episode"
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    @property
+    def name(self) -> str:
+        return f"{self.feature_set} ({self.pool} visual tokens)" if self.pool else self.feature_set
 
 
 def split_by_episode(
@@ -71,15 +116,30 @@ def split_by_episode(
 
 
 def fit_probe(
-    features: np.ndarray,
-    labels: np.ndarray,
+    features: np.ndarray | Features,
+    labels: np.ndarray | None = None,
     groups: np.ndarray | None = None,
     config: ProbeConfig = ProbeConfig(),
+    seed: int | None = None,
 ) -> ProbeResult:
     """Train the MLP on the train split (standardised features, class-balanced loss); evaluate held out.
 
-    ``groups``: episode id per sample for the split (default: each sample its own group).
+    ``features``: (N, F) with ``labels`` and ``groups`` (episode id per sample for the split;
+    default: each sample its own group), or a :class:`Features` from :func:`extract_features`.
+    ``seed`` overrides ``config.seed`` (the split and the MLP's initialisation).
     """
+    name = ""
+    if isinstance(features, Features):
+        if labels is None:
+            labels = features.labels
+        if groups is None:
+            groups = features.groups
+        name = features.name
+        features = features.X
+    if labels is None:
+        raise ProbeError("fit_probe: labels are needed (human = 1, robot = 0)")
+    if seed is not None:
+        config = dataclasses.replace(config, seed=seed)
     X = np.asarray(features, np.float32)
     y = np.asarray(labels, np.int64)
     if X.ndim != 2 or len(X) != len(y):
@@ -116,6 +176,7 @@ def fit_probe(
         feature_dim=int(X.shape[1]),
         p_human=p[te].tolist(),
         labels=y[te].tolist(),
+        feature_set=name,
     )
 
 
@@ -126,37 +187,134 @@ def _pool_visual(visual: torch.Tensor, mask: torch.Tensor, pool: str) -> torch.T
     return (visual * m).sum(1) / m.sum(1).clamp_min(1.0)
 
 
+def feature_vector(model: nn.Module, f: dict[str, torch.Tensor], feature_set: str, pool: str) -> torch.Tensor:
+    """(B, F) of one feature set from ``model.extract_features``'s output ``f``."""
+    if feature_set not in FEATURE_SETS:
+        raise ProbeError(f"unknown feature set {feature_set!r}; known: {', '.join(FEATURE_SETS)}")
+    if pool not in ("mean", "flatten"):
+        raise ProbeError(f"unknown pooling {pool!r}: 'mean' or 'flatten'")
+    if feature_set == "state_token":
+        return f["state_token"].float()
+    if feature_set == "disc_pooled":
+        disc = getattr(model, "discriminator", None)
+        if disc is None:
+            name = getattr(getattr(model, "cfg", None), "name", type(model).__name__)
+            raise ProbeError(
+                f"feature set 'disc_pooled' needs a discriminator; model {name} has none "
+                "(probe 'disc_input', which every model has)"
+            )
+        return disc.pooled(f["visual"], f["visual_mask"].bool(), f["state_latent"]).float()
+    parts = [_pool_visual(f["visual"].float(), f["visual_mask"].bool(), pool), f["state_latent"].float()]
+    if feature_set == "tokens":
+        parts.append(f["state_token"].float())
+    return torch.cat(parts, -1)
+
+
 @torch.no_grad()
-def extract_features(
+def features_of(
     model: nn.Module,
     dataset,
     indices: Sequence[int],
     collate,
+    feature_set: FeatureSet = "disc_input",
+    pool: Pool = "mean",
     batch_size: int = 32,
-    pool: Literal["mean", "flatten"] = "mean",
     progress: bool = True,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """-> (features (N, F), labels (N,) human = 1, episode groups (N,)) for ``dataset[indices]``."""
+) -> Features:
+    """Features of ``dataset[indices]`` (an innon.datasets MixtureDataset) through ``collate``."""
     model.eval()
     feats, labels, groups = [], [], []
     it = range(0, len(indices), batch_size)
     if progress:
         from tqdm import tqdm
 
-        it = tqdm(it, desc="probe features", unit="batch")
+        it = tqdm(it, desc=f"probe features ({feature_set})", unit="batch")
     dev = next(model.parameters()).device
     for i in it:
         samples = [dataset[int(j)] for j in indices[i : i + batch_size]]
         b = collate(samples)
         b = {k: (v.to(dev) if isinstance(v, torch.Tensor) else v) for k, v in b.items()}
         f = model.extract_features(b)
-        parts = [_pool_visual(f["visual"].float(), f["visual_mask"].bool(), pool)]
-        parts += [f[k].float() for k in ("state_latent", "state_token") if k in f]
-        feats.append(torch.cat(parts, -1).cpu().numpy())
+        feats.append(feature_vector(model, f, feature_set, pool).cpu().numpy())
         labels += [int(bool(s["is_human"])) for s in samples]
         groups += [f"{s.get('source', '')}/{s.get('episode_index', j)}" for s, j in zip(samples, indices[i:])]
-    _, gid = np.unique(np.asarray(groups), return_inverse=True)
-    return np.concatenate(feats), np.asarray(labels), gid
+    names, gid = np.unique(np.asarray(groups), return_inverse=True)
+    uses_pool = feature_set in ("disc_input", "tokens")
+    return Features(
+        X=np.concatenate(feats),
+        labels=np.asarray(labels),
+        groups=gid,
+        feature_set=feature_set,
+        pool=pool if uses_pool else "",
+        episodes=[str(n) for n in names],
+    )
+
+
+def _paths(data: str | Path | Sequence[str | Path]) -> list[str]:
+    if isinstance(data, str | Path):
+        return [p for p in str(data).split(",") if p]
+    return [str(p) for p in data]
+
+
+def _open(model: nn.Module, data, normalizer):
+    from innon.datasets.loader import LoaderConfig, MixtureDataset
+
+    from ..train.build import ModelCollate
+
+    cfg = model.cfg
+    lc = LoaderConfig(
+        action_horizon=cfg.action_horizon,
+        image_height=cfg.vision.image_size,
+        image_width=cfg.vision.image_size,
+        train=False,
+        normalization="quantile" if normalizer is None else normalizer.mode,
+    )
+    paths = _paths(data)
+    if not paths:
+        raise ProbeError("no dataset given (data: a folder, a list of folders or 'A,B')")
+    ds = MixtureDataset.from_paths(paths, lc, normalizer=normalizer)
+    return ds, ModelCollate(ds.image_keys, model.tokenizer)
+
+
+def episode_frames(ds, samples_per_episode: int) -> list[int]:
+    """Evenly spaced frames of every episode of a MixtureDataset (global indices)."""
+    if samples_per_episode < 1:
+        raise ProbeError(f"samples_per_episode {samples_per_episode}: must be >= 1")
+    idx: list[int] = []
+    for s, src in enumerate(ds.sources):
+        for start, n in zip(src.starts, src.lengths):
+            k = min(samples_per_episode, int(n))
+            idx += (ds.offsets[s] + start + np.linspace(0, n - 1, k).round().astype(int)).tolist()
+    return idx
+
+
+def extract_features(
+    source: str | Path | nn.Module,
+    data: str | Path | Sequence[str | Path],
+    *,
+    feature_set: FeatureSet = "disc_input",
+    pool: Pool = "mean",
+    samples_per_episode: int = 8,
+    batch_size: int = 32,
+    ema: bool = False,
+    normalizer=None,
+    progress: bool = True,
+) -> Features:
+    """Probe features of a model on evenly spaced frames of every episode of ``data``.
+
+    ``source``: a checkpoint, a run directory (its newest checkpoint) or a ``save_pretrained``
+    directory (loaded with its normaliser; ``ema`` for the EMA weights), or a Human0 in memory
+    (``normalizer``: the statistics it trained with; default the datasets' own). ``data``: unified
+    dataset folder(s) with human and robot episodes. -> :class:`Features` for :func:`fit_probe`.
+    """
+    if isinstance(source, nn.Module):
+        model = source
+    else:
+        model, ck_norm, _ = load_for_probe(Path(source), ema)
+        normalizer = normalizer if normalizer is not None else ck_norm
+    ds, collate = _open(model, data, normalizer)
+    idx = episode_frames(ds, samples_per_episode)
+    return features_of(model, ds, idx, collate, feature_set, pool, batch_size, progress)
 
 
 def plot_confusion(result: ProbeResult, png: Path, title: str = "") -> Path:
@@ -208,7 +366,9 @@ def plot_probabilities(results: dict[str, ProbeResult], png: Path) -> Path:
     ax.set_xticks(pos, ticks, fontsize=7)
     ax.set_ylim(-0.02, 1.02)
     ax.set_ylabel("predicted probability of its embodiment")
-    ax.set_title("linear probe on intermediate features (held out)", fontsize=9)
+    sets = {r.feature_set for r in results.values()}
+    what = sets.pop() if len(sets) == 1 and "" not in sets else "intermediate features"
+    ax.set_title(f"linear probe on {what} (held out)", fontsize=9)
     fig.tight_layout()
     png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png, dpi=110)
@@ -249,49 +409,40 @@ def probe_checkpoint(
     out: Path,
     *,
     samples_per_episode: int = 8,
-    pool: Literal["mean", "flatten"] = "mean",
+    feature_set: FeatureSet = "disc_input",
+    pool: Pool = "mean",
     config: ProbeConfig = ProbeConfig(),
     ema: bool = False,
     name: str = "",
     progress: bool = True,
 ) -> tuple[ProbeResult, dict[str, Path]]:
     """Extract features of ``checkpoint`` on the datasets ``data``, fit the probe, write the PNGs + JSON."""
-    from innon.datasets.loader import LoaderConfig, MixtureDataset
-
-    from ..train.build import ModelCollate
-
     model, normalizer, d = load_for_probe(checkpoint, ema)
-    cfg = model.cfg
-    lc = LoaderConfig(
-        action_horizon=cfg.action_horizon,
-        image_height=cfg.vision.image_size,
-        image_width=cfg.vision.image_size,
-        train=False,
-        normalization="quantile" if normalizer is None else normalizer.mode,
+    feats = extract_features(
+        model,
+        data,
+        feature_set=feature_set,
+        pool=pool,
+        samples_per_episode=samples_per_episode,
+        normalizer=normalizer,
+        progress=progress,
     )
-    ds = MixtureDataset.from_paths([str(p) for p in data], lc, normalizer=normalizer)
-    # evenly spaced frames of every episode
-    idx = []
-    for s, src in enumerate(ds.sources):
-        for start, n in zip(src.starts, src.lengths):
-            k = min(samples_per_episode, int(n))
-            idx += (ds.offsets[s] + start + np.linspace(0, n - 1, k).round().astype(int)).tolist()
-    collate = ModelCollate(ds.image_keys, model.tokenizer)
-    X, y, g = extract_features(model, ds, idx, collate, pool=pool, progress=progress)
-    res = fit_probe(X, y, g, config)
+    res = fit_probe(feats, config=config)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     label = name or d.parent.parent.name or d.name
     paths = {
         "confusion": plot_confusion(
-            res, out / "probe_confusion.png", f"{label}: held-out accuracy {res.accuracy:.0%}"
+            res, out / "probe_confusion.png", f"{label}: held-out accuracy {res.accuracy:.0%}\n{feats.name}"
         ),
         "probabilities": plot_probabilities({label: res}, out / "probe_probabilities.png"),
     }
     js = out / "probe.json"
     tmp = js.with_suffix(".json.tmp")
     tmp.write_text(
-        json.dumps({"checkpoint": str(d), "data": [str(p) for p in data], **res.to_dict()}, indent=1)
+        json.dumps(
+            {"checkpoint": str(d), "data": _paths(data), "pool": feats.pool, **res.to_dict()}, indent=1
+        )
     )
     tmp.replace(js)
     paths["json"] = js

@@ -103,7 +103,12 @@ class Human0Predictor:
             present.append(True)
         key = self.stats_embodiment(embodiment)
         norm_state = self.normalizer.normalize(state[None].astype(np.float32), key, STATE_FEATURE, mask[None])
-        tokens, token_mask = self.model.tokenize([prompt])
+        from innon.model.tokenizer import PromptTooLongError
+
+        try:  # a prompt longer than the model's limit is the client's error, never a silent cut
+            tokens, token_mask = self.model.tokenize([prompt], overflow="error")
+        except PromptTooLongError as e:
+            raise PolicyError(f"field 'prompt': {e}") from e
         return {
             "images": torch.stack(frames)[None].to(dev, dt),
             "image_masks": torch.tensor([present], device=dev),
