@@ -72,6 +72,10 @@ class ConversionBusy(UserError):
     """Another live process is converting the same shard into OUT."""
 
 
+class SourceError(UserError, ValueError):
+    """SRC is missing, not a folder, or holds no episode of the source: nothing was written."""
+
+
 @dataclass(frozen=True)
 class Item:
     """One source episode: a stable key (relative path, '#k' for the k-th demo of a file) and its files."""
@@ -328,11 +332,13 @@ def convert_dataset(
     """
     src, out = Path(src), Path(out)
     if not src.exists():
-        raise FileNotFoundError(f"source folder {src} does not exist")
+        raise SourceError(f"source folder {src} does not exist")
+    if not src.is_dir():
+        raise SourceError(f"{src}: not a folder (SRC is the source dataset's folder)")
     source = get_source(source_name)
     items = source.items(src)
     if not items:
-        raise ValueError(f"{src}: no {source_name} episodes found")
+        raise SourceError(f"{src}: no {source_name} episodes found")
     manifest = {
         "format": MANIFEST_FORMAT,
         "source": source_name,
