@@ -11,6 +11,7 @@ import json
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from innon.errors import check_keys
 from innon.space import layout
 
 
@@ -113,18 +114,36 @@ class Human0Config:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Human0Config:
+    def from_dict(cls, d: dict[str, Any], where: str = "config") -> Human0Config:
+        """The inverse of :meth:`to_dict`. Unknown keys are errors with a suggestion (a typo must not
+        silently become a default); a missing field raises ValueError naming it."""
+        check_keys(d, [f.name for f in dataclasses.fields(cls)], where, ValueError)
         d = dict(d)
-        d["vision"] = VisionSpec(**d["vision"])
-        d["backbone"] = GemmaSpec(**d["backbone"])
-        d["expert"] = GemmaSpec(**d["expert"])
-        d["discriminator"] = DiscriminatorConfig(**d["discriminator"])
+        for key, spec in (
+            ("vision", VisionSpec),
+            ("backbone", GemmaSpec),
+            ("expert", GemmaSpec),
+            ("discriminator", DiscriminatorConfig),
+        ):
+            if key not in d:
+                raise ValueError(f"{where}: missing field {key!r}")
+            if not isinstance(d[key], dict):
+                raise ValueError(f"{where}: field {key!r}: expected a mapping, got {d[key]!r}")
+            check_keys(d[key], [f.name for f in dataclasses.fields(spec)], f"{where}.{key}", ValueError)
+            d[key] = spec(**d[key])
         if "vocabulary" in d:  # JSON gives a list
             d["vocabulary"] = tuple(d["vocabulary"])
+        missing = [f.name for f in dataclasses.fields(cls) if f.name not in d and _required(f)]
+        if missing:
+            raise ValueError(f"{where}: missing field {missing[0]!r}")
         return cls(**d)
 
     def replace(self, **overrides: Any) -> Human0Config:
         return dataclasses.replace(self, **overrides)
+
+
+def _required(f: dataclasses.Field) -> bool:
+    return f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
 
 
 _SIGLIP_SO400M = VisionSpec()
@@ -170,7 +189,36 @@ _REGISTRY: dict[str, Human0Config] = {
         tokenizer="word",
         discriminator=DiscriminatorConfig(dim=64, num_heads=4, mlp_dim=64),
     ),
+    # the evaluation's quick preset on the CPU, sized by measurement (docs/MODEL.md): 128 px
+    # images (a 6 cm object on the table ~10 px wide; 64 tokens of 16 px), 3.3 M parameters,
+    # horizon 16 (30 Hz, replanning every ~8-10 steps), word vocabulary from the training tasks
+    "mini": Human0Config(
+        name="mini",
+        vision=VisionSpec(width=192, depth=3, mlp_dim=384, num_heads=4, image_size=128, patch_size=16),
+        backbone=GemmaSpec(
+            width=256, depth=3, mlp_dim=512, num_heads=4, num_kv_heads=1, head_dim=32, vocab_size=512
+        ),
+        expert=GemmaSpec(
+            width=128, depth=3, mlp_dim=256, num_heads=4, num_kv_heads=1, head_dim=32, vocab_size=0
+        ),
+        action_horizon=16,
+        max_token_len=16,
+        tokenizer="word",
+        discriminator=DiscriminatorConfig(dim=128, num_heads=4, mlp_dim=128),
+    ),
 }
+
+
+def _pi0_twin(cfg: Human0Config) -> Human0Config:
+    """The stock-pi0-projection baseline of a size: pi0's linear projections over vectors padded to
+    32 (re-initialised at 59 by ``ModelSpec.vector_dim`` for the unified space), no discriminator."""
+    return cfg.replace(
+        name=f"pi0-{cfg.name}", projections="pi0", state_dim=32, action_dim=32, discriminator=_NO_DISC
+    )
+
+
+for _base in ("mini", "tiny", "small"):
+    _REGISTRY[f"pi0-{_base}"] = _pi0_twin(_REGISTRY[_base])
 
 
 def list_configs() -> list[str]:

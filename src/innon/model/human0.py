@@ -544,34 +544,39 @@ class Human0(nn.Module):
 
     @classmethod
     def from_pretrained(cls, directory: str | Path, map_location: str | torch.device = "cpu") -> Human0:
-        from safetensors.torch import load_file
+        # every file problem is a ModelFileError (a UserError) naming the file and the field
+        from .files import ModelFileError, load_safetensors, load_tokenizer, read_config, read_json
 
         d = Path(directory)
         cfg_path = d / CONFIG_FILE
         if not cfg_path.is_file():
-            raise FileNotFoundError(
+            raise ModelFileError(
                 f"{cfg_path}: no Human0 config (expected {CONFIG_FILE} from save_pretrained)"
             )
-        meta = json.loads(cfg_path.read_text())
+        meta = read_json(cfg_path)
         if meta.get("format") != FORMAT:
-            raise ValueError(
+            raise ModelFileError(
                 f"{cfg_path}: format {meta.get('format')!r} is not {FORMAT!r} "
                 "(a LeRobot/openpi pi0 directory loads with Human0.from_pi0_checkpoint)"
             )
-        cfg = Human0Config.from_dict(meta["config"])
+        cfg = read_config(cfg_path, meta)
         tokenizer = None
         if (d / "tokenizer.json").is_file():
-            from tokenizers import Tokenizer
-
-            tc = json.loads((d / "tokenizer_config.json").read_text())
+            tc_path = d / "tokenizer_config.json"
+            tc = read_json(tc_path)
+            for key in ("max_len", "bos_id", "pad_id"):
+                if not isinstance(tc.get(key), int):
+                    raise ModelFileError(
+                        f"{tc_path}: field {key!r}: expected an integer, got {tc.get(key)!r}"
+                    )
             tokenizer = PromptTokenizer(
-                Tokenizer.from_file(str(d / "tokenizer.json")), tc["max_len"], tc["bos_id"], tc["pad_id"]
+                load_tokenizer(d / "tokenizer.json"), tc["max_len"], tc["bos_id"], tc["pad_id"]
             )
         model = cls(cfg, tokenizer=tokenizer)
-        state = load_file(str(d / WEIGHTS_FILE), device=str(map_location))
+        state = load_safetensors(d / WEIGHTS_FILE, device=str(map_location))
         missing, unexpected = model.load_state_dict(state, strict=False)
         if missing or unexpected:
-            raise ValueError(
+            raise ModelFileError(
                 f"{d / WEIGHTS_FILE}: missing keys {missing[:5]}, unexpected keys {unexpected[:5]}"
             )
         return model

@@ -139,16 +139,16 @@ class PromptTokenizer:
     @classmethod
     def from_dir(cls, directory: str | Path, max_len: int) -> PromptTokenizer:
         """Load ``tokenizer.json`` (PaliGemma's: BOS ``<bos>`` id 2, pad ``<pad>`` id 0) from a directory."""
-        from tokenizers import Tokenizer
+        from .files import ModelFileError, load_tokenizer
 
         path = Path(directory) / TOKENIZER_FILE
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no tokenizer.json (the PaliGemma tokenizer) in {directory}")
-        tok = Tokenizer.from_file(str(path))
+        tok = load_tokenizer(path)  # a malformed file: one line naming it, not a tokenizers traceback
         bos = tok.token_to_id("<bos>")
         pad = tok.token_to_id("<pad>")
         if bos is None:
-            raise ValueError(f"{path}: tokenizer has no <bos> token")
+            raise ModelFileError(f"{path}: tokenizer has no <bos> token")
         return cls(tok, max_len=max_len, bos_id=bos, pad_id=0 if pad is None else pad)
 
 

@@ -154,16 +154,16 @@ def resolve_checkpoint(path) -> Path:
 
 def load_model(path: Path, device: str = "cpu", weights: str = "auto"):
     """Human0 from ``save_pretrained`` output or a training checkpoint (EMA weights when present)."""
-    from innon.model import Human0, Human0Config
+    from innon.model import Human0
+    from innon.model.files import load_safetensors, read_config, read_json
 
-    meta = json.loads((path / "config.json").read_text())
+    # unreadable files raise ModelFileError (a UserError): one line naming the file and the field
+    meta = read_json(path / "config.json")
     ema = path / "ema.safetensors"
     use_ema = weights == "ema" or (weights == "auto" and ema.is_file())
     if "format" in meta and not use_ema:
         return Human0.from_pretrained(path, map_location=device)
-    from safetensors.torch import load_file
-
-    cfg = Human0Config.from_dict(meta.get("config", meta))
+    cfg = read_config(path / "config.json", meta)
     tokenizer = None
     if (path / "tokenizer.json").is_file():
         from innon.model import PromptTokenizer
@@ -173,7 +173,7 @@ def load_model(path: Path, device: str = "cpu", weights: str = "auto"):
     file = ema if use_ema else path / "model.safetensors"
     if not file.is_file():
         raise CheckpointError(f"{file}: weights file missing")
-    missing, unexpected = model.load_state_dict(load_file(str(file), device=device), strict=False)
+    missing, unexpected = model.load_state_dict(load_safetensors(file, device=device), strict=False)
     if missing or unexpected:
         raise CheckpointError(f"{file}: missing keys {missing[:5]}, unexpected keys {unexpected[:5]}")
     return model.to(device)
