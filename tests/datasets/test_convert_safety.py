@@ -117,6 +117,15 @@ def test_refuses_a_demo_dataset_without_innon_folder(src4, tmp_path):
     assert all_hashes(out) == before
 
 
+def test_the_writer_appends_to_its_own_datasets(tmp_path):
+    out = tmp_path / "ds"
+    LeRobotWriter(out).close()  # no episode yet: no parts folder, but an assembly record
+    for k in range(2):
+        with LeRobotWriter(out) as w:
+            assert w.add_episode(episode(5, "pick", seed=k)) == k
+    assert w.info["total_episodes"] == 2
+
+
 def test_refuses_parts_without_a_manifest(src4, tmp_path):
     out = tmp_path / "parts_only"
     with LeRobotWriter(out) as w:

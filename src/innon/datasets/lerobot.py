@@ -742,7 +742,8 @@ class LeRobotWriter:
         self.robot_type = robot_type
         self.spec = video_spec
         self.chunks_size = chunks_size
-        if (self.root / "meta" / "info.json").is_file() and not (self.root / ".innon" / "parts").is_dir():
+        ours = (self.root / ".innon" / "parts").is_dir() or (self.root / ".innon" / ASSEMBLED_FILE).is_file()
+        if (self.root / "meta" / "info.json").is_file() and not ours:
             # Appending would rewrite its meta files and episode table from our (absent) parts.
             raise DatasetError(
                 str(self.root),
