@@ -34,6 +34,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from innon.errors import UserError
 from innon.space import DIM, FINGERS, SIDES, SLOTS
 
 from .locks import OwnerLock, owner_alive, remove_temporaries, tmp_pid
@@ -65,7 +66,7 @@ DEFAULT_CHUNKS_SIZE = 1000
 MERGED_FEATURES = ("observation.state", "action")
 
 
-class DatasetError(ValueError):
+class DatasetError(UserError, ValueError):
     """Bad episode data or a malformed dataset: names the file/episode and the field."""
 
     def __init__(self, where: str, field: str, problem: str):
@@ -508,16 +509,17 @@ def finalize(
     for slot in slots:
         settle_videos(root, slot, image_keys, chunks_size)  # a writer killed before moving them
     # What this assembly writes; recorded (with the previous record) before writing, so that a
-    # killed assembly still knows every file it may have to remove later.
-    episode_files = [
-        "meta/episodes/chunk-{:03d}/file-{:03d}.parquet".format(*chunk_file(b, chunks_size))
-        for b in range((len(slots) + chunks_size - 1) // chunks_size)
-    ]
-    new_files = {data_path(*chunk_file(s, chunks_size)) for s in slots}
-    new_files |= {video_path(k, *chunk_file(s, chunks_size)) for s in slots for k in image_keys}
-    new_files |= set(episode_files)
-    old_files = _read_assembled(root)
-    _write_assembled(root, old_files | new_files)
+    # killed assembly still knows every file it may have to remove later. Recorded compactly as
+    # slots (a path per file would be ~100 bytes per episode).
+    group = {
+        "chunks_size": int(chunks_size),
+        "image_keys": list(image_keys),
+        "slots": [int(s) for s in slots],
+        "episode_tables": (len(slots) + chunks_size - 1) // chunks_size,
+    }
+    old_groups = _read_assembled(root)
+    new_files, old_files = _assembled_paths([group]), _assembled_paths(old_groups)
+    _write_assembled(root, [*old_groups, group])
     tasks: list[str] = []
     task_index: dict[str, int] = {}
     for p in parts:
@@ -626,7 +628,7 @@ def finalize(
         "splits": {"train": f"0:{len(parts)}"},
     }
     _atomic_write_json(root / "meta" / "info.json", info)
-    _write_assembled(root, new_files)
+    _write_assembled(root, [group])
     return info
 
 
@@ -638,26 +640,45 @@ def finalize_lock(root) -> OwnerLock:
     return OwnerLock(Path(root) / ".innon" / "finalize.lock")
 
 
-def _read_assembled(root: Path) -> set[str]:
+def _read_assembled(root: Path) -> list[dict]:
     path = root / ".innon" / ASSEMBLED_FILE
     if not path.is_file():
-        return set()
+        return []  # assembled by innon before records existed, or never: nothing to remove
     try:
-        files = json.loads(path.read_text())["files"]
+        groups = json.loads(path.read_text())["groups"]
+        for g in groups:
+            ok = all(isinstance(x, int) for x in [g["chunks_size"], g["episode_tables"], *g["slots"]])
+            # A hand-edited record must not name paths outside the dataset's own folders.
+            ok = (
+                ok
+                and g["chunks_size"] > 0
+                and all(isinstance(k, str) and k and "/" not in k and ".." not in k for k in g["image_keys"])
+            )
+            if not ok:
+                raise ValueError(f"bad entry {str(g)[:80]}")
     except (OSError, ValueError, KeyError, TypeError) as e:
-        raise DatasetError(str(path), "files", f"unreadable record of assembled files: {e}") from e
-    # Only paths inside the dataset's own folders (a hand-edited record must not delete elsewhere).
-    return {
-        f
-        for f in files
-        if isinstance(f, str) and f.split("/")[0] in ("data", "videos", "meta") and ".." not in f
-    }
+        raise DatasetError(str(path), "groups", f"unreadable record of assembled files: {e}") from e
+    return groups
 
 
-def _write_assembled(root: Path, files: set[str]) -> None:
-    _atomic_write_json(
-        root / ".innon" / ASSEMBLED_FILE, {"format": "innon.assembled/1", "files": sorted(files)}
-    )
+def _assembled_paths(groups: list[dict]) -> set[str]:
+    """Dataset-relative paths of the data, video and episode-table files the groups describe."""
+    files: set[str] = set()
+    for g in groups:
+        cs = g["chunks_size"]
+        for s in g["slots"]:
+            c, f = chunk_file(s, cs)
+            files.add(data_path(c, f))
+            files.update(video_path(k, c, f) for k in g["image_keys"])
+        files.update(
+            "meta/episodes/chunk-{:03d}/file-{:03d}.parquet".format(*chunk_file(b, cs))
+            for b in range(g["episode_tables"])
+        )
+    return files
+
+
+def _write_assembled(root: Path, groups: list[dict]) -> None:
+    _atomic_write_json(root / ".innon" / ASSEMBLED_FILE, {"format": "innon.assembled/1", "groups": groups})
 
 
 def assembly_temporaries(root) -> list[Path]:
@@ -783,6 +804,29 @@ class LeRobotWriter:
 
 
 # ---------------------------------------------------------------------------------------------- reader
+def _read_json(path: Path) -> dict:
+    """A JSON object from a dataset's meta file; any problem is a DatasetError naming the file."""
+    try:
+        d = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise DatasetError(str(path), "json", f"not valid JSON ({e.msg} at line {e.lineno})") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise DatasetError(str(path), "file", f"cannot be read ({e})") from None
+    if not isinstance(d, dict):
+        raise DatasetError(str(path), "json", f"expected an object, got {type(d).__name__}")
+    return d
+
+
+def _read_parquet(path: Path) -> pa.Table:
+    """A parquet table; a missing, truncated or corrupt file is a DatasetError naming it."""
+    try:
+        return pq.read_table(path)
+    except FileNotFoundError:
+        raise DatasetError(str(path), "file", "missing") from None
+    except (pa.ArrowException, OSError) as e:
+        raise DatasetError(str(path), "parquet", f"unreadable, truncated or corrupt ({e})") from None
+
+
 class LeRobotDataset:
     """Read a unified (LeRobot v3) dataset: info, episode table, frames as numpy, video frames."""
 
@@ -791,30 +835,57 @@ class LeRobotDataset:
         info_path = self.root / "meta" / "info.json"
         if not info_path.is_file():
             raise DatasetError(str(self.root), "meta/info.json", "missing: not a LeRobot v3 dataset")
-        self.info = json.loads(info_path.read_text())
+        self.info = _read_json(info_path)
         if self.info.get("codebase_version") != CODEBASE_VERSION:
             raise DatasetError(
                 str(info_path),
                 "codebase_version",
                 f"{self.info.get('codebase_version')!r}, expected {CODEBASE_VERSION}",
             )
+        # the fields the reader relies on, checked here so that a hand-edited or truncated
+        # info.json is one error naming the file and the field, not a KeyError later
+        for key, types in (
+            ("fps", (int, float)),
+            ("total_episodes", int),
+            ("total_frames", int),
+            ("features", dict),
+        ):
+            if key not in self.info:
+                raise DatasetError(str(info_path), key, "missing")
+            if isinstance(self.info[key], bool) or not isinstance(self.info[key], types):
+                raise DatasetError(str(info_path), key, f"{self.info[key]!r} has the wrong type")
         self.fps = float(self.info["fps"])
+        if not self.fps > 0:
+            raise DatasetError(str(info_path), "fps", f"{self.fps} must be > 0")
         self.features = self.info["features"]
-        self.image_keys = [k for k, v in self.features.items() if v["dtype"] == "video"]
+        self.image_keys = [
+            k for k, v in self.features.items() if isinstance(v, dict) and v.get("dtype") == "video"
+        ]
         files = sorted((self.root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
         if files:
-            tables = [pq.read_table(f) for f in files]
-            self._episodes = pa.concat_tables(tables, promote_options="default")
+            tables = [_read_parquet(f) for f in files]
+            try:
+                self._episodes = pa.concat_tables(tables, promote_options="default")
+            except pa.ArrowInvalid as e:
+                raise DatasetError(
+                    str(self.root / "meta" / "episodes"), "schema", f"files disagree: {e}"
+                ) from None
         else:
             self._episodes = None
-        t = pq.read_table(self.root / "meta" / "tasks.parquet")
+        tasks_path = self.root / "meta" / "tasks.parquet"
+        t = _read_parquet(tasks_path)
+        for col in ("task_index", "task"):
+            if col not in t.column_names:
+                raise DatasetError(str(tasks_path), col, "column missing")
         self.tasks: list[str] = [None] * t.num_rows  # type: ignore[list-item]
         for i, s in zip(t.column("task_index").to_pylist(), t.column("task").to_pylist()):
+            if not 0 <= i < t.num_rows:
+                raise DatasetError(str(tasks_path), "task_index", f"{i} outside 0..{t.num_rows - 1}")
             self.tasks[i] = s
         stats_path = self.root / "meta" / "stats.json"
-        self.stats = json.loads(stats_path.read_text()) if stats_path.is_file() else None
+        self.stats = _read_json(stats_path) if stats_path.is_file() else None
         emb_path = self.root / "meta" / "embodiment_stats.json"
-        self.embodiment_stats = json.loads(emb_path.read_text()) if emb_path.is_file() else None
+        self.embodiment_stats = _read_json(emb_path) if emb_path.is_file() else None
         n = self.num_episodes
         if n != self.info["total_episodes"]:
             raise DatasetError(
@@ -848,7 +919,7 @@ class LeRobotDataset:
         if k not in self._frames_cache:
             ep = self.episode(k)
             path = self.root / data_path(ep["data/chunk_index"], ep["data/file_index"])
-            t = pq.read_table(path)
+            t = _read_parquet(path)
             ep_col = np.asarray(t.column("episode_index"))
             if not (ep_col == k).all():
                 t = t.filter(pa.compute.equal(t.column("episode_index"), k))
