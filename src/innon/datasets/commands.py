@@ -105,7 +105,16 @@ def dataset_summary(root) -> dict:
     from .lerobot import LeRobotDataset
 
     ds = LeRobotDataset(root)
-    eps = ds.episodes(["episode_index", "length", "embodiment", "source", "instruction"])
+    want = ["episode_index", "length", "embodiment", "source", "instruction"]
+    have = ds._episodes.column_names if ds._episodes is not None else want  # noqa: SLF001 (same stage)
+    missing = [c for c in want if c not in have]
+    if missing:  # e.g. a plain LeRobot dataset: innon's columns are not there
+        from .lerobot import DatasetError
+
+        raise DatasetError(
+            f"{root}/meta/episodes", missing[0], "column missing (not a unified innon dataset?)"
+        )
+    eps = ds.episodes(want)
     fps = ds.fps
     by_emb: dict[str, dict] = {}
     by_src: dict[str, dict] = {}
