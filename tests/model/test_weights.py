@@ -161,7 +161,16 @@ def test_prompt_tokenizer_is_pi0_style(tmp_path):
 
 
 def test_registry_and_parameter_counts():
-    assert set(list_configs()) == {"human0", "pi0", "small", "tiny"}
+    assert set(list_configs()) == {
+        "human0",
+        "pi0",
+        "small",
+        "tiny",
+        "mini",
+        "pi0-mini",
+        "pi0-tiny",
+        "pi0-small",
+    }
     with pytest.raises(KeyError, match="known"):
         get_config("huge")
     human0, pi0 = describe(get_config("human0")), describe(get_config("pi0"))
@@ -170,6 +179,20 @@ def test_registry_and_parameter_counts():
     tiny = describe(get_config("tiny"))["total"]
     assert 1e6 < tiny < 1e7
     assert tiny == sum(p.numel() for p in Human0(get_config("tiny")).parameters())
+
+
+def test_mini_configs_for_the_quick_evaluation():
+    mini, twin = get_config("mini"), get_config("pi0-mini")
+    # images large enough for a 6 cm object (~25 px of the 320 px frame) to stay > 6 px wide
+    assert mini.vision.image_size >= 96 and 25 * mini.vision.image_size / 320 > 6
+    assert mini.action_horizon == 16 and mini.tokenizer == "word" and mini.discriminator.enabled
+    assert 1e6 < describe(mini)["total"] < 1e7
+    # the stock-pi0-projection twin: same trunk, pi0's linear 32-d projections, no discriminator
+    assert (twin.projections, twin.state_dim, twin.action_dim) == ("pi0", 32, 32)
+    assert not twin.discriminator.enabled
+    assert (twin.vision, twin.backbone, twin.expert) == (mini.vision, mini.backbone, mini.expert)
+    for name in ("tiny", "small"):
+        assert get_config(f"pi0-{name}").backbone == get_config(name).backbone
 
 
 def test_meta_build_then_materialise_matches(tmp_path, batch):

@@ -28,6 +28,35 @@ def test_registry_holds_the_paper_recipes():
     assert not get_recipe("posttrain-no-discriminator").model.discriminator
     assert get_recipe("posttrain-no-human").data.human_fraction == 0.0
     assert get_recipe("posttrain-pi0").model.config == "pi0"
+
+
+def test_ablations_run_in_both_stages_as_the_paper_does():
+    # w/o human: no human data in either stage, hence no discriminator
+    pre, post = get_recipe("pretrain-no-human"), get_recipe("posttrain-no-human")
+    assert pre.data.human_fraction == post.data.human_fraction == 0.0
+    assert not pre.model.discriminator and not post.model.discriminator
+    assert post.model.init == "runs/pretrain-no-human"
+    # the vanilla model of the probe figure: no discriminator in either stage
+    pre, post = get_recipe("pretrain-no-discriminator"), get_recipe("posttrain-no-discriminator")
+    assert not pre.model.discriminator and not post.model.discriminator
+    assert post.model.init == "runs/pretrain-no-discriminator"
+    assert pre.data == get_recipe("pretrain").data  # the same data as the full model
+    # the quick evaluation's recipes: mini, 70 % human, augmentation, loading in the main process
+    q = get_recipe("eval-quick")
+    assert (q.model.config, q.data.human_fraction, q.data.augment, q.data.num_workers) == (
+        "mini",
+        0.7,
+        True,
+        0,
+    )
+    assert q.model.discriminator and q.model.grl_schedule == "ganin"
+    assert not get_recipe("eval-quick-no-disc").model.discriminator
+    nh = get_recipe("eval-quick-no-human")
+    assert nh.data.human_fraction == 0.0 and not nh.model.discriminator
+    p = get_recipe("eval-quick-pi0")
+    assert (p.model.config, p.model.vector_dim, p.data.human_fraction) == ("pi0-mini", 59, 0.0)
+    r = resolve("eval-quick", ["--data.path", "X", "--steps", "10", "model.disc_steps=2"])
+    assert (r.data.path, r.steps, r.model.disc_steps) == ("X", 10, 2)
     assert (post.optim.beta1, post.optim.beta2, post.optim.clip_norm) == (0.9, 0.95, 1.0)
 
 

@@ -183,18 +183,36 @@ def _register(r: TrainRecipe) -> TrainRecipe:
     return r
 
 
+_PRE = TrainRecipe(
+    name="pretrain",
+    description="Human0 base model from pi0 weights on the in-the-wild mix (EgoDex, ActionNet, PH2D), rebalanced",
+    model=ModelSpec(config="human0", init=_PI0_INIT, gradient_checkpointing=True),
+    data=DataSpec(mixture="pretrain_phsd", root="data"),
+    optim=OptimSpec(lr=2.5e-5, min_lr=2.5e-6, warmup_steps=1000, decay_steps=100_000),
+    steps=100_000,
+    batch_size=160,
+    parallel="fsdp",
+    hardware="8x H200 (torchrun --nproc-per-node 8)",
+    save_every=5000,
+)
+_NO_DISC = dataclasses.replace(_PRE.model, discriminator=False)
+_register(_PRE)
+# The ablations run as the paper does, in BOTH stages: "w/o human" never sees human data (so it
+# has no discriminator: nothing to tell apart), and the vanilla model of the probe figure has no
+# discriminator in pre- or post-training. Each post-training ablation starts from its own base.
 _register(
-    TrainRecipe(
-        name="pretrain",
-        description="Human0 base model from pi0 weights on the in-the-wild mix (EgoDex, ActionNet, PH2D), rebalanced",
-        model=ModelSpec(config="human0", init=_PI0_INIT, gradient_checkpointing=True),
-        data=DataSpec(mixture="pretrain_phsd", root="data"),
-        optim=OptimSpec(lr=2.5e-5, min_lr=2.5e-6, warmup_steps=1000, decay_steps=100_000),
-        steps=100_000,
-        batch_size=160,
-        parallel="fsdp",
-        hardware="8x H200 (torchrun --nproc-per-node 8)",
-        save_every=5000,
+    _PRE.replace(
+        name="pretrain-no-human",
+        description="ablation (w/o human), stage 1: pre-training on the mix's robot episodes only, no discriminator",
+        model=_NO_DISC,
+        data=dataclasses.replace(_PRE.data, human_fraction=0.0),
+    )
+)
+_register(
+    _PRE.replace(
+        name="pretrain-no-discriminator",
+        description="ablation (vanilla), stage 1: pre-training without the embodiment discriminator",
+        model=_NO_DISC,
     )
 )
 _POST = TrainRecipe(
@@ -212,15 +230,16 @@ _register(_POST)
 _register(
     _POST.replace(
         name="posttrain-no-human",
-        description="ablation: post-training on the robot data only",
+        description="ablation (w/o human), stage 2: robot data only, from pretrain-no-human, no discriminator",
+        model=dataclasses.replace(_POST.model, init="runs/pretrain-no-human", discriminator=False),
         data=DataSpec(mixture="posttrain_ontask", root="data", human_fraction=0.0),
     )
 )
 _register(
     _POST.replace(
         name="posttrain-no-discriminator",
-        description="ablation: post-training without the embodiment discriminator (vanilla FM objective)",
-        model=dataclasses.replace(_POST.model, discriminator=False),
+        description="ablation (vanilla), stage 2: no discriminator, from pretrain-no-discriminator",
+        model=dataclasses.replace(_POST.model, init="runs/pretrain-no-discriminator", discriminator=False),
     )
 )
 _register(
@@ -247,6 +266,50 @@ _register(
         keep_last=2,
         log_every=10,
         cpu_threads=1,
+    )
+)
+
+
+# The evaluation's quick preset (innon.evaluation): the mini model from scratch on one generated
+# task dataset (give --data.path), 70 % human, on 2 CPU cores. Its variants differ only as the
+# paper's ablations do; the evaluation may override anything (steps, lr, seed, out_dir).
+_EVAL = TrainRecipe(
+    name="eval-quick",
+    description="evaluation, quick preset: mini from scratch on a generated task (--data.path), 70% human, CPU",
+    model=ModelSpec(config="mini", discriminator=True, disc_weight=0.1),
+    # loading in the main process: a forked loader worker can deadlock in PyAV once the parent has decoded
+    data=DataSpec(mixture="", path="", human_fraction=0.7, augment=True, num_workers=0),
+    optim=OptimSpec(lr=1e-3, min_lr=1e-4, warmup_steps=50, ema_decay=0.99),
+    steps=1500,
+    batch_size=16,
+    hardware="CPU, 1 thread per run",
+    save_every=500,
+    keep_last=1,
+    log_every=25,
+    cpu_threads=1,
+)
+_register(_EVAL)
+_register(
+    _EVAL.replace(
+        name="eval-quick-no-disc",
+        description="evaluation, quick preset: human + robot data, no discriminator",
+        model=dataclasses.replace(_EVAL.model, discriminator=False),
+    )
+)
+_register(
+    _EVAL.replace(
+        name="eval-quick-no-human",
+        description="evaluation, quick preset: robot data only, no discriminator",
+        model=dataclasses.replace(_EVAL.model, discriminator=False),
+        data=dataclasses.replace(_EVAL.data, human_fraction=0.0),
+    )
+)
+_register(
+    _EVAL.replace(
+        name="eval-quick-pi0",
+        description="evaluation, quick preset: stock pi0 projections (pi0-mini at the 59-d width), robot data only",
+        model=ModelSpec(config="pi0-mini", discriminator=False, vector_dim=DIM),
+        data=dataclasses.replace(_EVAL.data, human_fraction=0.0),
     )
 )
 
