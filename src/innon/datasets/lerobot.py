@@ -509,16 +509,17 @@ def finalize(
     for slot in slots:
         settle_videos(root, slot, image_keys, chunks_size)  # a writer killed before moving them
     # What this assembly writes; recorded (with the previous record) before writing, so that a
-    # killed assembly still knows every file it may have to remove later.
-    episode_files = [
-        "meta/episodes/chunk-{:03d}/file-{:03d}.parquet".format(*chunk_file(b, chunks_size))
-        for b in range((len(slots) + chunks_size - 1) // chunks_size)
-    ]
-    new_files = {data_path(*chunk_file(s, chunks_size)) for s in slots}
-    new_files |= {video_path(k, *chunk_file(s, chunks_size)) for s in slots for k in image_keys}
-    new_files |= set(episode_files)
-    old_files = _read_assembled(root)
-    _write_assembled(root, old_files | new_files)
+    # killed assembly still knows every file it may have to remove later. Recorded compactly as
+    # slots (a path per file would be ~100 bytes per episode).
+    group = {
+        "chunks_size": int(chunks_size),
+        "image_keys": list(image_keys),
+        "slots": [int(s) for s in slots],
+        "episode_tables": (len(slots) + chunks_size - 1) // chunks_size,
+    }
+    old_groups = _read_assembled(root)
+    new_files, old_files = _assembled_paths([group]), _assembled_paths(old_groups)
+    _write_assembled(root, [*old_groups, group])
     tasks: list[str] = []
     task_index: dict[str, int] = {}
     for p in parts:
@@ -627,7 +628,7 @@ def finalize(
         "splits": {"train": f"0:{len(parts)}"},
     }
     _atomic_write_json(root / "meta" / "info.json", info)
-    _write_assembled(root, new_files)
+    _write_assembled(root, [group])
     return info
 
 
@@ -639,26 +640,45 @@ def finalize_lock(root) -> OwnerLock:
     return OwnerLock(Path(root) / ".innon" / "finalize.lock")
 
 
-def _read_assembled(root: Path) -> set[str]:
+def _read_assembled(root: Path) -> list[dict]:
     path = root / ".innon" / ASSEMBLED_FILE
     if not path.is_file():
-        return set()
+        return []  # assembled by innon before records existed, or never: nothing to remove
     try:
-        files = json.loads(path.read_text())["files"]
+        groups = json.loads(path.read_text())["groups"]
+        for g in groups:
+            ok = all(isinstance(x, int) for x in [g["chunks_size"], g["episode_tables"], *g["slots"]])
+            # A hand-edited record must not name paths outside the dataset's own folders.
+            ok = (
+                ok
+                and g["chunks_size"] > 0
+                and all(isinstance(k, str) and k and "/" not in k and ".." not in k for k in g["image_keys"])
+            )
+            if not ok:
+                raise ValueError(f"bad entry {str(g)[:80]}")
     except (OSError, ValueError, KeyError, TypeError) as e:
-        raise DatasetError(str(path), "files", f"unreadable record of assembled files: {e}") from e
-    # Only paths inside the dataset's own folders (a hand-edited record must not delete elsewhere).
-    return {
-        f
-        for f in files
-        if isinstance(f, str) and f.split("/")[0] in ("data", "videos", "meta") and ".." not in f
-    }
+        raise DatasetError(str(path), "groups", f"unreadable record of assembled files: {e}") from e
+    return groups
 
 
-def _write_assembled(root: Path, files: set[str]) -> None:
-    _atomic_write_json(
-        root / ".innon" / ASSEMBLED_FILE, {"format": "innon.assembled/1", "files": sorted(files)}
-    )
+def _assembled_paths(groups: list[dict]) -> set[str]:
+    """Dataset-relative paths of the data, video and episode-table files the groups describe."""
+    files: set[str] = set()
+    for g in groups:
+        cs = g["chunks_size"]
+        for s in g["slots"]:
+            c, f = chunk_file(s, cs)
+            files.add(data_path(c, f))
+            files.update(video_path(k, c, f) for k in g["image_keys"])
+        files.update(
+            "meta/episodes/chunk-{:03d}/file-{:03d}.parquet".format(*chunk_file(b, cs))
+            for b in range(g["episode_tables"])
+        )
+    return files
+
+
+def _write_assembled(root: Path, groups: list[dict]) -> None:
+    _atomic_write_json(root / ".innon" / ASSEMBLED_FILE, {"format": "innon.assembled/1", "groups": groups})
 
 
 def assembly_temporaries(root) -> list[Path]:
