@@ -6,6 +6,7 @@ Layout (LeRobot v3.0, checked against a dataset written by LeRobot 0.6.1 itself)
     data/chunk-XXX/file-XXX.parquet  videos/<key>/chunk-XXX/file-XXX.mp4
     meta/embodiment_stats.json       (innon: mergeable masked statistics per embodiment)
     .innon/parts/slot-XXXXXXXXX/     (innon: per-episode parts, the unit of resume and sharding)
+    .innon/assembled.json  .innon/finalize.lock   (innon: what assembly wrote; its owner-named lock)
 
 Every episode occupies one "slot" (its position in the converter's sorted list of source episodes,
 or the order of `add_episode`): its data file and video files are `chunk-{slot // chunks_size}` /
