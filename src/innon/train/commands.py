@@ -28,7 +28,9 @@ class Train:
     dry_run: bool = arg(False, help="print the resolved recipe as JSON and exit")
 
     def run(self) -> int:
-        from .recipes import RecipeError, format_recipes, override_keys, resolve
+        from innon.errors import UserError
+
+        from .recipes import format_recipes, override_keys, resolve
 
         # flags written after the recipe land among the overrides (argparse REMAINDER)
         own = {"--list", "--keys", "--dry-run"}
@@ -46,11 +48,9 @@ class Train:
                 for k, tp in override_keys().items():
                     print(f"  {k:32s} {getattr(tp, '__name__', str(tp))}")
             return 0 if listing else 2
-        try:
-            recipe = resolve(self.recipe, toks)
-        except RecipeError as e:
-            print(f"innon train: {e}")
-            return 2
+        # RecipeError is a UserError: innon.cli prints it as one line on stderr, exit code 2
+        recipe = resolve(self.recipe, toks)
+        recipe.check()  # --batch-size 0, --optim.lr nan, ... refused before anything starts
         if dry:
             print(recipe.to_json())
             return 0
@@ -60,14 +60,12 @@ class Train:
         info = init_distributed()
         try:
             res = train(recipe, info=info)
-        except RecipeError as e:  # e.g. missing pi0 weights or data: a message, not a traceback
-            print(f"innon train {recipe.name}: {e}")
-            return 2
         except (FileNotFoundError, ValueError) as e:
-            if type(e).__name__ not in ("LoaderError", "MixtureError", "DatasetError", "FileNotFoundError"):
+            # missing data or weights: a message, not a traceback (RecipeError, MixtureError and
+            # DatasetError are UserErrors already)
+            if isinstance(e, UserError) or type(e).__name__ not in ("LoaderError", "FileNotFoundError"):
                 raise
-            print(f"innon train {recipe.name}: {e}")
-            return 2
+            raise UserError(f"{recipe.name}: {e}") from e
         finally:
             shutdown(info)
         if info.is_main:

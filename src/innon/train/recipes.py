@@ -10,15 +10,17 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
+from innon.errors import UserError, check_keys, suggest
 from innon.space.layout import DIM
 
 
-class RecipeError(ValueError):
+class RecipeError(UserError, ValueError):
     """Unknown recipe, unknown override key or a value of the wrong type."""
 
 
@@ -129,11 +131,16 @@ class TrainRecipe:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> TrainRecipe:
+    def from_dict(cls, d: dict[str, Any], where: str = "recipe") -> TrainRecipe:
+        """The inverse of :meth:`to_dict`; unknown keys are errors with a suggestion."""
+        check_keys(d, [f.name for f in dataclasses.fields(cls)], where, RecipeError)
         d = dict(d)
-        d["model"] = ModelSpec(**d["model"])
-        d["data"] = DataSpec(**d["data"])
-        d["optim"] = OptimSpec(**d["optim"])
+        for key, spec in (("model", ModelSpec), ("data", DataSpec), ("optim", OptimSpec)):
+            sub = d.get(key, {})
+            if not isinstance(sub, dict):
+                raise RecipeError(f"{where}: {key}: expected a mapping, got {sub!r}")
+            check_keys(sub, [f.name for f in dataclasses.fields(spec)], f"{where}: {key}", RecipeError)
+            d[key] = spec(**sub)
         return cls(**d)
 
     @property
@@ -150,6 +157,7 @@ class TrainRecipe:
         return self.optim.decay_steps or self.steps
 
     def check(self, world_size: int = 1) -> None:
+        _check_values(self)
         per = world_size * self.grad_accum
         if self.batch_size % per:
             raise RecipeError(
@@ -166,6 +174,59 @@ class TrainRecipe:
             )
         if self.model.disc_lr < 0:
             raise RecipeError(f"recipe {self.name}: model.disc_lr must be >= 0 (0: the policy's lr)")
+
+
+# Ranges of the numeric fields (inclusive minimum, or "above" for an exclusive one); every float
+# must also be finite. Checked before a run so that `--batch-size 0` or `--optim.lr nan` is one
+# line naming the key, not a crash (or silently NaN weights) steps later.
+_MIN = {
+    "steps": 1,
+    "batch_size": 1,
+    "grad_accum": 1,
+    "cpu_threads": 0,
+    "save_every": 1,
+    "keep_last": 0,
+    "log_every": 1,
+    "model.disc_weight": 0,
+    "model.grl_coef": 0,
+    "model.grl_ramp_steps": 0,
+    "model.action_horizon": 0,
+    "model.vector_dim": 0,
+    "model.lora_rank": 0,
+    "model.lora_alpha": 1,
+    "data.num_workers": 0,
+    "optim.min_lr": 0,
+    "optim.warmup_steps": 0,
+    "optim.decay_steps": 0,
+    "optim.beta1": 0,
+    "optim.beta2": 0,
+    "optim.weight_decay": 0,
+    "optim.clip_norm": 0,
+    "optim.ema_decay": 0,
+}
+_ABOVE = {"optim.lr": 0, "optim.eps": 0}
+_BELOW = {"optim.beta1": 1, "optim.beta2": 1, "optim.ema_decay": 1}  # exclusive maximum
+
+
+def _check_values(recipe: TrainRecipe) -> None:
+    """Every float finite, every bounded key inside its range (see _MIN/_ABOVE/_BELOW)."""
+    for key in override_keys():
+        obj: Any = recipe
+        for part in key.split("."):
+            obj = getattr(obj, part)
+        if isinstance(obj, bool) or not isinstance(obj, int | float):
+            continue
+        bad = ""
+        if isinstance(obj, float) and not math.isfinite(obj):
+            bad = "must be a finite number"
+        elif key in _MIN and obj < _MIN[key]:
+            bad = f"must be >= {_MIN[key]}"
+        elif key in _ABOVE and obj <= _ABOVE[key]:
+            bad = f"must be > {_ABOVE[key]}"
+        elif key in _BELOW and obj >= _BELOW[key]:
+            bad = f"must be < {_BELOW[key]}"
+        if bad:
+            raise RecipeError(f"recipe {recipe.name}: {key} = {obj!r}: {bad}")
 
 
 # The mixtures are innon.datasets.mixture's registry: `pretrain_phsd` (EgoDex, PH2D, ActionNet,
@@ -371,9 +432,12 @@ def _convert(key: str, tp: Any, text: str) -> Any:
             return False
         raise RecipeError(f"override {key}={text!r}: expected a boolean (true/false)")
     try:
-        return tp(text)
+        value = tp(text)
     except (TypeError, ValueError) as e:
         raise RecipeError(f"override {key}={text!r}: expected {getattr(tp, '__name__', tp)}") from e
+    if isinstance(value, float) and not math.isfinite(value):  # float() takes "nan" and "inf"
+        raise RecipeError(f"override {key}={text!r}: expected a finite number")
+    return value
 
 
 def parse_overrides(tokens: typing.Sequence[str]) -> dict[str, str]:
@@ -422,7 +486,7 @@ def apply_overrides(recipe: TrainRecipe, overrides: typing.Mapping[str, Any]) ->
     for k, v in overrides.items():
         if k not in keys:
             close = [c for c in keys if c.split(".")[-1] == k.split(".")[-1]]
-            hint = f" (did you mean {', '.join(close)}?)" if close else ""
+            hint = f" (did you mean {', '.join(close)}?)" if close else suggest(k, keys)
             raise RecipeError(f"unknown override key {k!r}{hint}; see `innon train --list --keys`")
         val = _convert(k, keys[k], v) if isinstance(v, str) else v
         if "." in k:
