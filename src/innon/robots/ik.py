@@ -60,6 +60,21 @@ class IKOptions:
     sequence_step: float = 0.05  # m: median wrist-target step below which the input is a sequence
     coarse_stride: int = 8  # warm start: levels of every 8^k-th frame, coarse to fine
     single_frame: bool = True  # one frame: the Pinocchio single-frame solver (`single.py`)
+    # branch repair of sequences (`branches.py`; robot actions: on human motion the unreachable frames
+    # break the tracks and the repair costs seconds): only where a step jumps (> floor + ratio x the wrist
+    # target's motion in rad, translation / lever); tracks per direction, frames either side, DLS
+    # iterations per frame of a track, gain of the null-space push away from the limits
+    branch_repair: tuple[str, ...] = ("robot",)  # the sources it runs for; () turns it off
+    jump_floor: float = 0.04
+    jump_ratio: float = 2.0
+    jump_lever: float = 0.3
+    repair_tracks: int = 12
+    repair_margin: int = 128
+    repair_iterations: int = 3
+    repair_restart_iterations: int = 20  # a random seed that does not converge in these is tried again
+    repair_push: float = 0.3
+    repair_unreachable: float = 0.05  # m (+ rotation_weight x rad): frames missed by more are left out
+    repair_merge: float = 0.02  # rad: a track this close to another one restarts elsewhere
 
 
 @dataclass(frozen=True)
@@ -618,7 +633,20 @@ class Retargeter:
             )
             q_hold = q_start
         out = self._run(tg, q_start, q_hold, objective, random_restarts=not strides, thorough=not sequence)
+        if sequence and source in o.branch_repair and T >= 3:
+            out = self._repair_branches(tg, *out)
         return self._result(*out, wv)
+
+    def _repair_branches(self, tg, q, pe, re, *rest):
+        """Where an arm's solution jumps between frames, re-solve around the jump (`branches.py`)."""
+        from .branches import BranchRepair
+
+        rep = BranchRepair(self)
+        pe, re = pe.copy(), re.copy()
+        for i, s in enumerate(SIDES):
+            wv = tg["wv"][:, i]
+            q, pe[:, i], re[:, i] = rep.run(s, q, tg["wrist"][:, i], wv, pe[:, i].copy(), re[:, i].copy())
+        return (q, pe, re, *rest)
 
     def wrist_targets(self, vec, mask, wrists_in_head, source: str) -> np.ndarray:
         """The wrist poses the arms aim at, in the root frame (T, 2, 4, 4).

@@ -1,0 +1,90 @@
+"""Branch repair (`innon.robots.branches`): robot actions along a smooth joint path come back smooth.
+
+Issue 11 item 2: FK of a smooth joint path solved back with the default inverse jumped between
+IK branches (H1 up to 1.4 rad, GR1-T1 3.5 rad in one frame). The largest per-frame arm step must
+stay within 2x that of the true path + 0.02 rad, wrists exact.
+"""
+
+import numpy as np
+import pytest
+
+from innon.robots.branches import jumps
+from innon.robots.ik import IKOptions, Retargeter
+
+from .conftest import get_robot
+
+
+def smooth_joint_path(r, T: int, max_step: float, seed: int) -> np.ndarray:
+    """Random in-limit keys (margin 0.15) joined by smoothstep segments: <= max_step rad per frame."""
+    rng = np.random.default_rng(seed)
+    arm = np.r_[r.groups["left_arm"], r.groups["right_arm"]]
+    keys = [r.random_q(1, rng, margin=0.15)[0]]
+    segments, n = [], 0
+    while n < T:
+        keys.append(r.random_q(1, rng, margin=0.15)[0])
+        d = np.abs(keys[-1] - keys[-2])[arm].max()
+        u = np.linspace(0, 1, int(np.ceil(1.5 * d / max_step)) + 1)[1:]
+        u = u * u * (3 - 2 * u)  # smoothstep: its largest slope is 1.5x the mean
+        segments.append(keys[-2] + u[:, None] * (keys[-1] - keys[-2]))
+        n += len(u)
+    return r.apply_mimic(np.concatenate(segments)[:T])
+
+
+def arm_steps(r, q):
+    arm = np.r_[r.groups["left_arm"], r.groups["right_arm"]]
+    return np.abs(np.diff(q[:, arm], axis=0)).max(-1)
+
+
+# (robot, per-frame step, seed): paths on which the solver without the repair jumps (H1, GR1-T1;
+# G1 did not jump before either and guards against the repair making it worse)
+CASES = [
+    ("g1_inspire", 0.06, 0),
+    ("h1_inspire", 0.03, 2),
+    ("h1_inspire", 0.06, 2),
+    ("gr1t1_fourier", 0.03, 2),
+    ("gr1t1_fourier", 0.06, 1),
+]
+
+
+@pytest.mark.parametrize("name,max_step,seed", CASES)
+def test_smooth_joint_path_comes_back_without_branch_jumps(robots_dir, name, max_step, seed):
+    r = get_robot(name, robots_dir)
+    q_true = smooth_joint_path(r, 150, max_step, seed)
+    hc, mask = r.forward(q_true)
+    res = r.retarget(hc, mask)  # the default: a robot's own actions, the exact inverse
+    true_step = arm_steps(r, q_true).max()
+    got = arm_steps(r, res.q).max()
+    print(f"{name} {max_step} seed {seed}: largest arm step {got:.3f} rad, true {true_step:.3f}")
+    assert got <= 2 * true_step + 0.02, (name, got, true_step)
+    # wrists still exact
+    assert res.wrist_position_error.max() <= 2e-3
+    assert np.degrees(res.wrist_rotation_error.max()) <= 1.0
+
+
+def test_smooth_solution_pays_nothing(humanoid):
+    """Where the fast solution does not jump, the repair leaves it bit for bit (and costs no solve)."""
+    r = humanoid
+    q_true = smooth_joint_path(r, 120, 0.03, 0)
+    hc, mask = r.forward(q_true)
+    a = r.retarget(hc, mask)
+    b = Retargeter(r, IKOptions(branch_repair=())).solve(hc, mask)
+    np.testing.assert_array_equal(a.q, b.q)
+    idx = r.groups["left_arm"]
+    W = r.solver.head_root @ r.frames(q_true)[2][:, 0]  # wrist targets in the root frame
+    assert not jumps(b.q[:, idx], W, np.ones(120, dtype=bool), r.solver.opt).any()
+
+
+def test_jump_detector_flags_steps_the_wrist_motion_does_not_explain(humanoid):
+    r = humanoid
+    q = smooth_joint_path(r, 60, 0.03, 1)
+    idx = r.groups["right_arm"]
+    W = r.solver.head_root @ r.frames(q)[2][:, 1]
+    opt = r.solver.opt
+    valid = np.ones(60, dtype=bool)
+    assert not jumps(q[:, idx], W, valid, opt).any()  # the true path: joints move as the wrist does
+    qj = q[:, idx].copy()
+    qj[30:, 2] += 0.3  # another solution from frame 30 on: the wrist target did not jump
+    found = jumps(qj, W, valid, opt)
+    assert found[29] and found.sum() == 1
+    valid[30] = False  # a missing target is no jump
+    assert not jumps(qj, W, valid, opt).any()
