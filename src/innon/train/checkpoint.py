@@ -30,10 +30,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from innon.errors import UserError
+
 _STEP_RE = re.compile(r"^step_(\d{8})$")
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(UserError, RuntimeError):
     """A checkpoint is missing files or does not fit the run."""
 
 
@@ -57,6 +59,48 @@ def list_checkpoints(root: Path) -> list[tuple[int, Path]]:
 def latest_checkpoint(root: Path) -> Path | None:
     cks = list_checkpoints(root)
     return cks[-1][1] if cks else None
+
+
+def checkpoint_problem(path: Path) -> str:
+    """What makes a complete-looking checkpoint unusable ("" when its files are whole).
+
+    Cheap (no weights loaded): JSON files parse, every safetensors file holds all its tensors, every
+    torch file (optimizer, RNG state) has its zip directory. Catches a checkpoint truncated after the
+    rename, by a full disk, a copy or a sync.
+    """
+    import zipfile
+
+    from innon.model.files import ModelFileError, check_safetensors
+
+    path = Path(path)
+    for f in sorted(path.rglob("*")):
+        if not f.is_file():
+            continue
+        rel = f.relative_to(path)
+        try:
+            if f.suffix == ".json":
+                json.loads(f.read_text())
+            elif f.suffix == ".safetensors":
+                check_safetensors(f)
+            elif f.suffix == ".pt":
+                with zipfile.ZipFile(f) as z:  # torch.save's format; a truncated file has no directory
+                    z.infolist()
+        except ModelFileError as e:
+            return f"{rel}: {str(e).split(': ', 1)[-1]}"
+        except (ValueError, OSError, zipfile.BadZipFile) as e:
+            return f"{rel}: unreadable ({type(e).__name__}: {e})"
+    return ""
+
+
+def latest_usable_checkpoint(root: Path) -> tuple[Path | None, list[tuple[Path, str]]]:
+    """The newest checkpoint whose files are whole, and the newer ones skipped with the reason."""
+    skipped = []
+    for _, p in reversed(list_checkpoints(root)):
+        problem = checkpoint_problem(p)
+        if not problem:
+            return p, skipped
+        skipped.append((p, problem))
+    return None, skipped
 
 
 def _fsync_dir(path: Path) -> None:
@@ -96,11 +140,11 @@ def save_weights(state: Mapping[str, torch.Tensor], path: Path) -> None:
 
 
 def load_weights(path: Path) -> dict[str, torch.Tensor]:
-    from safetensors.torch import load_file
+    from innon.model.files import load_safetensors
 
     if not Path(path).is_file():
         raise CheckpointError(f"{path}: weights file missing")
-    return load_file(str(path))
+    return load_safetensors(path)  # a truncated file: ModelFileError naming it
 
 
 def write_checkpoint(

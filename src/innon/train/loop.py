@@ -380,9 +380,12 @@ def train(
 
     start = 0
     history: list[dict[str, float]] = []
-    latest = ckpt.latest_checkpoint(ck_root) if recipe.resume else None
+    latest, skipped = ckpt.latest_usable_checkpoint(ck_root) if recipe.resume else (None, [])
+    if info.is_main:
+        for bad, why in skipped:  # e.g. truncated by a full disk: fall back to the previous one
+            print(f"--resume: {bad.name} is unusable ({why}); falling back to the previous checkpoint")
     if recipe.resume and latest is None and info.is_main:
-        print(f"--resume: no checkpoint under {ck_root}, starting from step 0")
+        print(f"--resume: no usable checkpoint under {ck_root}, starting from step 0")
     if latest is not None:
         st = ckpt.read_checkpoint(latest, info.rank)
         _load_states(wrapped, opt, latest, st.get("optimizer"), recipe.parallel, info.device)
