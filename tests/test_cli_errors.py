@@ -159,3 +159,10 @@ def test_resume_falls_back_from_a_truncated_newest_checkpoint(tmp_path, capsys):
     assert "falling back to the previous checkpoint" in printed
     assert "resumed from" in printed and "step_00000001 at step 1" in printed
     assert latest_checkpoint(out / "checkpoints").name == "step_00000003"
+
+
+def test_serve_and_probe_on_a_run_directory_without_checkpoints(dataset, tmp_path, capsys):
+    (tmp_path / "run" / "checkpoints").mkdir(parents=True)
+    run = str(tmp_path / "run")
+    assert "no complete checkpoint" in one_line(capsys, ["serve", run, "--port", "0"])
+    assert "without a complete checkpoint" in one_line(capsys, ["probe", run, "--data", str(dataset)])

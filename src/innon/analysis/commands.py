@@ -35,6 +35,8 @@ class Probe:
     seed: int = arg(0, help="split and probe seed")
 
     def run(self) -> int:
+        from innon.errors import UserError
+
         from .probe import ProbeConfig, ProbeError, probe_checkpoint
 
         try:
@@ -48,9 +50,8 @@ class Probe:
                 config=ProbeConfig(epochs=self.epochs, test_fraction=self.test_fraction, seed=self.seed),
                 ema=self.ema,
             )
-        except ProbeError as e:
-            print(f"innon probe: {e}")
-            return 2
+        except ProbeError as e:  # a UserError for innon.cli: one line on stderr, exit code 2
+            raise UserError(str(e)) from e
         cm = res.confusion
         print(f"held-out accuracy {res.accuracy:.3f} (balanced {res.balanced_accuracy:.3f}), "
               f"train {res.train_accuracy:.3f}; {res.n_train} train / {res.n_test} test samples, "

@@ -211,16 +211,12 @@ class DatasetMix:
 
     def run(self) -> int:
         import json as _json
-        import sys
 
-        from .mixture import MixtureError, get_recipe, mix_report
+        from .mixture import get_recipe, mix_report
 
-        try:
-            recipe = get_recipe(self.recipe, self.root or None)
-            report = mix_report(recipe, self.samples, self.seed)
-        except MixtureError as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
+        # a MixtureError is a UserError: innon.cli prints it as one line on stderr, exit code 2
+        recipe = get_recipe(self.recipe, self.root or None)
+        report = mix_report(recipe, self.samples, self.seed)
         if self.json:
             print(_json.dumps(report, indent=2))
             return 0
