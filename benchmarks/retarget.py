@@ -1,6 +1,7 @@
 """Full retargeting (two arms + two hands) against a per-frame loop of pink IK + dex-retargeting.
 
     .venv/bin/python benchmarks/retarget.py [--robot h1_inspire] [--frames 600] [--assets DIR] [--pair-weight W]
+    .venv/bin/python benchmarks/retarget.py --branch-paths g1_inspire,h1_inspire,gr1t1_fourier --frames 300
 
 Same robot description (H1 with Inspire hands: its tip links let dex-retargeting use it as is),
 same inputs, same error measure (our FK of each method's joints against the targets):
@@ -201,6 +202,54 @@ class PinkDex:
         return q
 
 
+def smooth_joint_path(r, T: int, max_step: float, seed: int) -> np.ndarray:
+    """Random in-limit keys (margin 0.15) joined by smoothstep segments: <= max_step rad per frame
+    (the same paths as tests/robots/test_branches.py)."""
+    rng = np.random.default_rng(seed)
+    arm = np.r_[r.groups["left_arm"], r.groups["right_arm"]]
+    keys = [r.random_q(1, rng, margin=0.15)[0]]
+    segments, n = [], 0
+    while n < T:
+        keys.append(r.random_q(1, rng, margin=0.15)[0])
+        d = np.abs(keys[-1] - keys[-2])[arm].max()
+        u = np.linspace(0, 1, int(np.ceil(1.5 * d / max_step)) + 1)[1:]
+        u = u * u * (3 - 2 * u)
+        segments.append(keys[-2] + u[:, None] * (keys[-1] - keys[-2]))
+        n += len(u)
+    return r.apply_mimic(np.concatenate(segments)[:T])
+
+
+def branch_paths(robots, assets: str, T: int, seeds: int) -> None:
+    """Issue 11 item 2: FK of smooth joint paths solved back as robot actions, without and with the
+    branch repair: largest per-frame arm step against the target (2x the true path's + 0.02 rad)."""
+    from innon.robots.ik import IKOptions, Retargeter
+
+    for name in robots:
+        r = load_robot(name, assets=assets, allow_download=False)
+        arm = np.r_[r.groups["left_arm"], r.groups["right_arm"]]
+        solvers = {"before": Retargeter(r, IKOptions(branch_repair=())), "after": r.solver}
+        for label, sv in solvers.items():
+            met, steps, pe, re, dt = 0, [], 0.0, 0.0, []
+            for max_step in (0.03, 0.06):
+                for seed in range(seeds):
+                    q_true = smooth_joint_path(r, T, max_step, seed)
+                    hc, mask = r.forward(q_true)
+                    t0 = time.perf_counter()
+                    res = sv.solve(hc, mask)
+                    dt.append(time.perf_counter() - t0)
+                    target = 2 * np.abs(np.diff(q_true[:, arm], axis=0)).max() + 0.02
+                    step = np.abs(np.diff(res.q[:, arm], axis=0)).max()
+                    met += step <= target
+                    steps.append(f"{step:.3f}/{target:.3f}")
+                    pe = max(pe, res.wrist_position_error.max())
+                    re = max(re, res.wrist_rotation_error.max())
+            print(
+                f"{name} {label}: target met {met}/{len(steps)}; largest step / target (rad) {' '.join(steps)}; "
+                f"wrist max {1e3 * pe:.2f} mm {np.degrees(re):.2f} deg; s per {T} frames "
+                f"median {np.median(dt):.2f} max {max(dt):.2f}"
+            )
+
+
 def fmt(e) -> str:
     return f"{np.median(e):8.3f} / {np.percentile(e, 95):8.3f}"
 
@@ -213,8 +262,17 @@ def main() -> None:
     ap.add_argument(
         "--pair-weight", type=float, default=None, help="ours: DexPilot pair weight (sensitivity)"
     )
+    ap.add_argument(
+        "--branch-paths",
+        default=None,
+        help="robots (comma-separated): only the smooth-path branch-jump measurement, --seeds per step size",
+    )
+    ap.add_argument("--seeds", type=int, default=3)
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if args.branch_paths:
+        branch_paths(args.branch_paths.split(","), args.assets, args.frames, args.seeds)
+        return
     r = load_robot(args.robot, assets=args.assets, allow_download=False)
     if args.pair_weight is not None:
         from innon.robots.ik import IKOptions, Retargeter

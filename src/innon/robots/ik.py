@@ -71,7 +71,9 @@ class IKOptions:
     repair_tracks: int = 12
     repair_margin: int = 128
     repair_iterations: int = 3
-    repair_restart_iterations: int = 20  # a random seed that does not converge in these is tried again
+    repair_restart_iterations: int = (
+        60  # for a random seed (fewer: many never converge; 20 lost 3 of 6 GR1 paths)
+    )
     repair_push: float = 0.3
     repair_unreachable: float = 0.05  # m (+ rotation_weight x rad): frames missed by more are left out
     repair_merge: float = 0.02  # rad: a track this close to another one restarts elsewhere
