@@ -18,7 +18,7 @@ def robot():
 
 def test_robot_demos_succeed_open_loop_in_the_task_env(robot):
     """Planner demos through the robot's exact inverse, replayed open loop with physics (no
-    rendering): the named object is reached first in >= 95 % of 20 seeds."""
+    rendering): the named object is reached first in >= 95 % of 20 seeds and lifted in >= 90 %."""
     task = get_task("language")
     ok, lifted, fails = 0, 0, []
     for seed in range(20):
@@ -37,7 +37,8 @@ def test_robot_demos_succeed_open_loop_in_the_task_env(robot):
         if not s["reach"]:
             fails.append((seed, env.outcome()))
     assert ok >= 19, fails
-    assert lifted >= 1  # the hand can grasp and lift (rate reported in docs/EVALUATION.md)
+    # the scripted grasp lifts the named object (>= 90 %; the shallow grasp before lifted 7/20)
+    assert lifted >= 18, lifted
 
 
 def test_human_plans_are_consistent_and_reach_the_target():

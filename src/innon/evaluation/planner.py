@@ -50,16 +50,31 @@ class PlannerConfig:
     # (`env.matched_planner` sets another robot's); people stand at 1.55-1.75
     human_head_height: tuple[float, float] = (1.37, 1.37)
     speed: tuple[float, float] = (0.85, 1.2)  # multiplier of the nominal timing
-    hover: tuple[float, float] = (0.07, 0.11)  # m above the grasp height before descending
+    hover: tuple[float, float] = (0.10, 0.14)  # m above the grasp height before descending
     lift: tuple[float, float] = (0.08, 0.12)  # m
-    approach_pitch_deg: tuple[float, float] = (35.0, 50.0)  # fingers' down angle at the grasp
+    # The grasp (tuned on training seeds, open loop on innon_humanoid, docs/EVALUATION.md). Its
+    # fingers curl towards the palm and the thumb closes from the side, so a compact object is
+    # scooped from above: fingers steeply down (65-75 deg) behind it, pressing it up into the
+    # palm (a 35-50 deg grasp pinched cubes and cylinders at their top edge and lifted 1/3).
+    approach_pitch_deg: tuple[float, float] = (65.0, 75.0)
+    # a tall object (half height > tall_ratio x its half width: cylinder, egg) would topple under
+    # a palm coming from above: it is grasped round its middle from the side, fingers nearly level
+    tall_ratio: float = 1.2
+    tall_pitch_deg: tuple[float, float] = (15.0, 25.0)
+    # far from the shoulder the arm cannot reach down that steeply: the pitch is capped by
+    # (distance m, max pitch deg) points, interpolated (innon_humanoid reaches 50 deg at 0.59 m)
+    reach_pitch_cap: tuple[tuple[float, float], ...] = ((0.52, 75.0), (0.59, 50.0))
+    grasp_height: float = 0.025  # m: a compact object's grasp point at most this far above the table
+    roll_deg: tuple[float, float] = (-15.0, 0.0)  # wrist roll about the fingers (mirrored per side)
     rest: tuple[float, float, float] = (
         0.2,
         0.22,
         -0.3,
     )  # wrist rest in A (y mirrored per side), clear of objects
     rest_jitter: float = 0.02  # m
-    grasp_point: tuple[float, float, float] = (0.075, 0.0, 0.05)  # object centre in the wrist frame
+    # the object in the wrist frame at the grasp: under the fingers' roots, 2.5 cm towards the
+    # thumb (y mirrored for the right hand), so fingers and thumb close round it
+    grasp_point: tuple[float, float, float] = (0.085, 0.025, 0.055)
     curl_open: float = 0.35  # pre-shaped over the object: fingers half bent, so they do not overshoot it
     curl_rest: float = 0.2
     curl_human_grasp: float = 0.65  # where a human's fingers stop on the object (rendered)
@@ -262,10 +277,24 @@ def _plan_reach_lift(
     # grasp pose: fingers towards the object from the shoulder's side, pitched down
     shoulder = np.array([-0.04, sgn * 0.19, -0.2])
     yaw = np.arctan2(c[1] - shoulder[1], c[0] - shoulder[0]) + rng.uniform(-0.1, 0.1)
-    pitch = np.deg2rad(rng.uniform(*cfg.approach_pitch_deg))
-    roll = sgn * np.deg2rad(rng.uniform(-15.0, 0.0))
+    reach = float(np.linalg.norm(c[:2] - shoulder[:2]))
+    o = instance.target_object
+    across = max(o.size[:2]) if o.primitive in ("box", "ellipsoid") else o.size[0]
+    tall = o.table_object().half_height() > cfg.tall_ratio * across
+    c_grasp = c.copy()
+    if not tall:  # a compact object is scooped low, the fingers' roots behind its lower half
+        c_grasp[2] = min(c[2], -instance.scene.table_below_head + cfg.grasp_height)
+    if tall:
+        pitch_deg = rng.uniform(*cfg.tall_pitch_deg)
+    else:
+        cap = np.interp(reach, *zip(*cfg.reach_pitch_cap))
+        pitch_deg = min(rng.uniform(*cfg.approach_pitch_deg), cap)
+    pitch = np.deg2rad(pitch_deg)
+    roll = sgn * np.deg2rad(rng.uniform(*cfg.roll_deg))
     R_g = grasp_rotation(pitch, yaw, roll)
-    grasp = make_pose(R_g, c - R_g @ np.asarray(cfg.grasp_point))
+    # the grasp point's y is towards the thumb: mirrored for the right hand (thumb at -y)
+    gp = np.asarray(cfg.grasp_point) * [1.0, sgn, 1.0]
+    grasp = make_pose(R_g, c_grasp - R_g @ gp)
     above = grasp.copy()
     above[:3, 3] += [rng.uniform(-0.02, 0.0), rng.uniform(-0.015, 0.015), rng.uniform(*cfg.hover)]
     lifted = grasp.copy()
