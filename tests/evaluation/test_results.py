@@ -106,3 +106,12 @@ def test_check_results_rejects_bad_documents():
 def test_table_keeps_variant_order():
     s = summarize([trial("pi0", "language", "id", 1, True), trial("human0", "language", "id", 1, False)])
     assert main_table(s, ("language",)).splitlines()[2].startswith("| pi0")
+
+
+def test_cells_the_safety_filter_shaped_are_flagged():
+    from innon.evaluation.pipeline import filter_warnings
+
+    calm = [trial("human0", "language", "id", k, True, clip=0.05) for k in range(3)]
+    shaped = [trial("pi0", "language", "ood", k, False, clip=0.9) for k in range(3)]
+    notes = filter_warnings(calm + shaped)
+    assert len(notes) == 1 and "pi0 language/ood" in notes[0] and "90%" in notes[0]

@@ -321,6 +321,23 @@ def run_trials(out: Path, preset: EvalPreset, trained: dict[str, dict[str, Any]]
 
 # --------------------------------------------------------------------------- all
 
+# above this share of joint-steps changed by the safety filter a cell's outcomes are partly the filter's
+FILTER_WARNING = 0.3
+
+
+def filter_warnings(trials: Sequence[TrialRecord]) -> list[str]:
+    """A note per cell whose trials the safety filter shaped (their commands were not the policy's)."""
+    cells: dict[tuple[str, str], list[float]] = {}
+    for t in trials:
+        cells.setdefault((t.variant, t.key), []).append(t.clip_fraction)
+    return [
+        f"**{v} {k}: the safety filter changed {sum(c) / len(c):.0%} of the joint-steps** (the policy's "
+        "chunks ask for more than the joints' velocity limits, i.e. its predictions jump): these "
+        "outcomes are partly the filter's, not the policy's"
+        for (v, k), c in cells.items()
+        if sum(c) / len(c) > FILTER_WARNING
+    ]
+
 
 def run_eval(preset: EvalPreset, out: Path, progress: bool = True, title: str = "") -> EvalRun:
     """The whole evaluation of ``preset`` into ``out`` (see the module docstring)."""
@@ -355,6 +372,7 @@ def run_eval(preset: EvalPreset, out: Path, progress: bool = True, title: str = 
         f"{preset.steps} training steps per variant (model {preset.model_config}, pi0 twin {preset.pi0_config}).",
     ]
     notes = [
+        *filter_warnings(trials),
         f"probe box plot: {box}; confusion matrices: {out / 'probe'}/VARIANT/probe_confusion.png",
         f"videos: {out / 'videos'}",
         f"largest share of joint-steps the safety filter changed in one trial: {clip:.1%}",

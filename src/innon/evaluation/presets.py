@@ -131,7 +131,7 @@ _register(
         budget="<= 10 min",
         human_episodes=16,
         robot_episodes=8,
-        steps=200,
+        steps=300,
         trials=4,
         video_trials=1,
     )

@@ -117,8 +117,8 @@ def model_probe(
 
     kw: dict[str, Any] = {}
     used = "intermediate tokens (mean-pooled visual, state latent, state token)"
-    if "features" in inspect.signature(probe_checkpoint).parameters:
-        kw["features"] = features
+    if "feature_set" in inspect.signature(probe_checkpoint).parameters:  # innon.analysis's feature sets
+        kw["feature_set"] = features
         used = features
     res, paths = probe_checkpoint(
         checkpoint, list(data), out, samples_per_episode=samples_per_episode,
