@@ -106,3 +106,40 @@ def test_human_and_robot_views_of_the_same_table_match(robot):
     band = (slice(60, 110), slice(120, 200))  # the far middle of the table: no arm there at rest
     assert np.abs(img_r[band] - img_h[band]).mean() < 4.0
     assert img_h[band].mean() > 100  # lit by the scene's lights, not the headlight alone
+
+
+def test_pick_place_success_needs_grasp_then_a_released_object_resting_in_the_box(robot):
+    inst = get_task("pick_place").sample(0, "id")
+    k, box = inst.target, inst.container
+    with TaskEnv(robot, inst) as env:
+        assert env.success() == {"grasp": False, "place": False}
+        box_p = env.object_positions()[box]
+        inside = box_p + [0.0, 0.0, 0.03]  # above the box floor, inside its walls
+        # dropped into the box without a grasp first: no success
+        env.place_object(k, inside)
+        for _ in range(20):
+            env.step()
+        assert env.success() == {"grasp": False, "place": False}
+        assert np.linalg.norm(env.object_positions()[k][:2] - box_p[:2]) < 0.02  # it rests in the box
+        # grasped: raised into a hand
+        env.reset()
+        tip = env.hand_points()[np.argmax(env.hand_points()[:, 2])]
+        env.place_object(k, tip)
+        env.step()
+        assert env.success() == {"grasp": True, "place": False}, env.outcome()
+        # released beside the box on the table: not placed
+        beside = env.object_positions()[box] + [0.0, 0.17, 0.0]
+        env.place_object(k, beside)
+        for _ in range(15):
+            env.step()
+        assert env.success() == {"grasp": True, "place": False}
+        # released into the box, coming to rest there, no hand near: placed (latched)
+        env.place_object(k, inside)
+        for _ in range(15):
+            env.step()
+        assert env.success() == {"grasp": True, "place": True}, env.outcome()
+        env.place_object(k, beside)
+        env.step()
+        assert env.success()["place"]
+        # the box itself did not move
+        assert np.allclose(env.object_positions()[box], box_p, atol=2e-3)

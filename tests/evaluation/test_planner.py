@@ -94,3 +94,24 @@ def test_plans_reproduce_from_seeds_and_vary_between_them(robot):
     assert np.array_equal(r1.state, r2.state) and r1.embodiment == robot.name
     with pytest.raises(ValueError, match="embodiment"):
         plan(inst, "dog")
+
+
+def test_pick_place_demos_open_loop(robot):
+    """Pick-and-place demos replayed open loop: in the robot's reach, the object grasped in >= 90 %
+    of 20 seeds; placing is measured (docs/EVALUATION.md), the floor here only guards it."""
+    task = get_task("pick_place")
+    grasp = place = 0
+    for seed in range(20):
+        inst = task.sample(seed, "id")
+        p = plan(inst, robot)
+        assert p.events["retract"] > p.events["release"] > p.events["lower"] > p.events["carry"]
+        res = robot.retarget(p.state, p.mask, source="robot")
+        assert res.reached.mean() > 0.95, (seed, "plan out of the robot's reach")
+        with TaskEnv(robot, inst, q0=res.q[0]) as env:
+            for t in range(1, len(res.q)):
+                env.send_joint_targets(res.q[t])
+                env.step()
+            s = env.success()
+        grasp += s["grasp"]
+        place += s["place"]
+    assert grasp >= 18 and place >= 5, (grasp, place)

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from innon.evaluation.tasks import (
@@ -68,3 +69,21 @@ def test_seed_spaces_are_disjoint():
     assert min(eval_seeds(5)) == EVAL_SEED_OFFSET
     with pytest.raises(ValueError):
         train_seeds(10, start=EVAL_SEED_OFFSET - 5)
+
+
+def test_pick_place_instances():
+    t = get_task("pick_place")
+    assert t.stages == ("grasp", "place") and "pick_place" in list_tasks()
+    assert t.sample(3, "id") == t.sample(3, "id") and t.sample(3, "id") != t.sample(3, "ood")
+    for seed in range(100):
+        inst = t.sample(seed, "id")
+        obj, box = inst.target_object, inst.objects[inst.container]
+        assert box.primitive == "bin" and inst.instruction.endswith("box")
+        assert f"{obj.colour} {obj.shape}" in inst.instruction
+        assert obj.colour in ID_COLOURS and obj.shape in ID_SHAPES
+        assert not set(inst.instruction.split()) & OOD_WORDS
+        # the box is clear of the object and on the picking hand's side
+        assert np.hypot(obj.xy[0] - box.xy[0], obj.xy[1] - box.xy[1]) >= 0.17
+        assert box.xy[1] * np.sign(obj.xy[1]) > -0.06
+        ood = t.sample(seed, "ood")
+        assert ood.target_object.colour in OOD_COLOURS and ood.target_object.shape in OOD_SHAPES

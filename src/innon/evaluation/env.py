@@ -8,6 +8,9 @@ every `step()` it updates the task's staged success, latched over the trial:
   close to any other object (the paper's language-following criterion).
 - ``lift``: the named object rose ``lift_height`` above its rest height while a hand was at it
   (a grasp that holds it against gravity; physics judges it), after ``reach``.
+- pick_place ``grasp``: the object rose ``lift_height`` while a hand was at it; ``place``: after
+  ``grasp``, the object came to rest (speed < ``rest_speed``) inside the container's inner
+  footprint, its centre below the rim, with no hand within ``release_tol`` (released).
 
 Images are rendered only when asked (`get_images`), so a closed loop renders at replans only.
 """
@@ -32,6 +35,8 @@ class TaskEnvConfig:
     lift_height: float = 0.04  # m above the object's rest height
     sim: MujocoRobotConfig = field(default_factory=MujocoRobotConfig)  # its tabletop is replaced
     settle_steps: int = 3  # control ticks after reset, so objects rest on the table
+    rest_speed: float = 0.05  # m/s: an object slower than this rests (pick_place)
+    release_tol: float = 0.01  # m: no hand link this close to a placed object (pick_place)
 
 
 def object_distance(points: np.ndarray, pos: np.ndarray, R: np.ndarray, primitive: str, size) -> np.ndarray:
@@ -49,6 +54,8 @@ def object_distance(points: np.ndarray, pos: np.ndarray, R: np.ndarray, primitiv
     if primitive == "capsule":
         z = np.clip(p[:, 2], -s[1], s[1])
         return np.linalg.norm(p - np.stack([0 * z, 0 * z, z], -1), axis=-1) - s[0]
+    if primitive == "bin":  # the container's outer box (reaching it, not into it)
+        return object_distance(points, pos, R, "box", size)
     if primitive == "ellipsoid":
         # scaled-sphere approximation: exact on the axes, within a few mm for our sizes
         return (np.linalg.norm(p / s[:3], axis=-1) - 1.0) * s[:3].min()
@@ -145,6 +152,7 @@ class TaskEnv(MujocoRobot):
         self._first_time: float | None = None
         self._min_dist = np.full(len(self.instance.objects), np.inf)
         self._lifted = False
+        self._placed = False
         self._max_rise = 0.0
         for _ in range(self.env_cfg.settle_steps):
             mujoco.mj_step(m, d, nstep=self.cfg.physics_substeps)
@@ -202,11 +210,31 @@ class TaskEnv(MujocoRobot):
         self._max_rise = max(self._max_rise, rise)
         # held up by a hand (not flung): the hand is still at the object
         held = dist[self.instance.target] < self.env_cfg.reach_tol
-        if self._first == self.instance.target and rise > self.env_cfg.lift_height and held:
+        first_ok = self._first == self.instance.target or self.instance.task != "language"
+        if first_ok and rise > self.env_cfg.lift_height and held:
             self._lifted = True
+        if self.instance.container >= 0 and self._lifted and not self._placed:
+            self._placed = self._in_container(dist[self.instance.target])
+
+    def _in_container(self, hand_dist: float) -> bool:
+        """The target at rest inside the container's inner footprint, below its rim, released."""
+        from innon.sim.tabletop import BIN_WALL
+
+        inst, d = self.instance, self.data
+        k, b = inst.target, self._obj_bodies[inst.container]
+        box = inst.objects[inst.container]
+        p = (d.xpos[self._obj_bodies[k]] - d.xpos[b]) @ d.xmat[b].reshape(3, 3)  # in the box frame
+        hx, hy, hz = box.size[:3]
+        inside = abs(p[0]) < hx - BIN_WALL and abs(p[1]) < hy - BIN_WALL and -hz < p[2] < hz
+        dof = self.model.jnt_dofadr[self.model.joint(f"{inst.objects[k].name}_free").id]
+        resting = float(np.linalg.norm(d.qvel[dof : dof + 3])) < self.env_cfg.rest_speed
+        return bool(inside and resting and hand_dist > self.env_cfg.release_tol)
 
     def success(self) -> dict[str, bool]:
-        """Staged success so far, latched: {"reach": ..., "lift": ...}."""
+        """Staged success so far, latched: language {"reach", "lift"}, pick_place {"grasp",
+        "place"}."""
+        if self.instance.task == "pick_place":
+            return {"grasp": bool(self._lifted), "place": bool(self._lifted and self._placed)}
         reach = self._first is not None and self._first == self.instance.target
         return {"reach": bool(reach), "lift": bool(reach and self._lifted)}
 

@@ -81,8 +81,21 @@ class PlannerConfig:
     curl_robot_grasp: float = 1.0  # the robot squeezes: its fingers stop on the object by contact
     tail_s: float = 0.3  # hold after the lift
     durations: dict[str, float] = field(
-        default_factory=lambda: {"start": 0.15, "reach": 0.9, "descend": 0.45, "close": 0.3, "lift": 0.5}
+        default_factory=lambda: {
+            "start": 0.15,
+            "reach": 0.9,
+            "descend": 0.45,
+            "close": 0.3,
+            "lift": 0.5,
+            # pick and place only
+            "carry": 0.9,
+            "lower": 0.45,
+            "release": 0.3,
+            "retract": 0.45,
+        }
     )
+    release_drop: float = 0.015  # m: the object's bottom above the box floor when released
+    rim_clearance: float = 0.03  # m: the carried object's bottom above the box rim
 
 
 DEFAULT_PLANNER = PlannerConfig()
@@ -230,7 +243,7 @@ def plan(
         if isinstance(rng_or_seed, np.random.Generator)
         else np.random.default_rng([0x9A7, instance.seed if rng_or_seed is None else int(rng_or_seed)])
     )
-    if instance.task != "language":
+    if instance.task not in ("language", "pick_place"):
         raise NotImplementedError(f"no planner for task {instance.task!r} yet")
     return _plan_reach_lift(instance, embodiment, rng, cfg)
 
@@ -273,11 +286,19 @@ def _plan_reach_lift(
     t_close = t_descend + frames["descend"]
     t_lift = t_close + frames["close"]
     t_hold = t_lift + frames["lift"]
-    n = t_hold + int(round(cfg.tail_s * fps)) + 1  # T + 1 frames
+    place = instance.container >= 0  # pick and place: carry, lower into the box, release, retract
+    t_carry = t_hold + frames["carry"]
+    t_lower = t_carry + frames["lower"]
+    t_open = t_lower + frames["release"]
+    t_end = t_open + frames["retract"] if place else t_hold
+    n = t_end + int(round(cfg.tail_s * fps)) + 1  # T + 1 frames
     # grasp pose: fingers towards the object from the shoulder's side, pitched down
     shoulder = np.array([-0.04, sgn * 0.19, -0.2])
     yaw = np.arctan2(c[1] - shoulder[1], c[0] - shoulder[0]) + rng.uniform(-0.1, 0.1)
     reach = float(np.linalg.norm(c[:2] - shoulder[:2]))
+    if place:  # the grasp's pitch must also reach down into the box
+        box_c = _object_centre_A(instance, instance.container, cfg)
+        reach = max(reach, float(np.linalg.norm(box_c[:2] - shoulder[:2])))
     o = instance.target_object
     across = max(o.size[:2]) if o.primitive in ("box", "ellipsoid") else o.size[0]
     tall = o.table_object().half_height() > cfg.tall_ratio * across
@@ -299,6 +320,24 @@ def _plan_reach_lift(
     above[:3, 3] += [rng.uniform(-0.02, 0.0), rng.uniform(-0.015, 0.015), rng.uniform(*cfg.hover)]
     lifted = grasp.copy()
     lifted[:3, 3] += [0.0, 0.0, rng.uniform(*cfg.lift)]
+    if place:
+        from innon.sim.tabletop import BIN_WALL
+
+        # the object's centre over the box (a little jitter), released just above its floor,
+        # carried with its bottom clear of the rim; the wrist keeps the grasp's rotation
+        top = -instance.scene.table_below_head
+        hh = o.table_object().half_height()
+        box_hz = instance.objects[instance.container].size[2]
+        drop = np.array(
+            [*(box_c[:2] + rng.uniform(-0.015, 0.015, 2)), top + BIN_WALL + hh + cfg.release_drop]
+        )
+        carry_c = drop + [0.0, 0.0, 2 * box_hz + cfg.rim_clearance - cfg.release_drop - BIN_WALL]
+        lowered, carried = grasp.copy(), grasp.copy()
+        lowered[:3, 3] += drop - c_grasp
+        carried[:3, 3] += carry_c - c_grasp
+        carried[2, 3] = max(carried[2, 3], lifted[2, 3])
+        retracted = lowered.copy()
+        retracted[:3, 3] += [-0.03, 0.0, rng.uniform(*cfg.lift)]
     wrists = np.empty((n, 2, 4, 4))
     for k, s in enumerate(SIDES):
         rest = rest_pose(
@@ -313,6 +352,8 @@ def _plan_reach_lift(
                 (t_lift, grasp),
                 (t_hold, lifted),
             ]
+            if place:
+                keys += [(t_carry, carried), (t_lower, lowered), (t_open, lowered), (t_end, retracted)]
         else:
             drift = rest.copy()
             drift[:3, 3] += rng.normal(0, 0.01, 3)
@@ -328,11 +369,14 @@ def _plan_reach_lift(
             (t_descend, cfg.curl_open),
             (t_close, cfg.curl_open),
             (t_lift, grasp_curl),
+            *([(t_lower, grasp_curl), (t_open, cfg.curl_open)] if place else []),
         ],
         n,
     )
     curl[:, 1 - a] = r0[1 - a]
     events = {"reach": t_reach, "descend": t_descend, "close": t_close, "lift": t_lift, "hold": t_hold}
+    if place:
+        events.update(carry=t_hold, lower=t_carry, release=t_lower, retract=t_open)
     if human:
         return _human_plan(instance, side, rng, cfg, wrists, curl, c, t_reach, t_hold, events)
     return _robot_plan(instance, embodiment, side, cfg, wrists, curl, events)

@@ -49,16 +49,20 @@ OOD_SHAPES = {
 ID_TEMPLATES = ("pick up the {obj}", "grab the {obj}")
 OOD_TEMPLATES = ("fetch the {obj}", "lift the {obj}")
 
-ID_WORDS = (
-    frozenset(w for t in ID_TEMPLATES for w in t.replace("{obj}", "").split())
-    | frozenset(ID_COLOURS)
-    | frozenset(ID_SHAPES)
-)
-# words that occur only in O.O.D. instances (the test checks robot data never holds them)
+# pick and place: the container is always "the box"; the verbs and prepositions differ
+PLACE_ID_TEMPLATES = ("put the {obj} in the box", "place the {obj} in the box")
+PLACE_OOD_TEMPLATES = ("drop the {obj} into the box", "move the {obj} to the box")
+
+
+def _words(templates) -> frozenset[str]:
+    return frozenset(w for t in templates for w in t.replace("{obj}", "").split())
+
+
+ID_WORDS = _words(ID_TEMPLATES + PLACE_ID_TEMPLATES) | frozenset(ID_COLOURS) | frozenset(ID_SHAPES)
+# words that occur only in O.O.D. instances, of every task (the test checks robot data never
+# holds them)
 OOD_WORDS = (
-    frozenset(w for t in OOD_TEMPLATES for w in t.replace("{obj}", "").split())
-    | frozenset(OOD_COLOURS)
-    | frozenset(OOD_SHAPES)
+    _words(OOD_TEMPLATES + PLACE_OOD_TEMPLATES) | frozenset(OOD_COLOURS) | frozenset(OOD_SHAPES)
 ) - ID_WORDS
 
 
@@ -89,11 +93,12 @@ class TaskObject:
     colour: str  # the colour word
     primitive: str  # MuJoCo primitive (box, cylinder, sphere, ellipsoid)
     rgba: tuple[float, float, float, float]
-    size: tuple[float, ...]  # MuJoCo geom size
+    size: tuple[float, ...]  # MuJoCo geom size (a "bin": outer half extents)
     xy: tuple[float, float]  # on the table top, relative to the table centre (m)
+    mass: float = 0.08  # kg
 
     def table_object(self) -> TableObject:
-        return TableObject(self.name, self.primitive, self.size, self.xy, self.rgba)
+        return TableObject(self.name, self.primitive, self.size, self.xy, self.rgba, self.mass)
 
 
 @dataclass(frozen=True)
@@ -243,7 +248,76 @@ class LanguageTask(Task):
         )
 
 
-_TASKS: dict[str, Task] = {t.name: t for t in (LanguageTask(),)}
+# the container of pick and place: an open box (floor and walls), heavy enough not to slide
+CONTAINER_SIZE = (0.085, 0.085, 0.03)  # outer half extents (m): 17 x 17 cm, 6 cm deep
+CONTAINER_MASS = 0.4  # kg
+ID_CONTAINER_COLOURS = ((0.55, 0.40, 0.25, 1.0), (0.35, 0.35, 0.40, 1.0))
+OOD_CONTAINER_COLOURS = ((0.10, 0.45, 0.55, 1.0), (0.80, 0.20, 0.45, 1.0))
+CONTAINER_X = (-0.1, 0.05)
+PLACE_SEPARATION = 0.17  # object to container centre: the object starts clear of the box
+CONTAINER_REACH = 0.54  # m from the picking hand's shoulder (the planner's reach, planner.py)
+
+
+class PickPlaceTask(Task):
+    """One object and an open box; the instruction names the object ("put the red cube in the
+    box"). Success (physics): the object grasped and lifted, then resting inside the box's
+    footprint below its rim, released (`env.TaskEnv`)."""
+
+    name = "pick_place"
+    stages = ("grasp", "place")
+    horizon_s = 7.0
+
+    def sample(self, seed: int, split: str) -> TaskInstance:
+        _check_split(split)
+        seed = int(seed)
+        rng = np.random.default_rng([0x91C, seed, SPLITS.index(split)])
+        if split == "id":
+            colours, shapes, templates, boxes = (
+                ID_COLOURS,
+                ID_SHAPES,
+                PLACE_ID_TEMPLATES,
+                ID_CONTAINER_COLOURS,
+            )
+        else:
+            colours, shapes, templates = OOD_COLOURS, OOD_SHAPES, PLACE_ID_TEMPLATES + PLACE_OOD_TEMPLATES
+            boxes = OOD_CONTAINER_COLOURS
+        c, sh = str(rng.choice(sorted(colours))), str(rng.choice(sorted(shapes)))
+        for _ in range(1000):
+            oxy = np.array([rng.uniform(*PLACE_X), rng.uniform(*PLACE_Y)])
+            side = 1.0 if oxy[1] > 0 else -1.0
+            bxy = np.array([rng.uniform(*CONTAINER_X), side * rng.uniform(-0.05, 0.2)])
+            shoulder = np.array([-0.04 - TABLE_DISTANCE, side * 0.19])  # in table coordinates
+            if (
+                np.linalg.norm(oxy - bxy) >= PLACE_SEPARATION
+                and np.linalg.norm(bxy - shoulder) <= CONTAINER_REACH
+            ):
+                break
+        else:  # pragma: no cover
+            raise RuntimeError("cannot place an object and a container")
+        obj = _object(rng, c, colours[c], sh, shapes[sh], (float(oxy[0]), float(oxy[1])))
+        box = TaskObject(
+            name="container",
+            shape="box",
+            colour="",
+            primitive="bin",
+            rgba=tuple(float(v) for v in boxes[rng.integers(len(boxes))]),
+            size=CONTAINER_SIZE,
+            xy=(float(bxy[0]), float(bxy[1])),
+            mass=CONTAINER_MASS,
+        )
+        return TaskInstance(
+            task=self.name,
+            split=split,
+            seed=seed,
+            objects=(obj, box),
+            target=0,
+            instruction=str(rng.choice(templates)).format(obj=f"{c} {sh}"),
+            scene=_scene(rng, split),
+            container=1,
+        )
+
+
+_TASKS: dict[str, Task] = {t.name: t for t in (LanguageTask(), PickPlaceTask())}
 
 
 def register_task(task: Task) -> Task:

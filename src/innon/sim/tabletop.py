@@ -36,6 +36,9 @@ SHAPES = {
 }
 # contact bits: table and floor 1; objects 1 | 2; robot hands 2 (touch objects, not the table)
 OBJECT_BITS, HAND_BIT = 3, 2
+# a "bin" (container): an open box of size (half x, half y, half height) outer, these walls;
+# like the table, hands pass through it (bit 1 only) and objects rest in it
+BIN_WALL = 0.006  # m
 
 
 @dataclass(frozen=True)
@@ -50,7 +53,9 @@ class TableObject:
     def half_height(self) -> float:
         """Height of the object's centre above the table top when it stands upright."""
         s = self.size
-        return {"sphere": s[0], "capsule": s[0] + s[-1]}.get(self.shape, s[-1])
+        if self.shape == "sphere":
+            return s[0]
+        return s[0] + s[-1] if self.shape == "capsule" else s[-1]
 
 
 DEFAULT_OBJECTS = (
@@ -127,10 +132,13 @@ def add_tabletop(spec: mujoco.MjSpec, cfg: TabletopConfig = TabletopConfig()) ->
             conaffinity=0,
         )
     for o in cfg.objects:
-        if o.shape not in SHAPES:
-            raise ValueError(f"table object {o.name}: unknown shape {o.shape!r} ({', '.join(SHAPES)})")
+        if o.shape not in SHAPES and o.shape != "bin":
+            raise ValueError(f"table object {o.name}: unknown shape {o.shape!r} ({', '.join(SHAPES)}, bin)")
         body = spec.worldbody.add_body(name=o.name, pos=[cfg.table_distance + o.xy[0], o.xy[1], 0.8])
         body.add_freejoint(name=f"{o.name}_free")
+        if o.shape == "bin":
+            _add_bin(body, o)
+            continue
         body.add_geom(
             name=o.name,
             type=SHAPES[o.shape],
@@ -144,6 +152,31 @@ def add_tabletop(spec: mujoco.MjSpec, cfg: TabletopConfig = TabletopConfig()) ->
         )
     _set_lights(spec, cfg)
     spec.worldbody.add_camera(name="head", pos=[0, 0, 1.6], fovy=float(cfg.camera.fovy))
+
+
+def _add_bin(body, o: TableObject) -> None:
+    """A floor and four walls (box geoms; the first, the floor, is named like the object)."""
+    hx, hy, hz = o.size[:3]
+    w = BIN_WALL / 2
+    parts = [
+        (o.name, [hx, hy, w], [0, 0, -hz + w]),
+        (f"{o.name}_wall0", [w, hy, hz], [hx - w, 0, 0]),
+        (f"{o.name}_wall1", [w, hy, hz], [-hx + w, 0, 0]),
+        (f"{o.name}_wall2", [hx, w, hz], [0, hy - w, 0]),
+        (f"{o.name}_wall3", [hx, w, hz], [0, -hy + w, 0]),
+    ]
+    for name, size, pos in parts:
+        body.add_geom(
+            name=name,
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=size,
+            pos=pos,
+            rgba=list(o.rgba),
+            mass=float(o.mass) / len(parts),
+            friction=[1.0, 0.01, 0.001],
+            contype=1,
+            conaffinity=1,  # objects and the table, not hands
+        )
 
 
 def fit_table(scene: Scene, head_height: float, cfg: TabletopConfig = TabletopConfig()) -> None:
