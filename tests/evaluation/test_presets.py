@@ -54,3 +54,12 @@ def test_variants_map_to_recipes(tmp_path):
         variant_recipe("human0-no-human", bad, data, tmp_path / "x")
     with pytest.raises(VariantError):
         get_variant("human0-no-humans")
+
+
+def test_few_shot_robot_episodes_per_task():
+    full = get_preset("full")
+    assert (
+        full.robot_episodes_of("bimanual") == 1 and full.robot_episodes_of("language") == full.robot_episodes
+    )
+    with pytest.raises(PresetError, match="TASK=N"):
+        with_overrides(full, {"task_robot_episodes": ("bimanual",)})

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .results import TrialRecord
+from .results import TrialRecord, compositional
 
 # a command that differs from the broker's target by more than this was changed by the filter
 CLIP_TOLERANCE = 1e-4  # rad (m for prismatic joints)
@@ -37,8 +37,9 @@ class ClosedLoopConfig:
     # (rendering is most of a trial's time on a CPU), 1 for videos
     image_every: int = 0
     ensemble: bool = False
-    velocity_scale: float = 0.8
-    max_accel: float = 30.0  # not the runtime's 6: there the filter decided lifts (docs/EVALUATION.md)
+    # not the runtime's 0.8 and 6 rad/s^2: with those the filter decided lifts (docs/EVALUATION.md)
+    velocity_scale: float = 1.0
+    max_accel: float = 30.0
     max_replan_jump: float = 0.05
     limit_margin: float = 0.05
     stop_on_success: bool = True
@@ -183,7 +184,8 @@ def run_trial(
         task=instance.task,
         split=instance.split,
         seed=int(instance.seed),
-        success=bool(stages.get(head, False)),
+        # compositional: the headline stage counts only after every earlier stage (Table 2's rule)
+        success=bool(compositional(stages, task.stages).get(head, False)),
         stages=stages,
         steps=steps,
         seconds=steps * rt.dt,

@@ -106,15 +106,14 @@ def generate_data(out: Path, preset: EvalPreset, progress: bool = True) -> dict[
             done[task] = json.loads(marker.read_text())
             _log(f"data: reusing {root}")
             continue
-        _log(
-            f"data: {task}: {preset.human_episodes} human + {preset.robot_episodes} robot episodes -> {root}"
-        )
+        n_robot = preset.robot_episodes_of(task)
+        _log(f"data: {task}: {preset.human_episodes} human + {n_robot} robot episodes -> {root}")
         t0 = time.perf_counter()
         info = generate(
             root,
             task,
             n_human=preset.human_episodes,
-            n_robot=preset.robot_episodes,
+            n_robot=n_robot,
             seed=preset.data_seed,
             robot=preset.robot,
             human_splits=preset.human_splits,

@@ -38,6 +38,7 @@ class EvalPreset:
     robot: str = _f("innon_humanoid", "the evaluation robot (robot data and closed loop)")
     human_episodes: int = _f(40, "human episodes per task (over the human splits)")
     robot_episodes: int = _f(20, "robot episodes per task (I.D. only)")
+    task_robot_episodes: tuple[str, ...] = _f((), "TASK=N: robot episodes of one task (bimanual=1: few-shot)")
     human_splits: tuple[str, ...] = _f(("id", "ood"), "splits the human data covers")
     data_seed: int = _f(0, "first training-data seed (all < EVAL_SEED_OFFSET)")
     # --- variants and training
@@ -60,8 +61,9 @@ class EvalPreset:
     video_trials: int = _f(2, "trials per cell with a video (the first seeds; at most all trials)")
     seconds: float = _f(0.0, "trial length in robot seconds (0: the task's horizon)")
     replan_every: int = _f(10, "control ticks between policy calls")
-    velocity_scale: float = _f(0.8, "safety: fraction of each joint's velocity limit")
-    # 30, not the runtime's 6: at 6 rad/s^2 the filter, not the policy, decided lifts (docs/EVALUATION.md)
+    # 1.0 and 30, not the runtime's 0.8 and 6: there the filter, not the policy, decided lifts
+    # (docs/EVALUATION.md); commands stay within the joints' velocity limits
+    velocity_scale: float = _f(1.0, "safety: fraction of each joint's velocity limit")
     max_accel: float = _f(30.0, "safety: command acceleration limit (rad/s^2)")
     max_replan_jump: float = _f(0.05, "safety: largest joint step right after a replan (rad)")
     limit_margin: float = _f(0.05, "safety: distance kept from every joint limit (rad)")
@@ -91,8 +93,20 @@ class EvalPreset:
             raise PresetError(
                 f"preset {self.name}: unknown variants {unknown}; known: {', '.join(VARIANT_NAMES)}"
             )
+        for item in self.task_robot_episodes:
+            name, eq, n = item.partition("=")
+            if not eq or not n.isdigit():
+                raise PresetError(f"preset {self.name}: task_robot_episodes entry {item!r} is not TASK=N")
         if not 0 <= self.human_fraction <= 1:
             raise PresetError(f"preset {self.name}: human_fraction must be in [0, 1]")
+
+    def robot_episodes_of(self, task: str) -> int:
+        """Robot episodes of ``task``: its ``task_robot_episodes`` entry, else ``robot_episodes``."""
+        for item in self.task_robot_episodes:
+            name, _, n = item.partition("=")
+            if name == task:
+                return int(n)
+        return self.robot_episodes
 
     def replace(self, **kw: Any) -> EvalPreset:
         return dataclasses.replace(self, **kw)
@@ -161,6 +175,8 @@ _register(
         hardware="1 GPU (H100)",
         budget="hours",
         tasks=("language", "pick_place", "bimanual"),
+        # the paper's few-shot regime: one robot demonstration of the bimanual task, many human ones
+        task_robot_episodes=("bimanual=1",),
         model_config="small",
         pi0_config="pi0-small",
         human_episodes=400,
