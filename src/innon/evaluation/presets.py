@@ -132,7 +132,8 @@ QUICK = _register(
         budget="< 60 min",
         human_episodes=80,
         robot_episodes=40,
-        steps=1500,
+        # sized from CPU time measured on the demo preset (docs/EVALUATION.md): ~0.4 core-s per step
+        steps=2000,
         batch_size=16,
         trials=20,
         video_trials=2,
