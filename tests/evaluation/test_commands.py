@@ -1,8 +1,8 @@
 """`innon eval` end to end on the tiny preset: data, training, probes, closed-loop trials, tables.
 
-One real run (MuJoCo data, two 2-step trainings, probes, trials through the runtime), then a second
-one from the same data through `innon serve`'s websocket server in two worker processes: the same
-seeds must give the same table. Numbers are meaningless at this size; the code path is what CI keeps alive.
+One real run (MuJoCo data, the four variants' 2-step trainings, probes, trials through the
+runtime), then a second one of two variants from the same data through `innon serve`'s websocket
+server in two worker processes: the same seeds must give the same cells. Numbers are meaningless at this size; the code path is what CI keeps alive.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from innon.evaluation.results import check_results
 from innon.evaluation.tasks import EVAL_SEED_OFFSET
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
-VARIANTS = ("human0", "human0-no-human")
-ARGS = ["eval", "run", "--preset", "tiny", "--variants", *VARIANTS, "--no-progress"]
+VARIANTS = ("human0", "human0-no-disc", "human0-no-human", "pi0")
+ARGS = ["eval", "run", "--preset", "tiny", "--no-progress"]
 
 
 @pytest.fixture(scope="module")
@@ -54,11 +54,16 @@ def test_run_writes_tables_plots_and_videos(first_run):
                 cell["trials"] == 2 and 0 <= cell["successes"] <= 2 and "velocity_clipped" in cell["safety"]
             )
     # every trial has its safety counts; the probe only runs where there is human data
-    assert len(doc["trials"]) == 8 and all("clip_fraction" in t for t in doc["trials"])
-    assert set(doc["probe"]) == {"human0"} and set(doc["trivial_probes"]) == {"mean_pixel", "state"}
+    assert len(doc["trials"]) == 16 and all("clip_fraction" in t for t in doc["trials"])
+    assert set(doc["probe"]) == {"human0", "human0-no-disc"} and set(doc["trivial_probes"]) == {
+        "mean_pixel",
+        "state",
+    }
+    assert doc["probe"]["human0"]["features"].startswith("disc_input")
+    assert doc["meta"]["train"]["pi0"]["checkpoint"]
     assert (out / "probe" / "human0" / "probe_confusion.png").is_file()
     assert (out / "probe" / "probe_probabilities.png").is_file()
-    assert len(list((out / "videos").rglob("*.mp4"))) == 4  # the first trial of each cell
+    assert len(list((out / "videos").rglob("*.mp4"))) == 8  # the first trial of each cell
     md = (out / "results.md").read_text()
     assert "| human0-no-human |" in md and "language O.O.D." in md
 
@@ -81,14 +86,15 @@ def test_rerun_resumes_and_same_seeds_give_the_same_table(first_run, tmp_path, c
     log = capsys.readouterr().out
     assert "reused" in log and "(0 to run)" in log
     assert json.loads((first_run / "results.json").read_text())["variants"] == before["variants"]
-    # from scratch (same data), through the websocket server, two worker processes: same table
+    # from scratch (same data), through the websocket server, two worker processes: same cells
     shutil.copytree(first_run / "data", tmp_path / "data")
-    assert main([*ARGS, "--out", str(tmp_path), "--server", "--workers", "2"]) == 0
+    two = ("human0", "pi0")
+    assert main([*ARGS, "--out", str(tmp_path), "--server", "--workers", "2", "--variants", *two]) == 0
     again = json.loads((tmp_path / "results.json").read_text())
-    assert again["variants"] == before["variants"]
+    assert again["variants"] == {v: before["variants"][v] for v in two}
     assert again["probe"]["human0"]["accuracy"] == before["probe"]["human0"]["accuracy"]
     key = lambda t: (t["variant"], t["task"], t["split"], t["seed"])  # noqa: E731
-    a = {key(t): (t["stages"], t["safety"]) for t in before["trials"]}
+    a = {key(t): (t["stages"], t["safety"]) for t in before["trials"] if t["variant"] in two}
     assert a == {key(t): (t["stages"], t["safety"]) for t in again["trials"]}
 
 

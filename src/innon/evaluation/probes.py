@@ -13,7 +13,6 @@ probe near 1.0 shows that the model's features separate the embodiments.
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -111,17 +110,13 @@ def model_probe(
     seed: int = 0,
     progress: bool = False,
 ):
-    """The embodiment probe of one variant's checkpoint (``innon.analysis.probe_checkpoint``) on
-    the feature set ``features``; -> (ProbeResult, {"confusion", "probabilities", "json"}, features)."""
+    """The embodiment probe of one variant's checkpoint (``innon.analysis.probe_checkpoint``) on the
+    feature set ``features`` (``disc_input``: exactly the discriminator's input, which exists for
+    every model); -> (ProbeResult, {"confusion", "probabilities", "json"}, feature description)."""
     from innon.analysis.probe import ProbeConfig, probe_checkpoint
 
-    kw: dict[str, Any] = {}
-    used = "intermediate tokens (mean-pooled visual, state latent, state token)"
-    if "feature_set" in inspect.signature(probe_checkpoint).parameters:  # innon.analysis's feature sets
-        kw["feature_set"] = features
-        used = features
     res, paths = probe_checkpoint(
-        checkpoint, list(data), out, samples_per_episode=samples_per_episode,
-        config=ProbeConfig(seed=seed), name=name, progress=progress, **kw,
+        checkpoint, list(data), out, samples_per_episode=samples_per_episode, feature_set=features,
+        config=ProbeConfig(seed=seed), name=name, progress=progress,
     )  # fmt: skip
-    return res, paths, used
+    return res, paths, res.feature_set or features
