@@ -63,3 +63,19 @@ def test_few_shot_robot_episodes_per_task():
     )
     with pytest.raises(PresetError, match="TASK=N"):
         with_overrides(full, {"task_robot_episodes": ("bimanual",)})
+
+
+def test_each_variant_starts_from_its_own_recipe(tmp_path):
+    from innon.train import get_recipe
+
+    p = get_preset("quick")
+    for v, base in (
+        ("human0", "eval-quick"),
+        ("human0-no-human", "eval-quick-no-human"),
+        ("pi0", "eval-quick-pi0"),
+    ):
+        r = variant_recipe(v, p, [tmp_path], tmp_path / v)
+        assert (
+            r.optim.ema_decay == get_recipe(base).optim.ema_decay
+            and r.description == get_recipe(base).description
+        )

@@ -43,7 +43,7 @@ class EvalPreset:
     data_seed: int = _f(0, "first training-data seed (all < EVAL_SEED_OFFSET)")
     # --- variants and training
     variants: tuple[str, ...] = _f(VARIANT_NAMES, "variants to train and evaluate")
-    recipe: str = _f("demo", "base train recipe the variants override")
+    recipe: str = _f("eval-quick", "base train recipe (VARIANT suffixes: -no-disc, -no-human, -pi0)")
     model_config: str = _f("mini", "model config of the Human0 variants")
     pi0_config: str = _f("pi0-mini", "model config of the pi0 variant (stock pi0 projections)")
     init: str = _f("", "initial weights ('' random, 'pi0:DIR' pi0 weights)")
@@ -51,7 +51,7 @@ class EvalPreset:
     batch_size: int = _f(16, "global batch")
     lr: float = _f(1e-3, "peak learning rate (cosine to lr / 10)")
     warmup_steps: int = _f(50, "learning-rate warm-up steps")
-    human_fraction: float = _f(0.5, "share of human samples for the variants with human data")
+    human_fraction: float = _f(0.7, "share of human samples for the variants with human data (paper: ~70 %)")
     train_seed: int = _f(0, "training seed")
     cpu_threads: int = _f(1, "torch threads per training / evaluation process on the CPU")
     train_overrides: tuple[str, ...] = _f((), "extra innon.train overrides (key=value) for every variant")
@@ -186,7 +186,6 @@ _register(
         batch_size=32,
         lr=2.5e-4,
         warmup_steps=500,
-        human_fraction=0.7,
         trials=30,
         video_trials=3,
         device="cuda",

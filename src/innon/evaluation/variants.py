@@ -9,8 +9,9 @@ human0-no-human    no          no             same (robot data only, as the pape
 pi0                no          no             the preset's stock-pi0 twin (pi0's linear projections)
 =================  ==========  =============  ===========================================
 
-Every variant is the preset's base recipe (``innon.train`` registry) with overrides, so a
-variant's run is exactly ``innon train BASE <overrides>``; ``variant_recipe(...).to_json()`` is
+Every variant is its ``innon.train`` recipe (``eval-quick``, ``eval-quick-no-disc``,
+``eval-quick-no-human``, ``eval-quick-pi0`` for the presets' base ``eval-quick``) with overrides,
+so a variant's run is exactly ``innon train RECIPE <overrides>``; ``variant_recipe(...).to_json()`` is
 written into its run directory by the trainer. A variant without human data also has no
 discriminator: with one embodiment there is nothing to tell apart.
 """
@@ -42,6 +43,7 @@ class Variant:
     human_data: bool
     discriminator: bool
     projections: Literal["human0", "pi0"] = "human0"
+    recipe_suffix: str = ""  # the variant's own recipe is the preset's base recipe + this, when registered
 
     def __post_init__(self) -> None:
         if self.discriminator and not self.human_data:
@@ -52,9 +54,21 @@ VARIANTS: dict[str, Variant] = {
     v.name: v
     for v in (
         Variant("human0", "Human0: human + robot data, embodiment discriminator", True, True),
-        Variant("human0-no-disc", "Human0 without the discriminator (human + robot data)", True, False),
-        Variant("human0-no-human", "Human0 on robot data only (paper's w/o human)", False, False),
-        Variant("pi0", "stock pi0 projections on robot data only", False, False, "pi0"),
+        Variant(
+            "human0-no-disc",
+            "Human0 without the discriminator (human + robot data)",
+            True,
+            False,
+            recipe_suffix="-no-disc",
+        ),
+        Variant(
+            "human0-no-human",
+            "Human0 on robot data only (paper's w/o human)",
+            False,
+            False,
+            recipe_suffix="-no-human",
+        ),
+        Variant("pi0", "stock pi0 projections on robot data only", False, False, "pi0", "-pi0"),
     )
 }
 VARIANT_NAMES: tuple[str, ...] = tuple(VARIANTS)
@@ -106,12 +120,14 @@ def variant_recipe(
     run_dir: Path,
     progress: bool = True,
 ) -> TrainRecipe:
-    """The full train recipe of ``variant`` under ``preset`` (base recipe + variant overrides +
-    the preset's ``train_overrides``, in that order)."""
-    from innon.train import apply_overrides, get_recipe, parse_overrides
+    """The full train recipe of ``variant`` under ``preset``: the variant's recipe
+    (``preset.recipe`` + its suffix, e.g. ``eval-quick-no-human``, else ``preset.recipe``), the
+    variant's overrides (which alone define it, whatever the base), then ``train_overrides``."""
+    from innon.train import apply_overrides, get_recipe, list_recipes, parse_overrides
 
     v = get_variant(variant) if isinstance(variant, str) else variant
-    r = get_recipe(preset.recipe)
+    own = preset.recipe + v.recipe_suffix
+    r = get_recipe(own if own in list_recipes() else preset.recipe)
     r = apply_overrides(r, {**variant_overrides(v, preset, data, run_dir), "progress": progress})
     if preset.train_overrides:
         r = apply_overrides(r, parse_overrides(preset.train_overrides))
