@@ -122,3 +122,14 @@ def test_run_refuses_a_negative_duration_before_loading_anything(tmp_path, capsy
     argv = ["run", str(tmp_path / "no_checkpoint"), "--robot", "innon_humanoid", "--seconds", "-1"]
     assert cli.main(argv) == 2
     assert capsys.readouterr().err.splitlines() == ["innon run: --seconds -1: must be > 0"]
+
+
+def test_every_command_help_renders(capsys):
+    """argparse %-formats help strings: a literal "%" in a field's help (e.g. "70 %") broke --help."""
+    cli.build_parser()
+    assert cli._COMMANDS
+    for words in sorted(cli._COMMANDS):
+        with pytest.raises(SystemExit) as e:
+            cli.parse([*words, "--help"])
+        assert e.value.code == 0, words
+        assert capsys.readouterr().out.startswith("usage:"), words

@@ -128,6 +128,8 @@ def _add_field(parser: argparse.ArgumentParser, f: dataclasses.Field, hints: dic
             kwargs["help"] += f" (default: {f.default})"
     if _bounds_text(meta) and kwargs["help"] is not None:
         kwargs["help"] += f" [{_bounds_text(meta)}]"
+    if kwargs["help"] is not None:  # argparse %-formats help strings: "70 %" must stay literal
+        kwargs["help"] = kwargs["help"].replace("%", "%%")
     if meta.get("positional"):
         if has_default and not meta.get("remainder"):
             kwargs["nargs"] = "?"
