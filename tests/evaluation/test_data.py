@@ -112,3 +112,32 @@ def test_episodes_reproduce_from_their_seeds(robot):
     p = plan(inst, robot)
     r1, r2 = execute(p, robot, render=False), execute(p, robot, render=False)
     assert np.array_equal(r1["q_meas"], r2["q_meas"]) and r1["outcome"] == r2["outcome"]
+
+
+def test_bimanual_few_shot_dataset_with_one_robot_episode(tmp_path, robot):
+    """The few-shot regime: one robot demonstration beside human ones, in one dataset."""
+    from innon.datasets.lerobot import LeRobotDataset
+
+    root = tmp_path / "bimanual"
+    summary = generate(root, "bimanual", n_human=1, n_robot=1, robot=robot, progress=False)
+    assert summary["human"] == 1 and summary["robot"] == 1 and summary["robot_failed"] == 0
+    ds = LeRobotDataset(root)
+    eps = ds.episodes()
+    assert [e["embodiment"] for e in eps] == ["human", "innon_humanoid"]
+    task = get_task("bimanual")
+    for e, spec in zip(eps, episode_specs(1, 1)):
+        inst = task.sample(spec.seed, spec.split)
+        assert (
+            e["tasks"] == [inst.instruction]
+            and e["original_file"] == f"bimanual/{spec.split}/seed={spec.seed}"
+        )
+        fr = ds.frames(e["episode_index"])
+        assert fr["observation.state"].shape == (e["length"], 59)
+    assert not set(eps[1]["tasks"][0].split()) & OOD_WORDS
+    # both hands move in both kinds of episode (a bimanual demonstration)
+    from innon.space.layout import WRIST_POSITION
+
+    for e in eps:
+        s = ds.frames(e["episode_index"])["observation.state"]
+        for side, sl in WRIST_POSITION.items():
+            assert np.ptp(s[:, sl], axis=0).max() > 0.1, (e["embodiment"], side)

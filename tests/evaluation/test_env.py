@@ -143,3 +143,59 @@ def test_pick_place_success_needs_grasp_then_a_released_object_resting_in_the_bo
         assert env.success()["place"]
         # the box itself did not move
         assert np.allclose(env.object_positions()[box], box_p, atol=2e-3)
+
+
+def _quat_about_x(deg: float) -> np.ndarray:
+    a = np.deg2rad(deg) / 2
+    return np.array([np.cos(a), np.sin(a), 0.0, 0.0])
+
+
+def test_bimanual_stages_are_judged_by_physics_and_latch_in_order(robot):
+    from innon.evaluation.env import TaskEnvConfig
+
+    inst = get_task("bimanual").sample(0, "id")
+    vessel, receiver = inst.target, inst.receiver
+    # over_tol 1 m: the hands at rest are 0.4 m apart, "over" is tested below
+    with TaskEnv(robot, inst, TaskEnvConfig(over_tol=1.0)) as env:
+        stages = ("right_grasp", "left_grasp", "tilt")
+        assert env.success() == dict.fromkeys(stages, False)
+        pts, side = env.hand_points(), env._hand_side
+        right_top = pts[side == 1][np.argmax(pts[side == 1, 2])]
+        left_low = pts[side == 0][np.argmin(pts[side == 0, 2])]
+        assert right_top[2] > left_low[2] and right_top[2] - env.rest_heights[vessel] > 0.05
+        # the receiver held up by the left hand alone: not a stage (the right grasp comes first)
+        env.place_object(receiver, left_low)
+        env.step()
+        assert env.success() == dict.fromkeys(stages, False), env.outcome()
+        # the vessel tipped on its side on the table, far from the hands: no grasp, no tilt
+        env.place_object(vessel, env.object_positions()[vessel] + [0.0, -0.1, 0.0], _quat_about_x(90))
+        env.step()
+        assert not env.success()["right_grasp"]
+        # upright in the right hand: both grasps (the left still holds the receiver), no tilt yet
+        env.place_object(receiver, left_low)
+        env.place_object(vessel, right_top, _quat_about_x(0))
+        env.step()
+        assert env.success() == {"right_grasp": True, "left_grasp": True, "tilt": False}, env.outcome()
+        # tilted 45 deg: not enough; 80 deg, still held above the receiver: tilt
+        env.place_object(receiver, left_low)
+        env.place_object(vessel, right_top, _quat_about_x(45))
+        env.step()
+        assert not env.success()["tilt"]
+        env.place_object(receiver, left_low)
+        env.place_object(vessel, right_top, _quat_about_x(80))
+        env.step()
+        assert env.success() == dict.fromkeys(stages, True), env.outcome()
+        assert env.outcome()["vessel_max_tilt_deg"] > env.env_cfg.tilt_deg
+        # latched: dropping both afterwards changes nothing
+        for _ in range(10):
+            env.step()
+        assert env.success() == dict.fromkeys(stages, True)
+    # the same tilt with the hands 0.4 m apart (default over_tol 0.1 m): not over the receiver
+    with TaskEnv(robot, inst) as env:
+        env.place_object(receiver, left_low)
+        env.place_object(vessel, right_top, _quat_about_x(0))
+        env.step()
+        env.place_object(receiver, left_low)
+        env.place_object(vessel, right_top, _quat_about_x(80))
+        env.step()
+        assert env.success() == {"right_grasp": True, "left_grasp": True, "tilt": False}, env.outcome()

@@ -115,3 +115,39 @@ def test_pick_place_demos_open_loop(robot):
         grasp += s["grasp"]
         place += s["place"]
     assert grasp >= 18 and place >= 5, (grasp, place)
+
+
+def test_bimanual_plans_take_the_vessel_then_the_receiver(robot):
+    """Human plans: the right hand's fingertips reach the vessel, later the left hand's reach
+    the receiver, then the hands meet. Robot demos replayed open loop (seeds 0-5): the grasp
+    stages are measured (docs/EVALUATION.md: both 20/20 latched, tilt 0/20); the floor guards them."""
+    task = get_task("bimanual")
+    for seed, split in ((0, "id"), (1, "ood")):
+        inst = task.sample(seed, split)
+        p = plan(inst, "human")
+        ev = p.events
+        assert ev["right_close"] < ev["left_reach"] < ev["left_close"] < ev["bring"] < ev["tilt"]
+        lm_A = p.landmarks_W @ p.T_A_W[:3, :3].T + p.T_A_W[:3, 3]
+        for k, side, t in ((inst.target, 1, ev["right_lift"]), (inst.receiver, 0, ev["left_lift"])):
+            o = inst.objects[k]
+            c = np.array(
+                [0.45 + o.xy[0], o.xy[1], -inst.scene.table_below_head + o.table_object().half_height()]
+            )
+            d = object_distance(lm_A[t, side, 4:], c, np.eye(3), o.primitive, o.size)
+            assert d.min() < 0.03, (seed, side, d)
+        wr = p.wrists_A[:, :, :3, 3]
+        assert np.linalg.norm(wr[ev["tilt"], 0] - wr[ev["tilt"], 1]) < 0.2  # the hands met
+    stages = {s: 0 for s in task.stages}
+    for seed in range(6):
+        inst = task.sample(seed, "id")
+        p = plan(inst, robot)
+        res = robot.retarget(p.state, p.mask, source="robot")
+        # the grasps are in reach; the tilt's last part is beyond the wrist's roll limit
+        assert res.reached[: p.events["tilt"]].mean() > 0.95, seed
+        with TaskEnv(robot, inst, q0=res.q[0]) as env:
+            for t in range(1, len(res.q)):
+                env.send_joint_targets(res.q[t])
+                env.step()
+            for s, ok in env.success().items():
+                stages[s] += ok
+    assert stages["right_grasp"] >= 5 and stages["left_grasp"] >= 5, stages

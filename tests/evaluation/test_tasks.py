@@ -87,3 +87,29 @@ def test_pick_place_instances():
         assert box.xy[1] * np.sign(obj.xy[1]) > -0.06
         ood = t.sample(seed, "ood")
         assert ood.target_object.colour in OOD_COLOURS and ood.target_object.shape in OOD_SHAPES
+
+
+def test_bimanual_instances():
+    from innon.evaluation.tasks import BASE_ID_SHAPES, BASE_OOD_SHAPES, VESSEL_ID_SHAPES, VESSEL_OOD_SHAPES
+
+    t = get_task("bimanual")
+    assert t.stages == ("right_grasp", "left_grasp", "tilt") and "bimanual" in list_tasks()
+    assert t.sample(3, "id") == t.sample(3, "id") and t.sample(3, "id") != t.sample(4, "id")
+    for seed in range(100):
+        inst = t.sample(seed, "id")
+        vessel, receiver = inst.target_object, inst.objects[inst.receiver]
+        assert inst.receiver != inst.target and inst.container == -1
+        # the vessel on the right hand's side, the receiver on the left's; both named
+        assert vessel.xy[1] < -0.05 and receiver.xy[1] > 0.05
+        assert f"{vessel.colour} {vessel.shape}" in inst.instruction
+        assert inst.instruction.endswith(f"{receiver.colour} {receiver.shape}")
+        assert vessel.colour != receiver.colour
+        assert vessel.shape in VESSEL_ID_SHAPES and receiver.shape in BASE_ID_SHAPES
+        assert vessel.colour in ID_COLOURS and receiver.colour in ID_COLOURS
+        assert not set(inst.instruction.split()) & OOD_WORDS, inst.instruction
+        ood = t.sample(seed, "ood")
+        v, r = ood.target_object, ood.objects[ood.receiver]
+        assert v.shape in VESSEL_OOD_SHAPES and r.shape in BASE_OOD_SHAPES
+        assert v.colour in OOD_COLOURS and r.colour in OOD_COLOURS
+        assert set(ood.instruction.split()) & OOD_WORDS
+        assert abs(ood.scene.table_below_head - 0.55) >= 0.04

@@ -11,6 +11,10 @@ every `step()` it updates the task's staged success, latched over the trial:
 - pick_place ``grasp``: the object rose ``lift_height`` while a hand was at it; ``place``: after
   ``grasp``, the object came to rest (speed < ``rest_speed``) inside the container's inner
   footprint, its centre below the rim, with no hand within ``release_tol`` (released).
+- bimanual ``right_grasp``: the vessel rose ``lift_height`` with the right hand at it;
+  ``left_grasp``: then the receiver rose with the left hand at it; ``tilt``: then the vessel's
+  axis more than ``tilt_deg`` from vertical, its centre over the receiver (``over_tol``), both
+  still held up. Each stage latches only after the ones before it.
 
 Images are rendered only when asked (`get_images`), so a closed loop renders at replans only.
 """
@@ -23,7 +27,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from innon.sim.interface import MujocoRobot, MujocoRobotConfig, hand_links_of
+from innon.sim.interface import MujocoRobot, MujocoRobotConfig, hand_links_by_side, hand_links_of
 
 from .planner import DEFAULT_PLANNER, SIDES, PlannerConfig, rest_pose, robot_head_A, robot_tips
 from .tasks import TaskInstance, get_task
@@ -37,6 +41,8 @@ class TaskEnvConfig:
     settle_steps: int = 3  # control ticks after reset, so objects rest on the table
     rest_speed: float = 0.05  # m/s: an object slower than this rests (pick_place)
     release_tol: float = 0.01  # m: no hand link this close to a placed object (pick_place)
+    tilt_deg: float = 60.0  # bimanual: the vessel's axis this far from vertical ...
+    over_tol: float = 0.1  # m: ... with its centre this close (horizontally) to the receiver's, above it
 
 
 def object_distance(points: np.ndarray, pos: np.ndarray, R: np.ndarray, primitive: str, size) -> np.ndarray:
@@ -137,6 +143,11 @@ class TaskEnv(MujocoRobot):
                 if m.body(b).name.startswith(prefix) and m.body(b).name[len(prefix) :] in links
             ]
         )
+        # which hand each hand body belongs to (SIDES index), for the bimanual stages
+        by_side = hand_links_by_side(robot, self.source.description_path)
+        self._hand_side = np.array(
+            [0 if m.body(b).name[len(prefix) :] in by_side.get("left", ()) else 1 for b in self._hand_bodies]
+        )
         self._obj_bodies = np.array([m.body(o.name).id for o in instance.objects])
         self._obj_qadr = np.array([m.jnt_qposadr[m.joint(f"{o.name}_free").id] for o in instance.objects])
         self.reset()
@@ -153,7 +164,9 @@ class TaskEnv(MujocoRobot):
         self._min_dist = np.full(len(self.instance.objects), np.inf)
         self._lifted = False
         self._placed = False
+        self._stage = {s: False for s in self.task.stages}  # bimanual: latched in order
         self._max_rise = 0.0
+        self._max_tilt = 0.0  # bimanual: the vessel's largest tilt while the right hand held it
         for _ in range(self.env_cfg.settle_steps):
             mujoco.mj_step(m, d, nstep=self.cfg.physics_substeps)
         self._rest_z = d.xpos[self._obj_bodies, 2].copy()
@@ -174,11 +187,13 @@ class TaskEnv(MujocoRobot):
         """(K,) object centre heights after the reset's settling (what a lift is measured from)."""
         return self._rest_z.copy()
 
-    def place_object(self, k: int, pos: np.ndarray) -> None:
-        """Put object ``k`` at ``pos`` (room frame, same orientation) at rest, e.g. to script a
-        situation; success updates at the next `step()`."""
+    def place_object(self, k: int, pos: np.ndarray, quat: np.ndarray | None = None) -> None:
+        """Put object ``k`` at ``pos`` (room frame; orientation ``quat`` (w, x, y, z), default the
+        same) at rest, e.g. to script a situation; success updates at the next `step()`."""
         adr = self._obj_qadr[k]
         self.data.qpos[adr : adr + 3] = np.asarray(pos, np.float64)
+        if quat is not None:
+            self.data.qpos[adr + 3 : adr + 7] = np.asarray(quat, np.float64) / np.linalg.norm(quat)
         dof = self.model.jnt_dofadr[self.model.joint(f"{self.instance.objects[k].name}_free").id]
         self.data.qvel[dof : dof + 6] = 0.0
         mujoco.mj_kinematics(self.model, self.data)
@@ -187,18 +202,26 @@ class TaskEnv(MujocoRobot):
         """(P, 3) positions of the hands' links (wrist, palm, phalanges, tips) in the room."""
         return self.data.xpos[self._hand_bodies]
 
-    def distances(self) -> np.ndarray:
-        """(K,) distance of the closest hand point to each object's surface (m)."""
+    def side_distances(self) -> np.ndarray:
+        """(2, K) distance of each hand's (`SIDES` order) closest point to each object's surface (m)."""
         pts = self.hand_points()
         d = self.data
-        return np.array(
+        per_point = np.stack(
             [
-                object_distance(pts, d.xpos[b], d.xmat[b].reshape(3, 3), o.primitive, o.size).min()
+                object_distance(pts, d.xpos[b], d.xmat[b].reshape(3, 3), o.primitive, o.size)
                 for b, o in zip(self._obj_bodies, self.instance.objects)
-            ]
-        )
+            ],
+            -1,
+        )  # (P, K)
+        return np.stack([per_point[self._hand_side == k].min(0) for k in range(len(SIDES))])
+
+    def distances(self) -> np.ndarray:
+        """(K,) distance of the closest hand point to each object's surface (m)."""
+        return self.side_distances().min(0)
 
     def _update(self) -> None:
+        if self.instance.task == "bimanual":
+            return self._update_bimanual()
         dist = self.distances()
         self._min_dist = np.minimum(self._min_dist, dist)
         if self._first is None and (dist < self.env_cfg.reach_tol).any():
@@ -215,6 +238,36 @@ class TaskEnv(MujocoRobot):
             self._lifted = True
         if self.instance.container >= 0 and self._lifted and not self._placed:
             self._placed = self._in_container(dist[self.instance.target])
+
+    def _update_bimanual(self) -> None:
+        """right_grasp: the vessel (target) risen `lift_height` with the right hand at it;
+        left_grasp: then the receiver risen with the left hand at it; tilt: then the vessel's axis
+        `tilt_deg` from vertical, its centre over the receiver (within `over_tol` horizontally,
+        higher), both still held up by their hands. Each latches once the ones before it did."""
+        sd = self.side_distances()
+        dist = sd.min(0)
+        self._min_dist = np.minimum(self._min_dist, dist)
+        cfg, inst, d = self.env_cfg, self.instance, self.data
+        L, R = SIDES.index("left"), SIDES.index("right")
+        a, b = inst.target, inst.receiver
+        if self._first is None and (dist < cfg.reach_tol).any():
+            self._first = int(np.argmin(dist))
+            self._first_time = float(d.time) - self._t0
+        pos = d.xpos[self._obj_bodies]
+        rise = pos[:, 2] - self._rest_z
+        self._max_rise = max(self._max_rise, float(rise[a]))
+        held_a = rise[a] > cfg.lift_height and sd[R, a] < cfg.reach_tol
+        held_b = rise[b] > cfg.lift_height and sd[L, b] < cfg.reach_tol
+        axis = d.xmat[self._obj_bodies[a]].reshape(3, 3)[:, 2]
+        tilt = float(np.rad2deg(np.arccos(np.clip(abs(axis[2]), 0.0, 1.0))))
+        over = np.linalg.norm(pos[a, :2] - pos[b, :2]) < cfg.over_tol and pos[a, 2] > pos[b, 2]
+        self._max_tilt = max(self._max_tilt, tilt if held_a else 0.0)
+        st = self._stage
+        st["right_grasp"] = st["right_grasp"] or bool(held_a)
+        st["left_grasp"] = st["left_grasp"] or (st["right_grasp"] and bool(held_b))
+        st["tilt"] = st["tilt"] or (
+            st["left_grasp"] and bool(held_a and held_b and over and tilt > cfg.tilt_deg)
+        )
 
     def _in_container(self, hand_dist: float) -> bool:
         """The target at rest inside the container's inner footprint, below its rim, released."""
@@ -235,6 +288,8 @@ class TaskEnv(MujocoRobot):
         "place"}."""
         if self.instance.task == "pick_place":
             return {"grasp": bool(self._lifted), "place": bool(self._lifted and self._placed)}
+        if self.instance.task == "bimanual":
+            return dict(self._stage)
         reach = self._first is not None and self._first == self.instance.target
         return {"reach": bool(reach), "lift": bool(reach and self._lifted)}
 
@@ -247,4 +302,5 @@ class TaskEnv(MujocoRobot):
             "target": objs[self.instance.target].name,
             "min_distance_m": {o.name: float(v) for o, v in zip(objs, self._min_dist)},
             "target_max_rise_m": float(self._max_rise),
+            **({"vessel_max_tilt_deg": float(self._max_tilt)} if self.instance.task == "bimanual" else {}),
         }

@@ -17,7 +17,7 @@ adds a small sway, a glance towards the object and a standing yaw.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -28,7 +28,7 @@ from innon.space.rotations import yaw_rotation
 from innon.space.se3 import inverse as se3_inverse
 from innon.space.se3 import make_pose, transform_points
 
-from .tasks import TABLE_DISTANCE, TaskInstance
+from .tasks import TABLE_DISTANCE, TaskInstance, shoulder_A
 
 HUMAN = "human"
 SIDES = ("left", "right")
@@ -92,8 +92,21 @@ class PlannerConfig:
             "lower": 0.45,
             "release": 0.3,
             "retract": 0.45,
+            # bimanual only
+            "bring": 0.9,
+            "tilt": 0.8,
         }
     )
+    # bimanual: where the receiver is brought (x from the table centre, y, height above the table;
+    # m), the vessel's centre relative to it, and the vessel's turn about the forward axis
+    meet_x: tuple[float, float] = (-0.12, -0.08)
+    meet_y: tuple[float, float] = (0.0, 0.04)
+    meet_height: tuple[float, float] = (0.12, 0.15)
+    vessel_offset: tuple[float, float, float] = (0.0, -0.08, 0.08)
+    tilt_deg: tuple[float, float] = (80.0, 95.0)
+    tilt_axis: tuple[float, float, float] = (-1.0, 0.0, 0.0)  # in A: the vessel's top turns towards +y
+    vessel_roll_deg: tuple[float, float] | None = None  # the right hand's grasp roll (None: roll_deg)
+    bimanual_tail_s: float = 0.6
     release_drop: float = 0.015  # m: the object's bottom above the box floor when released
     rim_clearance: float = 0.03  # m: the carried object's bottom above the box rim
 
@@ -243,6 +256,8 @@ def plan(
         if isinstance(rng_or_seed, np.random.Generator)
         else np.random.default_rng([0x9A7, instance.seed if rng_or_seed is None else int(rng_or_seed)])
     )
+    if instance.task == "bimanual":
+        return _plan_bimanual(instance, embodiment, rng, cfg)
     if instance.task not in ("language", "pick_place"):
         raise NotImplementedError(f"no planner for task {instance.task!r} yet")
     return _plan_reach_lift(instance, embodiment, rng, cfg)
@@ -266,40 +281,33 @@ def rest_pose(
     return make_pose(R, p)
 
 
-def _plan_reach_lift(
-    instance: TaskInstance, embodiment: Any, rng: np.random.Generator, cfg: PlannerConfig
-) -> Plan:
-    human = isinstance(embodiment, str)
-    if human and embodiment != HUMAN:
-        raise ValueError(f"embodiment must be 'human' or a robot, got {embodiment!r}")
-    fps = cfg.fps
-    c = _object_centre_A(instance, instance.target, cfg)
-    side = "left" if c[1] > 0 else "right"
-    a = SIDES.index(side)
+@dataclass(frozen=True)
+class _Grasp:
+    grasp: np.ndarray  # (4, 4) wrist at the grasp
+    above: np.ndarray  # (4, 4) hovering above it
+    lifted: np.ndarray  # (4, 4) after the lift
+    centre: np.ndarray  # (3,) the object's grasp point in A
+
+
+def _grasp_poses(
+    instance: TaskInstance,
+    k: int,
+    side: str,
+    rng: np.random.Generator,
+    cfg: PlannerConfig,
+    also_reach: np.ndarray | None = None,
+) -> _Grasp:
+    """Wrist poses in A to grasp object ``k`` with the ``side`` hand: fingers towards it from the
+    shoulder's side, pitched down (compact objects scooped steeply, tall ones from the side, the
+    pitch capped by the reach to the object or to ``also_reach``)."""
     sgn = 1.0 if side == "left" else -1.0
-    v = rng.uniform(*cfg.speed)
-    d = cfg.durations
-    frames = {k: max(int(round(fps * s / (v if k != "start" else 1.0))), 2) for k, s in d.items()}
-    frames["start"] = int(round(fps * rng.uniform(0.5, 1.5) * d["start"]))
-    t_reach = frames["start"]
-    t_descend = t_reach + frames["reach"]
-    t_close = t_descend + frames["descend"]
-    t_lift = t_close + frames["close"]
-    t_hold = t_lift + frames["lift"]
-    place = instance.container >= 0  # pick and place: carry, lower into the box, release, retract
-    t_carry = t_hold + frames["carry"]
-    t_lower = t_carry + frames["lower"]
-    t_open = t_lower + frames["release"]
-    t_end = t_open + frames["retract"] if place else t_hold
-    n = t_end + int(round(cfg.tail_s * fps)) + 1  # T + 1 frames
-    # grasp pose: fingers towards the object from the shoulder's side, pitched down
-    shoulder = np.array([-0.04, sgn * 0.19, -0.2])
+    c = _object_centre_A(instance, k, cfg)
+    shoulder = shoulder_A(side)
     yaw = np.arctan2(c[1] - shoulder[1], c[0] - shoulder[0]) + rng.uniform(-0.1, 0.1)
     reach = float(np.linalg.norm(c[:2] - shoulder[:2]))
-    if place:  # the grasp's pitch must also reach down into the box
-        box_c = _object_centre_A(instance, instance.container, cfg)
-        reach = max(reach, float(np.linalg.norm(box_c[:2] - shoulder[:2])))
-    o = instance.target_object
+    if also_reach is not None:
+        reach = max(reach, float(np.linalg.norm(also_reach[:2] - shoulder[:2])))
+    o = instance.objects[k]
     across = max(o.size[:2]) if o.primitive in ("box", "ellipsoid") else o.size[0]
     tall = o.table_object().half_height() > cfg.tall_ratio * across
     c_grasp = c.copy()
@@ -320,6 +328,36 @@ def _plan_reach_lift(
     above[:3, 3] += [rng.uniform(-0.02, 0.0), rng.uniform(-0.015, 0.015), rng.uniform(*cfg.hover)]
     lifted = grasp.copy()
     lifted[:3, 3] += [0.0, 0.0, rng.uniform(*cfg.lift)]
+    return _Grasp(grasp, above, lifted, c_grasp)
+
+
+def _plan_reach_lift(
+    instance: TaskInstance, embodiment: Any, rng: np.random.Generator, cfg: PlannerConfig
+) -> Plan:
+    human = _check_embodiment(embodiment)
+    fps = cfg.fps
+    c = _object_centre_A(instance, instance.target, cfg)
+    side = "left" if c[1] > 0 else "right"
+    a = SIDES.index(side)
+    v = rng.uniform(*cfg.speed)
+    d = cfg.durations
+    frames = {k: max(int(round(fps * s / (v if k != "start" else 1.0))), 2) for k, s in d.items()}
+    frames["start"] = int(round(fps * rng.uniform(0.5, 1.5) * d["start"]))
+    t_reach = frames["start"]
+    t_descend = t_reach + frames["reach"]
+    t_close = t_descend + frames["descend"]
+    t_lift = t_close + frames["close"]
+    t_hold = t_lift + frames["lift"]
+    place = instance.container >= 0  # pick and place: carry, lower into the box, release, retract
+    t_carry = t_hold + frames["carry"]
+    t_lower = t_carry + frames["lower"]
+    t_open = t_lower + frames["release"]
+    t_end = t_open + frames["retract"] if place else t_hold
+    n = t_end + int(round(cfg.tail_s * fps)) + 1  # T + 1 frames
+    box_c = _object_centre_A(instance, instance.container, cfg) if place else None
+    # the grasp's pitch must also reach down into the box
+    g = _grasp_poses(instance, instance.target, side, rng, cfg, also_reach=box_c)
+    grasp, above, lifted, c_grasp, o = g.grasp, g.above, g.lifted, g.centre, instance.target_object
     if place:
         from innon.sim.tabletop import BIN_WALL
 
@@ -380,6 +418,116 @@ def _plan_reach_lift(
     if human:
         return _human_plan(instance, side, rng, cfg, wrists, curl, c, t_reach, t_hold, events)
     return _robot_plan(instance, embodiment, side, cfg, wrists, curl, events)
+
+
+def _check_embodiment(embodiment: Any) -> bool:
+    human = isinstance(embodiment, str)
+    if human and embodiment != HUMAN:
+        raise ValueError(f"embodiment must be 'human' or a robot, got {embodiment!r}")
+    return human
+
+
+def _about_point(T: np.ndarray, R: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Pose ``T`` (4, 4) turned by ``R`` (3, 3, in A) about the point ``c`` (3,)."""
+    out = T.copy()
+    out[:3, :3] = R @ T[:3, :3]
+    out[:3, 3] = c + R @ (T[:3, 3] - c)
+    return out
+
+
+def _plan_bimanual(
+    instance: TaskInstance, embodiment: Any, rng: np.random.Generator, cfg: PlannerConfig
+) -> Plan:
+    """Right hand: grasp the vessel (target) from the side and lift it; then the left hand grasps
+    the receiver and lifts it; both bring them together in front of the body (the vessel beside
+    and above the receiver), and the right hand turns the vessel about the forward axis, its top
+    towards the receiver, by ``cfg.tilt_deg``."""
+    human = _check_embodiment(embodiment)
+    fps = cfg.fps
+    v = rng.uniform(*cfg.speed)
+    d = cfg.durations
+    frames = {k: max(int(round(fps * s / (v if k != "start" else 1.0))), 2) for k, s in d.items()}
+    frames["start"] = int(round(fps * rng.uniform(0.5, 1.5) * d["start"]))
+    ev: dict[str, int] = {}
+    t = frames["start"]
+    for hand in ("right", "left"):  # one hand after the other: the stages' order
+        for phase in ("reach", "descend", "close", "lift"):
+            ev[f"{hand}_{phase}"] = t
+            t += frames[phase]
+        ev[f"{hand}_hold"] = t
+    ev["bring"] = t
+    ev["tilt"] = t + frames["bring"]
+    ev["hold"] = ev["tilt"] + frames["tilt"]
+    n = ev["hold"] + int(round(cfg.bimanual_tail_s * fps)) + 1  # T + 1 frames
+    top = -instance.scene.table_below_head
+    g = {
+        "right": _grasp_poses(
+            instance,
+            instance.target,
+            "right",
+            rng,
+            cfg if cfg.vessel_roll_deg is None else replace(cfg, roll_deg=cfg.vessel_roll_deg),
+        ),
+        "left": _grasp_poses(instance, instance.receiver, "left", rng, cfg),
+    }
+    # where they meet: the receiver held in front, a little to the left; the vessel beside it on
+    # the right and higher, so its top, turned towards the receiver, is over it
+    meet = np.array(
+        [
+            TABLE_DISTANCE + rng.uniform(*cfg.meet_x),
+            rng.uniform(*cfg.meet_y),
+            top + rng.uniform(*cfg.meet_height),
+        ]
+    )
+    vessel_at = meet + np.asarray(cfg.vessel_offset)
+    brought = {
+        "left": g["left"].lifted.copy(),
+        "right": g["right"].lifted.copy(),
+    }
+    brought["left"][:3, 3] += meet - g["left"].centre - (g["left"].lifted[:3, 3] - g["left"].grasp[:3, 3])
+    brought["right"][:3, 3] += (
+        vessel_at - g["right"].centre - (g["right"].lifted[:3, 3] - g["right"].grasp[:3, 3])
+    )
+    theta = np.deg2rad(rng.uniform(*cfg.tilt_deg))
+    axis = np.asarray(cfg.tilt_axis, np.float64)
+    R_tilt = so3_exp(theta * axis / np.linalg.norm(axis))
+    tilted = _about_point(brought["right"], R_tilt, vessel_at)
+    wrists = np.empty((n, 2, 4, 4))
+    grasp_curl = cfg.curl_human_grasp if human else cfg.curl_robot_grasp
+    curl = np.empty((n, 2))
+    r0 = cfg.curl_rest + rng.uniform(-0.05, 0.05, 2)
+    for k, s in enumerate(SIDES):
+        rest = rest_pose(
+            s, cfg, rng.normal(0, cfg.rest_jitter / 2, 3).clip(-cfg.rest_jitter, cfg.rest_jitter)
+        )
+        gs = g[s]
+        keys = [
+            (0, rest),
+            (ev[f"{s}_reach"], rest),
+            (ev[f"{s}_descend"], gs.above),
+            (ev[f"{s}_close"], gs.grasp),
+            (ev[f"{s}_lift"], gs.grasp),
+            (ev[f"{s}_hold"], gs.lifted),
+            (ev["bring"], gs.lifted),
+            (ev["tilt"], brought[s]),
+        ]
+        if s == "right":
+            keys.append((ev["hold"], tilted))
+        wrists[:, k] = _segments(keys, n)
+        curl[:, k] = _curl_track(
+            [
+                (0, r0[k]),
+                (ev[f"{s}_reach"], r0[k]),
+                (ev[f"{s}_descend"], cfg.curl_open),
+                (ev[f"{s}_close"], cfg.curl_open),
+                (ev[f"{s}_lift"], grasp_curl),
+            ],
+            n,
+        )
+    c = _object_centre_A(instance, instance.target, cfg)
+    if human:
+        return _human_plan(instance, "right", rng, cfg, wrists, curl, c, ev["right_reach"], ev["hold"], ev)
+    return _robot_plan(instance, embodiment, "right", cfg, wrists, curl, ev)
 
 
 def _human_plan(instance, side, rng, cfg, wrists, curl, c, t0, t1, events) -> Plan:

@@ -14,6 +14,7 @@ evaluation seeds ``EVAL_SEED_OFFSET + k``; data generation refuses evaluation se
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,16 +54,35 @@ OOD_TEMPLATES = ("fetch the {obj}", "lift the {obj}")
 PLACE_ID_TEMPLATES = ("put the {obj} in the box", "place the {obj} in the box")
 PLACE_OOD_TEMPLATES = ("drop the {obj} into the box", "move the {obj} to the box")
 
+# bimanual: the right hand takes a tall vessel ({a}), the left a compact object ({b}), and the
+# right tips the vessel over it; both objects are named
+BIMANUAL_ID_TEMPLATES = ("pour the {a} over the {b}", "tip the {a} over the {b}")
+BIMANUAL_OOD_TEMPLATES = ("empty the {a} onto the {b}", "tilt the {a} above the {b}")
+# its vessels (right hand; tall: taken from the side) and the objects they are tipped over
+# (left hand; compact: scooped), each split's words disjoint
+VESSEL_ID_SHAPES = {"cup": ("cylinder", (0.028, 0.045))}
+VESSEL_OOD_SHAPES = {"bottle": ("cylinder", (0.024, 0.055))}
+BASE_ID_SHAPES = {"cube": ID_SHAPES["cube"]}
+BASE_OOD_SHAPES = {"block": OOD_SHAPES["block"]}
+
 
 def _words(templates) -> frozenset[str]:
-    return frozenset(w for t in templates for w in t.replace("{obj}", "").split())
+    return frozenset(w for t in templates for w in re.sub(r"\{\w+\}", "", t).split())
 
 
-ID_WORDS = _words(ID_TEMPLATES + PLACE_ID_TEMPLATES) | frozenset(ID_COLOURS) | frozenset(ID_SHAPES)
+ID_WORDS = (
+    _words(ID_TEMPLATES + PLACE_ID_TEMPLATES + BIMANUAL_ID_TEMPLATES)
+    | frozenset(ID_COLOURS)
+    | frozenset(ID_SHAPES)
+    | frozenset(VESSEL_ID_SHAPES)
+)
 # words that occur only in O.O.D. instances, of every task (the test checks robot data never
 # holds them)
 OOD_WORDS = (
-    _words(OOD_TEMPLATES + PLACE_OOD_TEMPLATES) | frozenset(OOD_COLOURS) | frozenset(OOD_SHAPES)
+    _words(OOD_TEMPLATES + PLACE_OOD_TEMPLATES + BIMANUAL_OOD_TEMPLATES)
+    | frozenset(OOD_COLOURS)
+    | frozenset(OOD_SHAPES)
+    | frozenset(VESSEL_OOD_SHAPES)
 ) - ID_WORDS
 
 
@@ -70,6 +90,14 @@ OOD_WORDS = (
 # humanoid's reach, and, with the head pitched 50 deg down, filling the lower image
 TABLE_DISTANCE = 0.45  # m ahead of the head
 TABLE_SIZE = (0.45, 0.9)  # (depth, width) m
+# a shoulder in the agent frame A (head at the origin, x forward; y mirrored for the right
+# side): where the planner aims its grasps from and what reach is measured from
+SHOULDER_A = (-0.04, 0.19, -0.2)
+
+
+def shoulder_A(side: str) -> np.ndarray:
+    """The ``"left"`` or ``"right"`` shoulder in the agent frame A (3,)."""
+    return np.array([SHOULDER_A[0], (1.0 if side == "left" else -1.0) * SHOULDER_A[1], SHOULDER_A[2]])
 
 
 @dataclass(frozen=True)
@@ -111,6 +139,7 @@ class TaskInstance:
     instruction: str
     scene: SceneVariation = SceneVariation()
     container: int = -1  # pick_place: index of the container object (-1: none)
+    receiver: int = -1  # bimanual: index of the object the vessel (target) is tipped over (-1: none)
 
     @property
     def target_object(self) -> TaskObject:
@@ -286,7 +315,8 @@ class PickPlaceTask(Task):
             oxy = np.array([rng.uniform(*PLACE_X), rng.uniform(*PLACE_Y)])
             side = 1.0 if oxy[1] > 0 else -1.0
             bxy = np.array([rng.uniform(*CONTAINER_X), side * rng.uniform(-0.05, 0.2)])
-            shoulder = np.array([-0.04 - TABLE_DISTANCE, side * 0.19])  # in table coordinates
+            # in table coordinates
+            shoulder = shoulder_A("left" if side > 0 else "right")[:2] - [TABLE_DISTANCE, 0.0]
             if (
                 np.linalg.norm(oxy - bxy) >= PLACE_SEPARATION
                 and np.linalg.norm(bxy - shoulder) <= CONTAINER_REACH
@@ -317,7 +347,57 @@ class PickPlaceTask(Task):
         )
 
 
-_TASKS: dict[str, Task] = {t.name: t for t in (LanguageTask(), PickPlaceTask())}
+# bimanual places: the vessel on the right half of the table, the receiver on the left, each
+# within reach of its hand's shoulder
+VESSEL_Y = (-0.2, -0.07)
+RECEIVER_Y = (0.07, 0.2)
+
+
+class BimanualTask(Task):
+    """The few-shot staged task: a vessel (cup) on the right, a compact object on the left; "pour
+    the red cup over the blue cube". The right hand grasps the vessel, the left the other object,
+    then the right tips the vessel over it. Staged success (physics, `env.TaskEnv`):
+    ``right_grasp``, ``left_grasp``, ``tilt`` (the vessel's axis past 60 deg while both are held
+    and the vessel is over the other object), each latched only after the ones before it."""
+
+    name = "bimanual"
+    stages = ("right_grasp", "left_grasp", "tilt")
+    horizon_s = 9.0
+
+    def sample(self, seed: int, split: str) -> TaskInstance:
+        _check_split(split)
+        seed = int(seed)
+        rng = np.random.default_rng([0xB1A, seed, SPLITS.index(split)])
+        if split == "id":
+            colours, vessels, bases, templates = (
+                ID_COLOURS,
+                VESSEL_ID_SHAPES,
+                BASE_ID_SHAPES,
+                BIMANUAL_ID_TEMPLATES,
+            )
+        else:
+            colours, vessels, bases = OOD_COLOURS, VESSEL_OOD_SHAPES, BASE_OOD_SHAPES
+            templates = BIMANUAL_ID_TEMPLATES + BIMANUAL_OOD_TEMPLATES
+        ca, cb = (str(c) for c in rng.choice(sorted(colours), 2, replace=False))
+        sa, sb = str(rng.choice(sorted(vessels))), str(rng.choice(sorted(bases)))
+        xa = (float(rng.uniform(*PLACE_X)), float(rng.uniform(*VESSEL_Y)))
+        xb = (float(rng.uniform(*PLACE_X)), float(rng.uniform(*RECEIVER_Y)))
+        vessel = _object(rng, ca, colours[ca], sa, vessels[sa], xa)
+        receiver = _object(rng, cb, colours[cb], sb, bases[sb], xb)
+        instruction = str(rng.choice(templates)).format(a=f"{ca} {sa}", b=f"{cb} {sb}")
+        return TaskInstance(
+            task=self.name,
+            split=split,
+            seed=seed,
+            objects=(vessel, receiver),
+            target=0,
+            instruction=instruction,
+            scene=_scene(rng, split),
+            receiver=1,
+        )
+
+
+_TASKS: dict[str, Task] = {t.name: t for t in (LanguageTask(), PickPlaceTask(), BimanualTask())}
 
 
 def register_task(task: Task) -> Task:

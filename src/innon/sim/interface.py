@@ -333,6 +333,14 @@ def hand_links_of(robot: Any, path) -> set[str]:
     return _links_below(path, [h.wrist_link for h in hands.values()])
 
 
+def hand_links_by_side(robot: Any, path) -> dict[str, set[str]]:
+    """``{side: links at and below that hand's wrist link}`` (URDF descriptions; else empty)."""
+    hands = getattr(getattr(robot, "config", None), "hands", None)
+    if not hands or not str(path).lower().endswith(".urdf"):
+        return {}
+    return {side: _links_below(path, [h.wrist_link]) for side, h in hands.items()}
+
+
 def arm_links_of(robot: Any, path) -> set[str]:
     """Links moved by the robot config's arm groups (the child links of their joints and below)."""
     import xml.etree.ElementTree as ET
