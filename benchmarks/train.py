@@ -1,4 +1,4 @@
-"""Training throughput of the `demo` recipe (tiny Human0) on CPU, against a bare reference step.
+"""Training throughput of a CPU recipe (`demo`: tiny Human0; `eval-quick`: mini) against a bare reference step.
 
 1. Trainer: `innon.train.train` on a small rendered-style dataset (real LeRobot files, video
    decoding, normalisation, collate, per-sample noise, clipping, AdamW, logging), steps/s and
@@ -8,9 +8,9 @@
 3. With CUDA: the full `human0` post-training step (batch 10, bf16 autocast, gradient
    checkpointing), peak memory and steps/s. Without a GPU this prints that none was available.
 
-Both CPU measurements use the recipe's `cpu_threads` (1 for `demo`).
+Both CPU measurements use the recipe's `cpu_threads` (1 for `demo` and `eval-quick`).
 
-Run: .venv/bin/python benchmarks/train.py [--steps 20] [--batch-size 16]
+Run: .venv/bin/python benchmarks/train.py [--recipe eval-quick] [--steps 20] [--batch-size 16]
 """
 
 from __future__ import annotations
@@ -88,6 +88,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--batch-size", type=int, default=16)
+    ap.add_argument("--recipe", default="demo", help="a CPU recipe: demo (tiny) or eval-quick (mini)")
+    ap.add_argument("--no-gpu", action="store_true", help="skip the human0 GPU memory figure")
     args = ap.parse_args()
     import torch
     from tests.train.synth import write_mixed
@@ -99,7 +101,7 @@ def main() -> int:
         data = write_mixed(Path(tmp) / "data", n_human=4, n_robot=4, frames=30)
         toks = ["--data.path", str(data), "--batch-size", str(args.batch_size), "--out-dir", f"{tmp}/run",
                 "--no-progress", "--no-tensorboard", "--save-every", "1000000", "--log-every", "1"]  # fmt: skip
-        recipe = resolve("demo", toks + ["--steps", str(args.steps + 2)])
+        recipe = resolve(args.recipe, toks + ["--steps", str(args.steps + 2)])
         # warm-up (first steps allocate), then the measured steps in the same process
         train(recipe.replace(steps=2, out_dir=f"{tmp}/warm"))
         t0 = time.perf_counter()
@@ -111,14 +113,16 @@ def main() -> int:
         td = build_data(recipe, model)
         batch = td.collate([td.dataset[i] for i in td.stream.take(args.batch_size)])
         ref_sps = bare_reference(model, batch, args.steps)
-    print(f"demo recipe (tiny Human0, batch {args.batch_size}, CPU, {torch.get_num_threads()} threads):")
+    print(f"{args.recipe} recipe ({recipe.model.config} Human0, batch {args.batch_size}, CPU, "
+          f"{torch.get_num_threads()} threads):")  # fmt: skip
     print(f"  trainer         {trainer_sps:6.2f} steps/s  {trainer_sps * args.batch_size:7.1f} samples/s  "
           f"({res.step} steps in {wall:.1f} s incl. start-up)")  # fmt: skip
     print(
         f"  bare model step {ref_sps:6.2f} steps/s  {ref_sps * args.batch_size:7.1f} samples/s  (same batch in memory)"
     )
     print(f"  ratio trainer / bare = {trainer_sps / ref_sps:.2f}")
-    print(gpu_memory(5))
+    if not args.no_gpu:
+        print(gpu_memory(5))
     return 0
 
 
