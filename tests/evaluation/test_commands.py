@@ -66,6 +66,7 @@ def test_run_writes_tables_plots_and_videos(first_run):
     assert len(list((out / "videos").rglob("*.mp4"))) == 8  # the first trial of each cell
     md = (out / "results.md").read_text()
     assert "| human0-no-human |" in md and "language O.O.D." in md
+    assert "no embodiment probe for human0-no-human, pi0" in md
 
 
 def test_eval_seeds_are_disjoint_from_training_seeds(first_run):

@@ -370,6 +370,7 @@ def run_eval(preset: EvalPreset, out: Path, progress: bool = True, title: str = 
         f"< {EVAL_SEED_OFFSET}); {preset.human_episodes} human + {preset.robot_episodes} robot episodes per task; "
         f"{preset.steps} training steps per variant (model {preset.model_config}, pi0 twin {preset.pi0_config}).",
     ]
+    unprobed = [v for v in preset.variants if v not in probe]
     notes = [
         *filter_warnings(trials),
         f"probe box plot: {box}; confusion matrices: {out / 'probe'}/VARIANT/probe_confusion.png",
@@ -377,6 +378,9 @@ def run_eval(preset: EvalPreset, out: Path, progress: bool = True, title: str = 
         f"largest share of joint-steps the safety filter changed in one trial: {clip:.1%}",
         "wall time: " + ", ".join(f"{k.removesuffix('_s')} {v:.0f} s" for k, v in run.timings.items()),
     ]
+    if unprobed:
+        notes.append(f"no embodiment probe for {', '.join(unprobed)}: trained without human data, their "
+                     "checkpoints hold no human statistics to read human frames with")  # fmt: skip
     meta = {"preset": preset.to_dict(), "timings": run.timings, "data": data,
             "train": {v: {k: r[k] for k in ("checkpoint", "seconds", "steps_per_s", "final_metrics") if k in r}
                       for v, r in run.trained.items()},
