@@ -141,3 +141,17 @@ def test_bimanual_few_shot_dataset_with_one_robot_episode(tmp_path, robot):
         s = ds.frames(e["episode_index"])["observation.state"]
         for side, sl in WRIST_POSITION.items():
             assert np.ptp(s[:, sl], axis=0).max() > 0.1, (e["embodiment"], side)
+
+
+def test_pick_place_dataset_generates_and_loads(tmp_path, robot):
+    from innon.datasets.lerobot import LeRobotDataset
+
+    root = tmp_path / "pick_place"
+    summary = generate(root, "pick_place", n_human=1, n_robot=1, robot=robot, progress=False)
+    assert summary["human"] == 1 and summary["robot"] == 1 and summary["robot_failed"] == 0
+    eps = LeRobotDataset(root).episodes()
+    assert [e["embodiment"] for e in eps] == ["human", "innon_humanoid"]
+    task = get_task("pick_place")
+    for e, spec in zip(eps, episode_specs(1, 1)):
+        assert e["tasks"] == [task.sample(spec.seed, spec.split).instruction]
+        assert e["original_file"] == f"pick_place/{spec.split}/seed={spec.seed}"
