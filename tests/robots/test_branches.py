@@ -8,7 +8,7 @@ stay within 2x that of the true path + 0.02 rad, wrists exact.
 import numpy as np
 import pytest
 
-from innon.robots.branches import jumps
+from innon.robots.branches import BranchRepair, euler_flips, flip_seeds, jumps
 from innon.robots.ik import IKOptions, Retargeter
 
 from .conftest import get_robot
@@ -35,14 +35,15 @@ def arm_steps(r, q):
     return np.abs(np.diff(q[:, arm], axis=0)).max(-1)
 
 
-# (robot, per-frame step, seed): paths on which the solver without the repair jumps (H1, GR1-T1;
-# G1 did not jump before either and guards against the repair making it worse)
+# (robot, per-frame step, seed): seed 0 at 0.06 rad per frame for every official robot (not picked:
+# GR1-T1's failed with the tracks alone, 0.81 rad), and paths on which the solver without the repair
+# jumps (H1, GR1-T1)
 CASES = [
     ("g1_inspire", 0.06, 0),
+    ("h1_inspire", 0.06, 0),
+    ("gr1t1_fourier", 0.06, 0),
     ("h1_inspire", 0.03, 2),
-    ("h1_inspire", 0.06, 2),
     ("gr1t1_fourier", 0.03, 2),
-    ("gr1t1_fourier", 0.06, 1),
 ]
 
 
@@ -88,3 +89,46 @@ def test_jump_detector_flags_steps_the_wrist_motion_does_not_explain(humanoid):
     assert found[29] and found.sum() == 1
     valid[30] = False  # a missing target is no jump
     assert not jumps(qj, W, valid, opt).any()
+
+
+def test_euler_flips_reach_the_other_elbow_branch(robots_dir):
+    """GR1-T1's shoulder yaw / elbow pitch / wrist yaw (z-y-z): the flip is a seed on the other elbow
+    branch, which the solver makes exact: the same wrist pose, the elbow bent the other way."""
+    r = get_robot("gr1t1_fourier", robots_dir)
+    sv = r.solver
+    A = sv.arm["left"]
+    idx = A["q"]
+    _, js = A["plan"].run(np.zeros((1, r.nq)))
+    flips = euler_flips((js[0, :, :3, :3] @ A["axes"][..., None])[..., 0])
+    assert (2, "zyz") in flips  # shoulder yaw, elbow pitch, wrist yaw
+    q = smooth_joint_path(r, 40, 0.03, 0)
+    W = r.frames(q)[2][:, 0]
+    seeds = flip_seeds(q[:, idx], [(2, "zyz")], r.lower[idx], r.upper[idx])
+    assert seeds.shape == (2, 40, len(idx))
+    assert (seeds >= r.lower[idx]).all() and (seeds <= r.upper[idx]).all()
+    qf = q.copy()
+    qf[:, idx] = seeds[1]
+    qf, pe, re = sv._arm_iterate("left", qf, W, 60, lambda qa: qa)
+    ok = pe + sv.opt.rotation_weight * re < 1e-3
+    assert ok.mean() > 0.5  # where the flipped posture is in the limits
+    elbow = idx[3]
+    assert (np.sign(qf[ok, elbow]) != np.sign(q[ok, elbow])).all()
+
+
+def test_sweep_spreads_exact_solutions_along_the_self_motion(robots_dir):
+    r = get_robot("gr1t1_fourier", robots_dir)
+    sv = r.solver
+    q = smooth_joint_path(r, 20, 0.03, 1)
+    W = r.frames(q)[2][:, 1]
+    C, M = BranchRepair(sv)._sweep("right", q, W, 3.6e-3, 0.1, 10)
+    idx = sv.arm["right"]["q"]
+    assert M.sum(1).min() >= 10  # every frame gets many exact solutions
+    qf = np.repeat(q, C.shape[1], 0)
+    qf[:, idx] = C.reshape(-1, len(idx))
+    _, _, P, _ = r.frames(qf)
+    ok = M.ravel()
+    err = np.linalg.norm(P[ok, 1, :3, 3] - np.repeat(W, C.shape[1], 0)[ok, :3, 3], axis=-1)
+    assert err.max() < 3.6e-3
+    # spread along the self-motion, not one posture: joints differ by far more than the step
+    span = np.where(M[..., None], C, np.nan)
+    assert (np.nanmax(span, 1) - np.nanmin(span, 1)).max(-1).min() > 0.5

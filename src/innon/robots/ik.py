@@ -77,6 +77,16 @@ class IKOptions:
     repair_push: float = 0.3
     repair_unreachable: float = 0.05  # m (+ rotation_weight x rad): frames missed by more are left out
     repair_merge: float = 0.02  # rad: a track this close to another one restarts elsewhere
+    # sweeps along every frame's self-motion from the fast solution and its Euler flips (`branches.py`):
+    # rad per step, steps each way (-1: no sweeps), DLS iterations per step; candidates are then
+    # thinned to one per joint-space cell of this side (rad)
+    repair_sweep_step: float = 0.1
+    repair_sweep_steps: int = 20
+    repair_sweep_iterations: int = 3
+    repair_cell: float = 0.1
+    repair_fine_step: float = 0.02  # ... then around the coarse choice: rad per step, steps each way
+    repair_fine_steps: int = 6
+    repair_smooth_passes: int = 10  # ... then smoothing along the self-motion (neighbours' mean, re-solved)
 
 
 @dataclass(frozen=True)
