@@ -55,10 +55,8 @@ def test_run_writes_tables_plots_and_videos(first_run):
             )
     # every trial has its safety counts; the probe only runs where there is human data
     assert len(doc["trials"]) == 16 and all("clip_fraction" in t for t in doc["trials"])
-    assert set(doc["probe"]) == {"human0", "human0-no-disc"} and set(doc["trivial_probes"]) == {
-        "mean_pixel",
-        "state",
-    }
+    assert set(doc["probe"]) == {"human0", "human0-no-disc"}
+    assert set(doc["trivial_probes"]) == {"mean_pixel", "head_pose", "state"}
     assert doc["probe"]["human0"]["features"].startswith("disc_input")
     assert doc["meta"]["train"]["pi0"]["checkpoint"]
     assert (out / "probe" / "human0" / "probe_confusion.png").is_file()

@@ -5,6 +5,8 @@ not give it away by themselves. The trivial probes fit the same MLP probe (``inn
 same episode split, same held-out accuracy) on features that hold no model at all:
 
 - ``mean_pixel``: one number per frame, the mean pixel value of the head image;
+- ``head_pose``: the normalised head slots alone (the issue's example: a head pose constant for
+  the robot and moving for the human gives the embodiment away by itself);
 - ``state``: the normalised state with its mask, exactly as the model receives it.
 
 If these already reach ~1.0, a model probe at 1.0 says nothing; if they sit near 0.5, a model
@@ -21,6 +23,7 @@ import numpy as np
 
 TRIVIAL_FEATURES = {
     "mean_pixel": "mean pixel value of the head frame (1 number)",
+    "head_pose": "normalised head pose slots (9 numbers)",
     "state": "normalised state and its mask, as the model receives them",
 }
 
@@ -68,7 +71,14 @@ def trivial_features(
         labels.append(int(bool(s["is_human"])))
         groups.append(f"{s['source']}/{s['episode_index']}")
     _, gid = np.unique(np.asarray(groups), return_inverse=True)
-    feats = {"mean_pixel": np.asarray(pix, np.float32)[:, None], "state": np.asarray(state, np.float32)}
+    from innon.space.layout import DIM, HEAD
+
+    st = np.asarray(state, np.float32)
+    feats = {
+        "mean_pixel": np.asarray(pix, np.float32)[:, None],
+        "head_pose": st[:, :DIM][:, HEAD],
+        "state": st,
+    }
     return feats, np.asarray(labels), gid
 
 

@@ -278,7 +278,13 @@ def write_results(
                if k.startswith(f"{t}/")):  # fmt: skip
             md += [f"### {t}: staged successes (compositional)", "", staged_table(variants, t, splits), ""]
     if probe or trivial:
-        md += ["## Embodiment probes (held-out episodes; chance = 0.5)", "", probe_table(probe, trivial), ""]
+        md += [
+            "## Embodiment probes (held-out episodes; balanced accuracy: chance 0.5; accuracy: chance is "
+            "the larger class's share)",
+            "",
+            probe_table(probe, trivial),
+            "",
+        ]
     md += [
         "## Safety filter (summed over trials; clipped joint-steps per trial)",
         "",
