@@ -202,23 +202,6 @@ class PinkDex:
         return q
 
 
-def smooth_joint_path(r, T: int, max_step: float, seed: int) -> np.ndarray:
-    """Random in-limit keys (margin 0.15) joined by smoothstep segments: <= max_step rad per frame
-    (the same paths as tests/robots/test_branches.py)."""
-    rng = np.random.default_rng(seed)
-    arm = np.r_[r.groups["left_arm"], r.groups["right_arm"]]
-    keys = [r.random_q(1, rng, margin=0.15)[0]]
-    segments, n = [], 0
-    while n < T:
-        keys.append(r.random_q(1, rng, margin=0.15)[0])
-        d = np.abs(keys[-1] - keys[-2])[arm].max()
-        u = np.linspace(0, 1, int(np.ceil(1.5 * d / max_step)) + 1)[1:]
-        u = u * u * (3 - 2 * u)
-        segments.append(keys[-2] + u[:, None] * (keys[-1] - keys[-2]))
-        n += len(u)
-    return r.apply_mimic(np.concatenate(segments)[:T])
-
-
 def branch_paths(robots, assets: str, T: int, seeds: int) -> None:
     """Issue 11 item 2: FK of smooth joint paths solved back as robot actions, without and with the
     branch repair: largest per-frame arm step against the target (2x the true path's + 0.02 rad)."""
@@ -232,7 +215,7 @@ def branch_paths(robots, assets: str, T: int, seeds: int) -> None:
             met, steps, pe, re, dt = 0, [], 0.0, 0.0, []
             for max_step in (0.03, 0.06):
                 for seed in range(seeds):
-                    q_true = smooth_joint_path(r, T, max_step, seed)
+                    q_true = r.smooth_q_path(T, max_step, seed)
                     hc, mask = r.forward(q_true)
                     t0 = time.perf_counter()
                     res = sv.solve(hc, mask)

@@ -14,22 +14,6 @@ from innon.robots.ik import IKOptions, Retargeter
 from .conftest import get_robot
 
 
-def smooth_joint_path(r, T: int, max_step: float, seed: int) -> np.ndarray:
-    """Random in-limit keys (margin 0.15) joined by smoothstep segments: <= max_step rad per frame."""
-    rng = np.random.default_rng(seed)
-    arm = np.r_[r.groups["left_arm"], r.groups["right_arm"]]
-    keys = [r.random_q(1, rng, margin=0.15)[0]]
-    segments, n = [], 0
-    while n < T:
-        keys.append(r.random_q(1, rng, margin=0.15)[0])
-        d = np.abs(keys[-1] - keys[-2])[arm].max()
-        u = np.linspace(0, 1, int(np.ceil(1.5 * d / max_step)) + 1)[1:]
-        u = u * u * (3 - 2 * u)  # smoothstep: its largest slope is 1.5x the mean
-        segments.append(keys[-2] + u[:, None] * (keys[-1] - keys[-2]))
-        n += len(u)
-    return r.apply_mimic(np.concatenate(segments)[:T])
-
-
 def arm_steps(r, q):
     arm = np.r_[r.groups["left_arm"], r.groups["right_arm"]]
     return np.abs(np.diff(q[:, arm], axis=0)).max(-1)
@@ -47,10 +31,18 @@ CASES = [
 ]
 
 
+def test_smooth_q_path_stays_in_limits_and_under_its_step(humanoid):
+    q = humanoid.smooth_q_path(200, 0.03, seed=3)
+    assert q.shape == (200, humanoid.nq)
+    assert (q >= humanoid.lower - 1e-9).all() and (q <= humanoid.upper + 1e-9).all()
+    assert arm_steps(humanoid, q).max() <= 0.03 + 1e-9
+    np.testing.assert_array_equal(q, humanoid.smooth_q_path(200, 0.03, seed=3))
+
+
 @pytest.mark.parametrize("name,max_step,seed", CASES)
 def test_smooth_joint_path_comes_back_without_branch_jumps(robots_dir, name, max_step, seed):
     r = get_robot(name, robots_dir)
-    q_true = smooth_joint_path(r, 150, max_step, seed)
+    q_true = r.smooth_q_path(150, max_step, seed)
     hc, mask = r.forward(q_true)
     res = r.retarget(hc, mask)  # the default: a robot's own actions, the exact inverse
     true_step = arm_steps(r, q_true).max()
@@ -65,7 +57,7 @@ def test_smooth_joint_path_comes_back_without_branch_jumps(robots_dir, name, max
 def test_smooth_solution_pays_nothing(humanoid):
     """Where the fast solution does not jump, the repair leaves it bit for bit (and costs no solve)."""
     r = humanoid
-    q_true = smooth_joint_path(r, 120, 0.03, 0)
+    q_true = r.smooth_q_path(120, 0.03, 0)
     hc, mask = r.forward(q_true)
     a = r.retarget(hc, mask)
     b = Retargeter(r, IKOptions(branch_repair=())).solve(hc, mask)
@@ -77,7 +69,7 @@ def test_smooth_solution_pays_nothing(humanoid):
 
 def test_jump_detector_flags_steps_the_wrist_motion_does_not_explain(humanoid):
     r = humanoid
-    q = smooth_joint_path(r, 60, 0.03, 1)
+    q = r.smooth_q_path(60, 0.03, 1)
     idx = r.groups["right_arm"]
     W = r.solver.head_root @ r.frames(q)[2][:, 1]
     opt = r.solver.opt
@@ -101,7 +93,7 @@ def test_euler_flips_reach_the_other_elbow_branch(robots_dir):
     _, js = A["plan"].run(np.zeros((1, r.nq)))
     flips = euler_flips((js[0, :, :3, :3] @ A["axes"][..., None])[..., 0])
     assert (2, "zyz") in flips  # shoulder yaw, elbow pitch, wrist yaw
-    q = smooth_joint_path(r, 40, 0.03, 0)
+    q = r.smooth_q_path(40, 0.03, 0)
     W = r.frames(q)[2][:, 0]
     seeds = flip_seeds(q[:, idx], [(2, "zyz")], r.lower[idx], r.upper[idx])
     assert seeds.shape == (2, 40, len(idx))
@@ -118,7 +110,7 @@ def test_euler_flips_reach_the_other_elbow_branch(robots_dir):
 def test_sweep_spreads_exact_solutions_along_the_self_motion(robots_dir):
     r = get_robot("gr1t1_fourier", robots_dir)
     sv = r.solver
-    q = smooth_joint_path(r, 20, 0.03, 1)
+    q = r.smooth_q_path(20, 0.03, 1)
     W = r.frames(q)[2][:, 1]
     C, M = BranchRepair(sv)._sweep("right", q, W, 3.6e-3, 0.1, 10)
     idx = sv.arm["right"]["q"]

@@ -226,6 +226,22 @@ class Robot:
         q[:, idx] = self.lower[idx] + margin * span + (1 - 2 * margin) * span * rng.random((n, len(idx)))
         return self.apply_mimic(q)
 
+    def smooth_q_path(self, n: int, max_step: float, seed: int = 0, margin: float = 0.15) -> np.ndarray:
+        """(n, nq) smooth joint path: random in-limit keys (``random_q``) joined by smoothstep
+        segments, at most ``max_step`` rad per frame on the arms (benchmarks and branch tests)."""
+        rng = np.random.default_rng(seed)
+        arm = np.r_[self.groups["left_arm"], self.groups["right_arm"]]
+        keys = [self.random_q(1, rng, margin=margin)[0]]
+        segments, total = [], 0
+        while total < n:
+            keys.append(self.random_q(1, rng, margin=margin)[0])
+            d = np.abs(keys[-1] - keys[-2])[arm].max()
+            u = np.linspace(0, 1, int(np.ceil(1.5 * d / max_step)) + 1)[1:]
+            u = u * u * (3 - 2 * u)  # smoothstep: its largest slope is 1.5x the mean
+            segments.append(keys[-2] + u[:, None] * (keys[-1] - keys[-2]))
+            total += len(u)
+        return self.apply_mimic(np.concatenate(segments)[:n])
+
     def vector_to_q(self, vector_name: str, x, q_base=None) -> np.ndarray:
         """External joint vectors (T, D) in a named order (config ``joint_vectors``) -> q (T, nq)."""
         ents = self._vector(vector_name)
