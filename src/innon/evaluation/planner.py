@@ -542,24 +542,11 @@ def _human_plan(instance, side, rng, cfg, wrists, curl, c, t0, t1, events) -> Pl
     W_A = se3_inverse(T_A_W)
     head_W = W_A[None] @ head_A
     lm_W = lm_A @ W_A[:3, :3].T + W_A[:3, 3]
-    vec, mask = state_from_landmarks(head_W, lm_W).to_flat()
     tips = np.stack([human_tips(curl[:, k], s) for k, s in enumerate(SIDES)], 1)
-    return Plan(
-        instance=instance,
-        embodiment=HUMAN,
-        side=side,
-        fps=cfg.fps,
-        head_A=head_A,
-        wrists_A=wrists,
-        fingertips=tips,
-        curl=curl,
-        T_A_W=T_A_W,
-        state=np.asarray(vec, np.float64),
-        mask=np.asarray(mask, bool),
-        landmarks_W=lm_W,
-        head_height=float(rng.uniform(*cfg.human_head_height)),
-        events=events,
-    )
+    return _plan(
+        instance, HUMAN, side, cfg, head_A, wrists, tips, curl, state_from_landmarks(head_W, lm_W), events,
+        T_A_W=T_A_W, landmarks_W=lm_W, head_height=float(rng.uniform(*cfg.human_head_height)),
+    )  # fmt: skip
 
 
 def _human_head(rng, cfg: PlannerConfig, c: np.ndarray, t0: int, t1: int, n: int) -> np.ndarray:
@@ -597,20 +584,40 @@ def _robot_plan(instance, robot, side, cfg, wrists, curl, events) -> Plan:
     grip = np.linalg.norm(tips[:, :, 0] - tips[:, :, 1], axis=-1)
     ones = np.ones(n, dtype=bool)
     mask = mask_from_parts(ones, np.ones((n, 2), bool), np.ones((n, 2, 5), bool), np.ones((n, 2), bool))
-    vec, mask = HumanCentricState(head_A, wrists_H, tips, grip, mask).to_flat()
+    state = HumanCentricState(head_A, wrists_H, tips, grip, mask)
+    return _plan(instance, robot.name, side, cfg, head_A, wrists, tips, curl, state, events)
+
+
+def _plan(
+    instance,
+    embodiment,
+    side,
+    cfg,
+    head_A,
+    wrists,
+    tips,
+    curl,
+    state: HumanCentricState,
+    events,
+    T_A_W=None,
+    landmarks_W=None,
+    head_height: float = 0.0,
+) -> Plan:
+    """A Plan with its flat state; robots: W = A (T_A_W identity), no landmarks, head height unknown."""
+    vec, mask = state.to_flat()
     return Plan(
         instance=instance,
-        embodiment=robot.name,
+        embodiment=embodiment,
         side=side,
         fps=cfg.fps,
         head_A=head_A,
         wrists_A=wrists,
         fingertips=tips,
         curl=curl,
-        T_A_W=np.eye(4),
+        T_A_W=np.eye(4) if T_A_W is None else T_A_W,
         state=np.asarray(vec, np.float64),
         mask=np.asarray(mask, bool),
-        landmarks_W=None,
-        head_height=0.0,
+        landmarks_W=landmarks_W,
+        head_height=head_height,
         events=events,
     )

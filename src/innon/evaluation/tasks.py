@@ -160,9 +160,12 @@ class TaskInstance:
         )
 
 
-def _check_split(split: str) -> None:
+def _instance_rng(task_tag: int, seed: int, split: str) -> tuple[int, np.random.Generator]:
+    """(seed, generator) of one instance: a stream per task, seed and split (checked)."""
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    seed = int(seed)
+    return seed, np.random.default_rng([task_tag, seed, SPLITS.index(split)])
 
 
 def _scene(rng: np.random.Generator, split: str) -> SceneVariation:
@@ -235,9 +238,7 @@ class LanguageTask(Task):
     horizon_s = 4.0
 
     def sample(self, seed: int, split: str) -> TaskInstance:
-        _check_split(split)
-        seed = int(seed)
-        rng = np.random.default_rng([0x1A96, seed, SPLITS.index(split)])
+        seed, rng = _instance_rng(0x1A96, seed, split)
         n = int(rng.integers(2, 4))
         if split == "id":
             colours, shapes, templates = dict(ID_COLOURS), dict(ID_SHAPES), ID_TEMPLATES
@@ -297,9 +298,7 @@ class PickPlaceTask(Task):
     horizon_s = 7.0
 
     def sample(self, seed: int, split: str) -> TaskInstance:
-        _check_split(split)
-        seed = int(seed)
-        rng = np.random.default_rng([0x91C, seed, SPLITS.index(split)])
+        seed, rng = _instance_rng(0x91C, seed, split)
         if split == "id":
             colours, shapes, templates, boxes = (
                 ID_COLOURS,
@@ -365,9 +364,7 @@ class BimanualTask(Task):
     horizon_s = 9.0
 
     def sample(self, seed: int, split: str) -> TaskInstance:
-        _check_split(split)
-        seed = int(seed)
-        rng = np.random.default_rng([0xB1A, seed, SPLITS.index(split)])
+        seed, rng = _instance_rng(0xB1A, seed, split)
         if split == "id":
             colours, vessels, bases, templates = (
                 ID_COLOURS,
