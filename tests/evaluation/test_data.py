@@ -23,6 +23,14 @@ def dataset(tmp_path_factory, robot):
     return root, summary
 
 
+def check_instances(eps: list[dict], task_name: str, n_human: int, n_robot: int) -> None:
+    """Each episode (in ``episode_specs`` order) names its instance's instruction and seed."""
+    task = get_task(task_name)
+    for e, spec in zip(eps, episode_specs(n_human, n_robot), strict=True):
+        assert e["tasks"] == [task.sample(spec.seed, spec.split).instruction]
+        assert e["original_file"] == f"{task_name}/{spec.split}/seed={spec.seed}"
+
+
 def test_generated_dataset_loads_with_both_embodiments(dataset):
     from innon.datasets.lerobot import LeRobotDataset
 
@@ -31,13 +39,8 @@ def test_generated_dataset_loads_with_both_embodiments(dataset):
     ds = LeRobotDataset(root)
     eps = ds.episodes()
     assert [e["embodiment"] for e in eps] == ["human", "innon_humanoid", "human", "innon_humanoid"]
-    task = get_task("language")
-    for e, spec in zip(eps, episode_specs(2, 2)):
-        inst = task.sample(spec.seed, spec.split)
-        assert (
-            e["tasks"] == [inst.instruction]
-            and e["original_file"] == f"language/{spec.split}/seed={spec.seed}"
-        )
+    check_instances(eps, "language", 2, 2)
+    for e in eps:
         fr = ds.frames(e["episode_index"])
         assert fr["observation.state"].shape == (e["length"], 59) and fr["observation.state_mask"].all()
         img = ds.video_frames(e["episode_index"], [0, e["length"] - 1])
@@ -124,13 +127,8 @@ def test_bimanual_few_shot_dataset_with_one_robot_episode(tmp_path, robot):
     ds = LeRobotDataset(root)
     eps = ds.episodes()
     assert [e["embodiment"] for e in eps] == ["human", "innon_humanoid"]
-    task = get_task("bimanual")
-    for e, spec in zip(eps, episode_specs(1, 1)):
-        inst = task.sample(spec.seed, spec.split)
-        assert (
-            e["tasks"] == [inst.instruction]
-            and e["original_file"] == f"bimanual/{spec.split}/seed={spec.seed}"
-        )
+    check_instances(eps, "bimanual", 1, 1)
+    for e in eps:
         fr = ds.frames(e["episode_index"])
         assert fr["observation.state"].shape == (e["length"], 59)
     assert not set(eps[1]["tasks"][0].split()) & OOD_WORDS
@@ -151,7 +149,4 @@ def test_pick_place_dataset_generates_and_loads(tmp_path, robot):
     assert summary["human"] == 1 and summary["robot"] == 1 and summary["robot_failed"] == 0
     eps = LeRobotDataset(root).episodes()
     assert [e["embodiment"] for e in eps] == ["human", "innon_humanoid"]
-    task = get_task("pick_place")
-    for e, spec in zip(eps, episode_specs(1, 1)):
-        assert e["tasks"] == [task.sample(spec.seed, spec.split).instruction]
-        assert e["original_file"] == f"pick_place/{spec.split}/seed={spec.seed}"
+    check_instances(eps, "pick_place", 1, 1)
