@@ -46,6 +46,8 @@ def test_variants_map_to_recipes(tmp_path):
         assert r[v].data.human_fraction == 0.0 and not r[v].model.discriminator
     assert r["pi0"].model.config == p.pi0_config and r["pi0"].model.vector_dim == DIM
     assert {r[v].model.config for v in VARIANT_NAMES[:3]} == {p.model_config}
+    # a Variant passes where a name does (get_variant lets it through)
+    assert variant_recipe(get_variant("pi0"), p, data, tmp_path / "runs" / "pi0", progress=False) == r["pi0"]
     for v, rec in r.items():
         assert rec.name == f"eval-{v}" and rec.out_dir == str(tmp_path / "runs" / v) and rec.resume
         assert rec.data.path == str(data[0]) and rec.steps == p.steps and rec.optim.ema_decay == 0.5

@@ -74,7 +74,10 @@ VARIANTS: dict[str, Variant] = {
 VARIANT_NAMES: tuple[str, ...] = tuple(VARIANTS)
 
 
-def get_variant(name: str) -> Variant:
+def get_variant(name: Variant | str) -> Variant:
+    """The registered variant ``name`` (a Variant passes through, so callers take either)."""
+    if isinstance(name, Variant):
+        return name
     if name not in VARIANTS:
         raise VariantError(f"unknown variant {name!r}; known: {', '.join(VARIANTS)}")
     return VARIANTS[name]
@@ -125,7 +128,7 @@ def variant_recipe(
     variant's overrides (which alone define it, whatever the base), then ``train_overrides``."""
     from innon.train import apply_overrides, get_recipe, list_recipes, parse_overrides
 
-    v = get_variant(variant) if isinstance(variant, str) else variant
+    v = get_variant(variant)
     own = preset.recipe + v.recipe_suffix
     r = get_recipe(own if own in list_recipes() else preset.recipe)
     r = apply_overrides(r, {**variant_overrides(v, preset, data, run_dir), "progress": progress})
@@ -154,7 +157,7 @@ def train_variant(
     """Train ``variant`` unless its run already reached the preset's steps (then reuse it); an
     interrupted run resumes from its newest checkpoint. Returns a summary (also written to
     ``run_dir/eval_train.json``)."""
-    v = get_variant(variant) if isinstance(variant, str) else variant
+    v = get_variant(variant)
     run_dir = Path(run_dir)
     recipe = variant_recipe(v, preset, data, run_dir, progress)
     summary_file = run_dir / "eval_train.json"
