@@ -54,12 +54,17 @@ def leftovers(root: Path) -> list[str]:
     return sorted(str(p.relative_to(root)) for p in root.rglob("*") if ".tmp" in p.name)
 
 
+def egodex_source(tmp_path_factory, name: str, frames: int) -> Path:
+    """Four synthetic EgoDex episodes of ``frames`` frames each."""
+    src = tmp_path_factory.mktemp(name)
+    for k in range(4):
+        write_egodex(src / "part1" / "t", str(k), n=frames, seed=k)
+    return src
+
+
 @pytest.fixture(scope="module")
 def src4(tmp_path_factory) -> Path:
-    src = tmp_path_factory.mktemp("src4")
-    for k in range(4):
-        write_egodex(src / "part1" / "t", str(k), n=8, seed=k)
-    return src
+    return egodex_source(tmp_path_factory, "src4", 8)
 
 
 @pytest.fixture(scope="module")
@@ -187,10 +192,7 @@ def test_stale_files_it_wrote_are_removed(src4, tmp_path):
 @pytest.fixture(scope="module")
 def src_long(tmp_path_factory) -> Path:
     """Episodes long enough (60 frames) that a worker is seen writing its part."""
-    src = tmp_path_factory.mktemp("src_long")
-    for k in range(4):
-        write_egodex(src / "part1" / "t", str(k), n=60, seed=k)
-    return src
+    return egodex_source(tmp_path_factory, "src_long", 60)
 
 
 class Killer(threading.Thread):
