@@ -24,3 +24,14 @@ def robots_dir(shared_dir) -> Path:
     if not d.is_dir():
         pytest.skip(f"official robot descriptions not found at {d}")
     return d
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Tiny tensors: OpenMP threads only add contention on the shared CPU (restored afterwards)."""
+    import torch  # here, not at the top: tests of torch-free start-up share this conftest
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

@@ -41,12 +41,8 @@ def make_batch(model: Human0, bsz: int = 3, ncam: int = 2, seed: int = 0, action
 
 
 @pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny tensors: OpenMP threads only add contention on the shared CPU."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+def _one_thread(one_torch_thread):
+    """Every model test on one torch thread (tests/conftest.py)."""
 
 
 @pytest.fixture(scope="module")
