@@ -44,11 +44,26 @@ def test_disc_input_is_exactly_what_the_discriminator_reads(model, data):
     torch.testing.assert_close(from_features, out["disc_logits"], rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.parametrize("pool", ["flatten", "mean"])
+def test_disc_visual_is_exactly_the_visual_part_of_disc_input(model, data, pool):
+    """disc_visual: the discriminator's visual input without the state latent (issue 12's probe:
+    the state alone gives the embodiment away, so disc_input cannot show invariant vision)."""
+    kw = dict(pool=pool, samples_per_episode=2, progress=False)
+    full = extract_features(model, [data], feature_set="disc_input", **kw)
+    vis = extract_features(model, [data], feature_set="disc_visual", **kw)
+    n_state = model.cfg.expert.width
+    assert vis.X.shape == (full.X.shape[0], full.X.shape[1] - n_state)
+    np.testing.assert_array_equal(vis.X, full.X[:, :-n_state])
+    assert (vis.labels == full.labels).all() and (vis.groups == full.groups).all()
+    assert vis.name == f"disc_visual ({pool} visual tokens)"
+
+
 def test_feature_sets_and_their_shapes(model, data):
     cfg = model.cfg
     wb, we = cfg.backbone.width, cfg.expert.width
     dims = {
         "disc_input": wb + we,
+        "disc_visual": wb,
         "tokens": wb + 2 * we,
         "state_token": we,
         "disc_pooled": cfg.discriminator.dim,

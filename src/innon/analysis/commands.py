@@ -15,7 +15,8 @@ class Probe:
     """Linear-probe the embodiment from a checkpoint's intermediate visual + proprioceptive tokens.
 
     --features: disc_input (default) = exactly the discriminator's inputs (projected SigLIP tokens
-    + state latent); tokens = those + the final state token; state_token; disc_pooled = the
+    + state latent); disc_visual = their visual part alone (no state latent); tokens = disc_input
+    + the final state token; state_token; disc_pooled = the
     discriminator's attention-pooled vector (models with a discriminator only). Trains an MLP (human vs robot) on the episodes of one split of DATA, reports held-out accuracy
     and writes the confusion matrix and per-class probability box plot (PNG) and probe.json to OUT.
     CHECKPOINT: a trainer checkpoint, a run directory (its newest checkpoint) or a save_pretrained dir.
@@ -25,7 +26,7 @@ class Probe:
     data: str = arg(help="unified dataset folder(s), comma-separated, with human and robot episodes")
     out: Path = arg(Path("probe_out"), help="output folder")
     samples_per_episode: int = arg(8, help="evenly spaced frames per episode", min=1)
-    features: Literal["disc_input", "tokens", "state_token", "disc_pooled"] = arg(
+    features: Literal["disc_input", "disc_visual", "tokens", "state_token", "disc_pooled"] = arg(
         "disc_input", help="which features to probe (see above)"
     )
     pool: Literal["mean", "flatten"] = arg("mean", help="visual tokens: mean over tokens or flattened")

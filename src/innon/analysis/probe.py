@@ -7,6 +7,9 @@ Feature sets (``FEATURE_SETS``), read by ``model.extract_features`` on dataset f
   tokens and the state latent (the state token's input embedding); the gradient reversal acts on
   these, so a model trained with the discriminator should hide the embodiment here. It exists for
   every model, so a model without a discriminator is probed on the same features.
+- ``disc_visual``: the visual part of ``disc_input`` alone (its projected visual tokens, no state
+  latent). The normalised state by itself already tells a robot hand from a human one (fingertip
+  kinematics), so only this set shows whether the VISUAL features became embodiment-invariant.
 - ``tokens``: ``disc_input`` plus the state token after the last expert layer (the former default;
   that token gets no reversed gradient, so it cannot show the effect by itself).
 - ``state_token``: that final state token alone.
@@ -39,8 +42,9 @@ import torch
 from torch import nn
 
 CLASSES = ("robot", "human")  # label 0, 1 (the discriminator's convention: human = 1)
-FeatureSet = Literal["disc_input", "tokens", "state_token", "disc_pooled"]
-FEATURE_SETS: tuple[str, ...] = ("disc_input", "tokens", "state_token", "disc_pooled")
+FeatureSet = Literal["disc_input", "disc_visual", "tokens", "state_token", "disc_pooled"]
+FEATURE_SETS: tuple[str, ...] = ("disc_input", "disc_visual", "tokens", "state_token", "disc_pooled")
+VISUAL_SETS = ("disc_input", "disc_visual", "tokens")  # the sets with pooled visual tokens
 Pool = Literal["mean", "flatten"]
 
 
@@ -204,7 +208,10 @@ def feature_vector(model: nn.Module, f: dict[str, torch.Tensor], feature_set: st
                 "(probe 'disc_input', which every model has)"
             )
         return disc.pooled(f["visual"], f["visual_mask"].bool(), f["state_latent"]).float()
-    parts = [_pool_visual(f["visual"].float(), f["visual_mask"].bool(), pool), f["state_latent"].float()]
+    visual = _pool_visual(f["visual"].float(), f["visual_mask"].bool(), pool)
+    if feature_set == "disc_visual":
+        return visual
+    parts = [visual, f["state_latent"].float()]
     if feature_set == "tokens":
         parts.append(f["state_token"].float())
     return torch.cat(parts, -1)
@@ -239,7 +246,7 @@ def features_of(
         labels += [int(bool(s["is_human"])) for s in samples]
         groups += [f"{s.get('source', '')}/{s.get('episode_index', j)}" for s, j in zip(samples, indices[i:])]
     names, gid = np.unique(np.asarray(groups), return_inverse=True)
-    uses_pool = feature_set in ("disc_input", "tokens")
+    uses_pool = feature_set in VISUAL_SETS
     return Features(
         X=np.concatenate(feats),
         labels=np.asarray(labels),
