@@ -58,12 +58,18 @@ def test_run_writes_tables_plots_and_videos(first_run):
     assert set(doc["probe"]) == {"human0", "human0-no-disc"}
     assert set(doc["trivial_probes"]) == {"mean_pixel", "head_pose", "state"}
     assert doc["probe"]["human0"]["features"].startswith("disc_input")
+    # and each on the visual features alone (the state latent by itself gives the embodiment away)
+    assert set(doc["probe_visual"]) == set(doc["probe"])
+    assert all(p["features"].startswith("disc_visual") for p in doc["probe_visual"].values())
+    assert (out / "probe" / "human0" / "disc_visual" / "probe_confusion.png").is_file()
+    assert (out / "probe" / "probe_probabilities_disc_visual.png").is_file()
     assert doc["meta"]["train"]["pi0"]["checkpoint"]
     assert (out / "probe" / "human0" / "probe_confusion.png").is_file()
     assert (out / "probe" / "probe_probabilities.png").is_file()
     assert len(list((out / "videos").rglob("*.mp4"))) == 8  # the first trial of each cell
     md = (out / "results.md").read_text()
     assert "| human0-no-human |" in md and "language O.O.D." in md
+    assert "visual only: accuracy" in md
     assert "no embodiment probe for human0-no-human, pi0" in md
 
 
@@ -92,6 +98,7 @@ def test_rerun_resumes_and_same_seeds_give_the_same_table(first_run, tmp_path, c
     again = json.loads((tmp_path / "results.json").read_text())
     assert again["variants"] == {v: before["variants"][v] for v in two}
     assert again["probe"]["human0"]["accuracy"] == before["probe"]["human0"]["accuracy"]
+    assert again["probe_visual"]["human0"]["accuracy"] == before["probe_visual"]["human0"]["accuracy"]
     key = lambda t: (t["variant"], t["task"], t["split"], t["seed"])  # noqa: E731
     a = {key(t): (t["stages"], t["safety"]) for t in before["trials"] if t["variant"] in two}
     assert a == {key(t): (t["stages"], t["safety"]) for t in again["trials"]}

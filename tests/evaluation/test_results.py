@@ -61,8 +61,12 @@ def test_results_files_schema_and_table(tmp_path):
     trials.append(trial("pi0", "language", "ood", 1_000_000, False, {"reach": False, "lift": True}))
     probe = {"human0": {"accuracy": 0.55, "balanced_accuracy": 0.5, "features": "disc_input", "n_test": 10}}
     trivial = {"mean_pixel": {"accuracy": 0.6, "features": "mean pixel value of the head frame"}}
+    visual = {
+        "human0": {"accuracy": 0.625, "balanced_accuracy": 0.5, "features": "disc_visual", "n_test": 10}
+    }
     doc = write_results(tmp_path, trials, tasks=("language", "pick_place"), splits=("id", "ood"),
-                        stage_order={"language": ("reach", "lift")}, probe=probe, trivial_probes=trivial)  # fmt: skip
+                        stage_order={"language": ("reach", "lift")}, probe=probe, trivial_probes=trivial,
+                        probe_visual=visual)  # fmt: skip
     on_disk = json.loads((tmp_path / "results.json").read_text())
     assert on_disk == json.loads(json.dumps(doc))
     check_results(on_disk)
@@ -74,6 +78,7 @@ def test_results_files_schema_and_table(tmp_path):
     assert v["human0"]["language/id"]["ci95"] == pytest.approx(list(wilson_interval(3, 4)))
     assert v["human0"]["language/id"]["safety"]["velocity_clipped"] == 12
     assert on_disk["probe"]["human0"]["features"] == "disc_input"
+    assert on_disk["probe_visual"] == visual
     assert len(on_disk["trials"]) == len(trials)
     md = (tmp_path / "results.md").read_text()
     # Table 1's layout: a header of task x split, one row per variant, k/n [lo, hi] cells
@@ -83,6 +88,19 @@ def test_results_files_schema_and_table(tmp_path):
     assert f"| human0  | 3/4 [{lo:.2f}, {hi:.2f}]" in md
     assert "pick_place" not in lines[0]  # no trials, no column
     assert "trivial: mean_pixel" in md
+    # the probe table: the visual-only probe beside the preset's, "—" where there is none
+    lines = md.splitlines()
+    at = next(i for i, ln in enumerate(lines) if ln.startswith("| probe "))
+    cols = [c.strip() for c in lines[at].split("|")[1:-1]]
+    rows = {}
+    for r in lines[at + 2 :]:
+        if not r.startswith("|"):
+            break
+        cells = [c.strip() for c in r.split("|")[1:-1]]
+        rows[cells[0]] = cells
+    vis = cols.index("visual only: accuracy")
+    assert rows["human0"][cols.index("held-out accuracy")] == "0.550" and rows["human0"][vis] == "0.625"
+    assert rows["trivial: mean_pixel"][vis] == "—"
 
 
 def test_check_results_rejects_bad_documents():
@@ -98,6 +116,9 @@ def test_check_results_rejects_bad_documents():
         {**good, "probe": {"a": {"accuracy": 1.5, "features": "x"}}},
         {**good, "probe": {"a": {"accuracy": 0.5}}},
         {k: v for k, v in good.items() if k != "trivial_probes"},
+        {**good, "probe_visual": {"a": {"accuracy": 0.5, "features": "disc_visual"}}},  # no such probe
+        {**good, "probe": {"a": {"accuracy": 0.5, "features": "x"}}, "probe_visual": {"a": {"accuracy": 2}}},
+        {**good, "probe_visual": []},
     ):
         with pytest.raises(ResultsError):
             check_results(bad)

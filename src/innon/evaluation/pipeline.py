@@ -8,7 +8,9 @@ tables):
     OUT/data/TASK/                     the task's unified dataset (human + robot episodes)
     OUT/runs/VARIANT/                  training run (checkpoints, recipe.json, eval_train.json)
     OUT/probe/VARIANT/                 the variant's probe (confusion matrix, probabilities, json)
+    OUT/probe/VARIANT/disc_visual/     its probe on the visual features alone (no state latent)
     OUT/probe/probe_probabilities.png  the probe box plot of every variant (paper Fig. 6)
+    OUT/probe/probe_probabilities_disc_visual.png   the same on the visual features alone
     OUT/probe/trivial/                 the trivial probes (mean pixel value; state alone)
     OUT/trials/VARIANT/TASK/SPLIT/SEED.json   one closed-loop trial each
     OUT/videos/VARIANT/TASK_SPLIT_SEED.mp4    head-camera videos of the first trials of each cell
@@ -185,41 +187,63 @@ def train_variants(out: Path, preset: EvalPreset, progress: bool = True) -> dict
 # --------------------------------------------------------------------------- probes
 
 
-def run_probes(out: Path, preset: EvalPreset, trained: dict[str, dict[str, Any]], progress: bool = False):
-    """Model probe per variant and the trivial probes (skipping any already written)."""
-    from innon.analysis.probe import ProbeResult, plot_probabilities
+def _variant_probe(
+    d: Path, features: str, checkpoint: str, data, preset: EvalPreset, name: str, progress: bool
+):
+    """One variant's probe on ``features`` into ``d`` (reused when already written) ->
+    (ProbeResult, its results.json entry)."""
+    from innon.analysis.probe import ProbeResult
 
-    from .probes import model_probe, trivial_probes
+    from .probes import model_probe
+
+    js = d / "probe.json"
+    if js.is_file() and (d / "eval_probe.json").is_file():
+        meta = json.loads((d / "eval_probe.json").read_text())
+        names = {f.name for f in fields(ProbeResult)}
+        r = ProbeResult(**{k: x for k, x in json.loads(js.read_text()).items() if k in names})
+    else:
+        r, paths, used = model_probe(
+            Path(checkpoint), data, d, features=features, name=name,
+            samples_per_episode=preset.probe_samples_per_episode, seed=preset.train_seed, progress=progress,
+        )  # fmt: skip
+        meta = {"features": used, "confusion_png": str(paths["confusion"]), "checkpoint": checkpoint}
+        _write_json(d / "eval_probe.json", meta)
+    entry = {"accuracy": r.accuracy, "balanced_accuracy": r.balanced_accuracy, "n_train": r.n_train,
+             "n_test": r.n_test, "confusion": r.confusion, **meta}  # fmt: skip
+    _log(f"probe: {name}: held-out accuracy {r.accuracy:.3f} on {meta['features']}")
+    return r, entry
+
+
+def run_probes(out: Path, preset: EvalPreset, trained: dict[str, dict[str, Any]], progress: bool = False):
+    """Model probes per variant, on the preset's feature set and on the visual features alone
+    (``VISUAL_PROBE``), and the trivial probes (skipping any already written) ->
+    (probe, probe_visual, trivial, {"probe": box plot, "probe_visual": box plot})."""
+    from innon.analysis.probe import plot_probabilities
+
+    from .probes import VISUAL_PROBE, trivial_probes
+    from .variants import get_variant
 
     data = [out / "data" / t for t in preset.tasks]
     probe: dict[str, dict[str, Any]] = {}
-    results: dict[str, ProbeResult] = {}
-    names = {f.name for f in fields(ProbeResult)}
-    from .variants import get_variant
-
+    visual: dict[str, dict[str, Any]] = {}
+    results, visual_results = {}, {}
     # a variant trained without human data has no human statistics to read human frames with
     for v in (v for v in preset.variants if get_variant(v).human_data):
-        d = out / "probe" / v
-        js = d / "probe.json"
-        if js.is_file() and (d / "eval_probe.json").is_file():
-            meta = json.loads((d / "eval_probe.json").read_text())
-            r = ProbeResult(**{k: x for k, x in json.loads(js.read_text()).items() if k in names})
+        ck, d = trained[v]["checkpoint"], out / "probe" / v
+        results[v], probe[v] = _variant_probe(d, preset.probe_features, ck, data, preset, v, progress)
+        # the state latent alone gives the embodiment away: the visual part says whether vision does
+        if preset.probe_features == VISUAL_PROBE:
+            visual_results[v], visual[v] = results[v], probe[v]
         else:
-            r, paths, used = model_probe(
-                Path(trained[v]["checkpoint"]), data, d, features=preset.probe_features, name=v,
-                samples_per_episode=preset.probe_samples_per_episode, seed=preset.train_seed, progress=progress,
-            )  # fmt: skip
-            meta = {
-                "features": used,
-                "confusion_png": str(paths["confusion"]),
-                "checkpoint": trained[v]["checkpoint"],
-            }
-            _write_json(d / "eval_probe.json", meta)
-        results[v] = r
-        probe[v] = {"accuracy": r.accuracy, "balanced_accuracy": r.balanced_accuracy, "n_train": r.n_train,
-                    "n_test": r.n_test, "confusion": r.confusion, **meta}  # fmt: skip
-        _log(f"probe: {v}: held-out accuracy {r.accuracy:.3f} on {meta['features']}")
-    box = plot_probabilities(results, out / "probe" / "probe_probabilities.png") if results else None
+            visual_results[v], visual[v] = _variant_probe(
+                d / VISUAL_PROBE, VISUAL_PROBE, ck, data, preset, v, progress
+            )
+    boxes = {}
+    if results:
+        boxes["probe"] = plot_probabilities(results, out / "probe" / "probe_probabilities.png")
+        boxes["probe_visual"] = plot_probabilities(
+            visual_results, out / "probe" / f"probe_probabilities_{VISUAL_PROBE}.png"
+        )
     tfile = out / "probe" / "trivial" / "trivial.json"
     if tfile.is_file():
         trivial = json.loads(tfile.read_text())
@@ -231,7 +255,7 @@ def run_probes(out: Path, preset: EvalPreset, trained: dict[str, dict[str, Any]]
         _write_json(tfile, trivial)
     for k, t in trivial.items():
         _log(f"probe: trivial {k}: held-out accuracy {t['accuracy']:.3f}")
-    return probe, trivial, box
+    return probe, visual, trivial, boxes
 
 
 # --------------------------------------------------------------------------- trials
@@ -354,7 +378,7 @@ def run_eval(preset: EvalPreset, out: Path, progress: bool = True, title: str = 
     run.trained = train_variants(out, preset, progress)
     run.timings["train_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    probe, trivial, box = run_probes(out, preset, run.trained)
+    probe, probe_visual, trivial, boxes = run_probes(out, preset, run.trained)
     run.timings["probe_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     trials = run_trials(out, preset, run.trained)
@@ -373,7 +397,8 @@ def run_eval(preset: EvalPreset, out: Path, progress: bool = True, title: str = 
     unprobed = [v for v in preset.variants if v not in probe]
     notes = [
         *filter_warnings(trials),
-        f"probe box plot: {box}; confusion matrices: {out / 'probe'}/VARIANT/probe_confusion.png",
+        f"probe box plots: {boxes.get('probe')} (visual features alone: {boxes.get('probe_visual')}); "
+        f"confusion matrices: {out / 'probe'}/VARIANT/probe_confusion.png (visual: VARIANT/disc_visual/)",
         f"videos: {out / 'videos'}",
         f"largest share of joint-steps the safety filter changed in one trial: {clip:.1%}",
         "wall time: " + ", ".join(f"{k.removesuffix('_s')} {v:.0f} s" for k, v in run.timings.items()),
@@ -384,9 +409,10 @@ def run_eval(preset: EvalPreset, out: Path, progress: bool = True, title: str = 
     meta = {"preset": preset.to_dict(), "timings": run.timings, "data": data,
             "train": {v: {k: r[k] for k in ("checkpoint", "seconds", "steps_per_s", "final_metrics") if k in r}
                       for v, r in run.trained.items()},
-            "probe_box_plot": str(box)}  # fmt: skip
+            "probe_box_plot": str(boxes.get("probe")),
+            "probe_visual_box_plot": str(boxes.get("probe_visual"))}  # fmt: skip
     run.results = write_results(
         out, trials, tasks=preset.tasks, splits=preset.splits, stage_order=stage_order, probe=probe,
-        trivial_probes=trivial, header=header, notes=notes, meta=meta,
+        probe_visual=probe_visual, trivial_probes=trivial, header=header, notes=notes, meta=meta,
     )  # fmt: skip
     return run

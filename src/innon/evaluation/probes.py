@@ -21,21 +21,15 @@ from typing import Any
 
 import numpy as np
 
+# the second model probe of every variant: the discriminator's visual input without the state
+# latent (the state alone separates human from robot, see ``state`` below)
+VISUAL_PROBE = "disc_visual"
+
 TRIVIAL_FEATURES = {
     "mean_pixel": "mean pixel value of the head frame (1 number)",
     "head_pose": "normalised head pose slots (9 numbers)",
     "state": "normalised state and its mask, as the model receives them",
 }
-
-
-def sample_indices(ds, samples_per_episode: int) -> list[int]:
-    """Evenly spaced frames of every episode of a ``MixtureDataset`` (as ``probe_checkpoint``)."""
-    idx: list[int] = []
-    for s, src in enumerate(ds.sources):
-        for start, n in zip(src.starts, src.lengths):
-            k = min(samples_per_episode, int(n))
-            idx += (ds.offsets[s] + start + np.linspace(0, n - 1, k).round().astype(int)).tolist()
-    return idx
 
 
 def trivial_features(
@@ -46,6 +40,7 @@ def trivial_features(
     ``normalizer``: the checkpoint's (the state as the model saw it); None computes the datasets'.
     Images are read at their own 240 x 320 (no resize, no padding in the mean).
     """
+    from innon.analysis.probe import episode_frames
     from innon.datasets.loader import LoaderConfig, MixtureDataset
     from innon.datasets.normalize import Normalizer
 
@@ -58,7 +53,7 @@ def trivial_features(
     cfg = LoaderConfig(action_horizon=1, image_height=vi.height, image_width=vi.width, train=False,
                        normalization=probe_ds.normalizer.mode if probe_ds.normalizer else "quantile")  # fmt: skip
     ds = MixtureDataset.from_paths([str(p) for p in data], cfg, normalizer=probe_ds.normalizer)
-    idx = sample_indices(ds, samples_per_episode)
+    idx = episode_frames(ds, samples_per_episode)  # the model probe's frames
     key = ds.image_keys[0]
     pix, state, labels, groups = [], [], [], []
     for i in idx:

@@ -2,8 +2,8 @@
 
 ``results.md`` has the layout of the paper's Table 1 (rows: variants; columns: task x I.D./O.O.D.;
 cells ``k/n [lo, hi]`` with the Wilson 95 % score interval), then the staged successes (Table 2's
-layout, compositional: a stage counts only when every earlier stage succeeded), the probes with
-the trivial probes beside them, and the safety filter's clip counts. ``results.json`` holds the
+layout, compositional: a stage counts only when every earlier stage succeeded), the probes (each
+variant also on its visual features alone) with the trivial probes beside them, and the safety filter's clip counts. ``results.json`` holds the
 same numbers (schema in :func:`check_results`) plus one record per trial. Everything here is
 computed from trial records; nothing is entered by hand.
 """
@@ -185,15 +185,29 @@ def staged_table(variants: Mapping[str, Mapping[str, Any]], task: str, splits: S
     return "\n".join(_md_table(head, rows))
 
 
-def probe_table(probe: Mapping[str, Mapping[str, Any]], trivial: Mapping[str, Mapping[str, Any]]) -> str:
-    head = ["probe", "features", "held-out accuracy", "balanced", "held-out samples"]
+def probe_table(
+    probe: Mapping[str, Mapping[str, Any]],
+    trivial: Mapping[str, Mapping[str, Any]],
+    visual: Mapping[str, Mapping[str, Any]] | None = None,
+) -> str:
+    """One row per probe; the model probes also on their visual features alone (``visual``)."""
+    visual = visual or {}
+
+    def acc(p: Mapping[str, Any] | None, key: str) -> str:
+        return f"{p[key]:.3f}" if p and key in p else "—"
+
+    head = ["probe", "features", "held-out accuracy", "balanced", "visual only: accuracy", "visual only: balanced",
+            "held-out samples"]  # fmt: skip
     rows = []
     for name, p in (*probe.items(), *((f"trivial: {k}", v) for k, v in trivial.items())):
+        vis = visual.get(name)
         rows.append([
             name,
             str(p.get("features", "")),
-            f"{p['accuracy']:.3f}",
-            f"{p['balanced_accuracy']:.3f}" if "balanced_accuracy" in p else "—",
+            acc(p, "accuracy"),
+            acc(p, "balanced_accuracy"),
+            acc(vis, "accuracy"),
+            acc(vis, "balanced_accuracy"),
             str(p.get("n_test", "—")),
         ])  # fmt: skip
     return "\n".join(_md_table(head, rows))
@@ -217,7 +231,9 @@ def safety_table(variants: Mapping[str, Mapping[str, Any]]) -> str:
 def check_results(d: Mapping[str, Any]) -> None:
     """Raise :class:`ResultsError` unless ``d`` follows results.json's schema:
     ``{"variants": {NAME: {"TASK/SPLIT": {"successes": k, "trials": n, ...}}},
-    "probe": {NAME: {"accuracy": a, "features": "..."}}, "trivial_probes": {NAME: {...}}}``."""
+    "probe": {NAME: {"accuracy": a, "features": "..."}}, "trivial_probes": {NAME: {...}}}``, and
+    optionally ``"probe_visual"`` (the model probes on the visual features alone), shaped as
+    ``probe`` and only for variants in it."""
     for top in ("variants", "probe", "trivial_probes"):
         if not isinstance(d.get(top), Mapping):
             raise ResultsError(f"results: {top!r} missing or not an object")
@@ -229,8 +245,15 @@ def check_results(d: Mapping[str, Any]) -> None:
             k, n = c.get("successes"), c.get("trials")
             if not (isinstance(k, int) and isinstance(n, int) and 0 <= k <= n):
                 raise ResultsError(f"results: variants.{name}.{key}: successes {k!r} / trials {n!r}")
-    for group in ("probe", "trivial_probes"):
-        for name, p in d[group].items():
+    visual = d.get("probe_visual", {})
+    if not isinstance(visual, Mapping):
+        raise ResultsError("results: 'probe_visual' is not an object")
+    if set(visual) - set(d["probe"]):
+        raise ResultsError(
+            f"results: probe_visual has variants without a probe: {sorted(set(visual) - set(d['probe']))}"
+        )
+    for group in ("probe", "probe_visual", "trivial_probes"):
+        for name, p in d.get(group, {}).items():
             a = p.get("accuracy")
             if not isinstance(a, int | float) or not 0 <= a <= 1 or not isinstance(p.get("features"), str):
                 raise ResultsError(f"results: {group}.{name}: needs accuracy in [0, 1] and a features string")
@@ -253,6 +276,7 @@ def write_results(
     stage_order: Mapping[str, Sequence[str]],
     probe: Mapping[str, Mapping[str, Any]] | None = None,
     trivial_probes: Mapping[str, Mapping[str, Any]] | None = None,
+    probe_visual: Mapping[str, Mapping[str, Any]] | None = None,
     header: Sequence[str] = (),
     notes: Sequence[str] = (),
     meta: Mapping[str, Any] | None = None,
@@ -261,10 +285,12 @@ def write_results(
     variants = summarize(trials, stage_order)
     probe = {k: dict(v) for k, v in (probe or {}).items()}
     trivial = {k: dict(v) for k, v in (trivial_probes or {}).items()}
+    visual = {k: dict(v) for k, v in (probe_visual or {}).items()}
     doc = {
         "schema": SCHEMA_VERSION,
         "variants": variants,
         "probe": probe,
+        "probe_visual": visual,
         "trivial_probes": trivial,
         "trials": [t.to_dict() for t in trials],
         **({"meta": dict(meta)} if meta else {}),
@@ -280,9 +306,10 @@ def write_results(
     if probe or trivial:
         md += [
             "## Embodiment probes (held-out episodes; balanced accuracy: chance 0.5; accuracy: chance is "
-            "the larger class's share)",
+            "the larger class's share; visual only: the same model probed on the discriminator's visual "
+            "input without the state latent, which by itself tells a robot hand from a human one)",
             "",
-            probe_table(probe, trivial),
+            probe_table(probe, trivial, visual),
             "",
         ]
     md += [
