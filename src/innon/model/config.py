@@ -150,6 +150,13 @@ _SIGLIP_SO400M = VisionSpec()
 _GEMMA_2B = GemmaSpec(width=2048, depth=18, mlp_dim=16384)
 _GEMMA_300M = GemmaSpec(width=1024, depth=18, mlp_dim=4096, vocab_size=0)
 _NO_DISC = DiscriminatorConfig(enabled=False)
+# the CPU configs' language backbone and action expert (tiny and mini differ in vision and horizon)
+_CPU_BACKBONE = GemmaSpec(
+    width=256, depth=3, mlp_dim=512, num_heads=4, num_kv_heads=1, head_dim=32, vocab_size=512
+)
+_CPU_EXPERT = GemmaSpec(
+    width=128, depth=3, mlp_dim=256, num_heads=4, num_kv_heads=1, head_dim=32, vocab_size=0
+)
 
 _REGISTRY: dict[str, Human0Config] = {
     "human0": Human0Config(name="human0", vision=_SIGLIP_SO400M, backbone=_GEMMA_2B, expert=_GEMMA_300M),
@@ -178,12 +185,8 @@ _REGISTRY: dict[str, Human0Config] = {
     "tiny": Human0Config(
         name="tiny",
         vision=VisionSpec(width=128, depth=2, mlp_dim=256, num_heads=4, image_size=32, patch_size=8),
-        backbone=GemmaSpec(
-            width=256, depth=3, mlp_dim=512, num_heads=4, num_kv_heads=1, head_dim=32, vocab_size=512
-        ),
-        expert=GemmaSpec(
-            width=128, depth=3, mlp_dim=256, num_heads=4, num_kv_heads=1, head_dim=32, vocab_size=0
-        ),
+        backbone=_CPU_BACKBONE,
+        expert=_CPU_EXPERT,
         action_horizon=10,
         max_token_len=16,
         tokenizer="word",
@@ -195,12 +198,8 @@ _REGISTRY: dict[str, Human0Config] = {
     "mini": Human0Config(
         name="mini",
         vision=VisionSpec(width=192, depth=3, mlp_dim=384, num_heads=4, image_size=128, patch_size=16),
-        backbone=GemmaSpec(
-            width=256, depth=3, mlp_dim=512, num_heads=4, num_kv_heads=1, head_dim=32, vocab_size=512
-        ),
-        expert=GemmaSpec(
-            width=128, depth=3, mlp_dim=256, num_heads=4, num_kv_heads=1, head_dim=32, vocab_size=0
-        ),
+        backbone=_CPU_BACKBONE,
+        expert=_CPU_EXPERT,
         action_horizon=16,
         max_token_len=16,
         tokenizer="word",
