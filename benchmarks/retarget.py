@@ -50,7 +50,7 @@ def targets(r, hc, mask, source: str):
     tips = st.fingertips.copy()
     if source == "human":
         for i, s in enumerate(SIDES):
-            tips[:, i] *= r.solver.hand[s]["scale"][:, None]
+            tips[:, i] *= r.solver.hand[s].scale[:, None]
     # human sources: the config's workspace mapping (shoulder to shoulder), as our solver uses it
     wrist_root = r.solver.wrist_targets(hc, mask, st.wrists, source)  # (T, 2, 4, 4)
     return wrist_root, tips

@@ -89,9 +89,9 @@ def test_euler_flips_reach_the_other_elbow_branch(robots_dir):
     r = get_robot("gr1t1_fourier", robots_dir)
     sv = r.solver
     A = sv.arm["left"]
-    idx = A["q"]
-    _, js = A["plan"].run(np.zeros((1, r.nq)))
-    flips = euler_flips((js[0, :, :3, :3] @ A["axes"][..., None])[..., 0])
+    idx = A.q
+    _, js = A.plan.run(np.zeros((1, r.nq)))
+    flips = euler_flips((js[0, :, :3, :3] @ A.axes[..., None])[..., 0])
     assert (2, "zyz") in flips  # shoulder yaw, elbow pitch, wrist yaw
     q = r.smooth_q_path(40, 0.03, 0)
     W = r.frames(q)[2][:, 0]
@@ -100,7 +100,7 @@ def test_euler_flips_reach_the_other_elbow_branch(robots_dir):
     assert (seeds >= r.lower[idx]).all() and (seeds <= r.upper[idx]).all()
     qf = q.copy()
     qf[:, idx] = seeds[1]
-    qf, pe, re = sv._arm_iterate("left", qf, W, 60, lambda qa: qa)
+    qf, pe, re = sv.arm["left"].iterate(qf, W, 60, lambda qa: qa)
     ok = pe + sv.opt.rotation_weight * re < 1e-3
     assert ok.mean() > 0.5  # where the flipped posture is in the limits
     elbow = idx[3]
@@ -113,7 +113,7 @@ def test_sweep_spreads_exact_solutions_along_the_self_motion(robots_dir):
     q = r.smooth_q_path(20, 0.03, 1)
     W = r.frames(q)[2][:, 1]
     C, M = BranchRepair(sv)._sweep("right", q, W, 3.6e-3, 0.1, 10)
-    idx = sv.arm["right"]["q"]
+    idx = sv.arm["right"].q
     assert M.sum(1).min() >= 10  # every frame gets many exact solutions
     qf = np.repeat(q, C.shape[1], 0)
     qf[:, idx] = C.reshape(-1, len(idx))

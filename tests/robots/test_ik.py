@@ -124,14 +124,14 @@ def test_hand_objectives_and_scaling(humanoid):
     # both fit the scaled human tips far better than the open hand
     open_err = np.linalg.norm(
         r.forward(r.nominal_q[None])[0][0, layout.FINGERTIPS["right"]].reshape(5, 3)
-        - hs[:, layout.FINGERTIPS["right"]].reshape(-1, 5, 3) * r.solver.hand["right"]["scale"][:, None],
+        - hs[:, layout.FINGERTIPS["right"]].reshape(-1, 5, 3) * r.solver.hand["right"].scale[:, None],
         axis=-1,
     )
     assert np.nanmean(vec.fingertip_error[:, 1]) < 0.5 * open_err.mean()
     # dexpilot trades a little tip accuracy for the thumb-finger pair vectors
     hc_v, _ = r.forward(vec.q)
     hc_d, _ = r.forward(dex.q)
-    tgt = hs[:, layout.FINGERTIPS["right"]].reshape(-1, 5, 3) * r.solver.hand["right"]["scale"][:, None]
+    tgt = hs[:, layout.FINGERTIPS["right"]].reshape(-1, 5, 3) * r.solver.hand["right"].scale[:, None]
 
     def pair_err(hc):
         t = hc[:, layout.FINGERTIPS["right"]].reshape(-1, 5, 3)
@@ -201,7 +201,7 @@ def test_human_sequence_reaches_every_official_robot_in_the_same_posture(officia
         print(f"{r.name}: wrists reached on {100 * frac:.1f} % of frames")
         assert frac >= 0.95, (r.name, frac)
         _, _, wr, _ = r.frames(res.q)
-        d = np.stack([wr[:, i, :3, 3] - r.solver.arm[s]["origin"] for i, s in enumerate(SIDES)], 1)
+        d = np.stack([wr[:, i, :3, 3] - r.solver.arm[s].origin for i, s in enumerate(SIDES)], 1)
         dirs[r.name] = d / np.linalg.norm(d, axis=-1, keepdims=True)
     names = list(dirs)
     for a in names:

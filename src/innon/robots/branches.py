@@ -39,8 +39,6 @@ import itertools
 
 import numpy as np
 
-from .ik import _cross, _rodrigues_axes
-
 
 def jumps(qa: np.ndarray, target: np.ndarray, valid: np.ndarray, opt) -> np.ndarray:
     """(T - 1,) bool: the step from frame t to t + 1 jumps.
@@ -181,7 +179,7 @@ class BranchRepair:
     def run(self, s, q, target, valid, pe, re):
         """Repair the jumps of arm ``s`` in place: q (T, nq), target (T, 4, 4), valid (T,), pe/re (T,)."""
         o, sv = self.opt, self.sv
-        idx = sv.arm[s]["q"]
+        idx = sv.arm[s].q
         jump = jumps(q[:, idx], target, valid, o)
         if not jump.any():
             return q, pe, re
@@ -211,14 +209,9 @@ class BranchRepair:
         The null vector of the 6 x 7 Jacobian by cofactors (v_i = (-1)^i det of J without column i):
         batched 6 x 6 determinants, cheaper than an SVD and continuous in q (no sign flips of its own).
         """
-        sv = self.sv
-        A = sv.arm[s]
-        fr, js = A["plan"].run(qf)
-        ax, org = _rodrigues_axes(js, A["axes"])
-        p = fr[:, 0, None, :3, 3]
-        Jp = np.where(A["prism"][None, :, None], ax, _cross(ax, p - org))
-        Jr = np.where(A["prism"][None, :, None], 0.0, ax)
-        J = np.concatenate([Jp, self.opt.rotation_weight * Jr], -1)  # (N, 7, 6): rows are joints
+        A = self.sv.arm[s]
+        fr, js = A.plan.run(qf)
+        J = A.jacobian(js, fr[:, 0])  # (N, 7, 6): rows are joints
         minors = J[:, _DROP]  # (N, 7, 6, 6): J without joint i, transposed (same determinant)
         v = np.linalg.det(minors) * _ALT
         return v / np.maximum(np.abs(v).max(-1, keepdims=True), 1e-300)
@@ -232,15 +225,15 @@ class BranchRepair:
         Returns candidates (L, S, n) and their mask (L, S).
         """
         o, sv, rb = self.opt, self.sv, self.sv.robot
-        idx = sv.arm[s]["q"]
+        idx = sv.arm[s].q
         n = len(idx)
         lo, hi = rb.lower[idx], rb.upper[idx]
         wr = o.rotation_weight
         L = qf.shape[0]
         if s not in self._flips:
             A = sv.arm[s]
-            _, js = A["plan"].run(np.zeros((1, rb.nq)))
-            self._flips[s] = euler_flips((js[0, :, :3, :3] @ A["axes"][..., None])[..., 0])
+            _, js = A.plan.run(np.zeros((1, rb.nq)))
+            self._flips[s] = euler_flips((js[0, :, :3, :3] @ A.axes[..., None])[..., 0])
         seeds = flip_seeds(qf[:, idx], self._flips[s] if flips else [], lo, hi)
         F = len(seeds)
         Q = np.tile(qf, (F, 1))
@@ -251,7 +244,7 @@ class BranchRepair:
             return qa
 
         iters = o.repair_restart_iterations if flips else o.repair_sweep_iterations
-        Q, ep, er = sv._arm_iterate(s, Q, tgF, iters, hold)
+        Q, ep, er = sv.arm[s].iterate(Q, tgF, iters, hold)
         ok = ep + wr * er <= tol
         # flips that converged to one posture: sweep it once
         ok = dedupe(Q[:, idx].reshape(F, L, n).transpose(1, 0, 2), ok.reshape(F, L).T, 0.5 * step).T.ravel()
@@ -272,7 +265,7 @@ class BranchRepair:
                     inside = ((qa >= lo) & (qa <= hi)).all(-1)
                     Qa = Qs[al]
                     Qa[:, idx] = np.clip(qa, lo, hi)
-                    Qa, ep, er = sv._arm_iterate(s, Qa, tgF[al], o.repair_sweep_iterations, hold)
+                    Qa, ep, er = sv.arm[s].iterate(Qa, tgF[al], o.repair_sweep_iterations, hold)
                     Qs[al] = Qa
                     alive[al] = inside & (ep + wr * er <= tol)
                     pts.append(Qs[:, idx].copy())
@@ -283,7 +276,7 @@ class BranchRepair:
 
     def _window(self, s, q, target, pe, re, a, b, rng):
         o, sv, rb = self.opt, self.sv, self.sv.robot
-        idx = sv.arm[s]["q"]
+        idx = sv.arm[s].q
         n = len(idx)
         lo, hi = rb.lower[idx], rb.upper[idx]
         ref = _push(lo, hi, o.repair_push)
@@ -308,8 +301,8 @@ class BranchRepair:
             f = frame_of + sign * i
             if fresh.any():
                 # new tracks (and the first frame): from their seeds, with more iterations
-                Q[fresh], _, _ = sv._arm_iterate(s, Q[fresh], tg[f[fresh]], o.repair_restart_iterations, ref)
-            Q, ep, er = sv._arm_iterate(s, Q, tg[f], o.repair_iterations, ref)
+                Q[fresh], _, _ = sv.arm[s].iterate(Q[fresh], tg[f[fresh]], o.repair_restart_iterations, ref)
+            Q, ep, er = sv.arm[s].iterate(Q, tg[f], o.repair_iterations, ref)
             Hq[f, np.arange(2 * K)] = Q[:, idx]
             Hp[f, np.arange(2 * K)], Hr[f, np.arange(2 * K)] = ep, er
             # lost its target, or merged into another track of its direction (the push gathers them
@@ -344,7 +337,7 @@ class BranchRepair:
         # they stay where the candidates put them on the self-motion)
         cand = q[a : b + 1].copy()
         cand[:, idx] = path
-        cand, ep, er = sv._arm_iterate(s, cand, tg, o.iterations, lambda qa: qa)
+        cand, ep, er = sv.arm[s].iterate(cand, tg, o.iterations, lambda qa: qa)
         bound = np.maximum(tol, pe[a : b + 1] + wr * re[a : b + 1])
         # smoothing along the self-motion: each frame from the mean of its neighbours, made exact again
         # (kept where it stays exact), all frames at once; it evens out what the candidates' spacing
@@ -357,7 +350,7 @@ class BranchRepair:
             start = 0.5 * (ext[:-2] + ext[2:])
             qs = cand.copy()
             qs[:, idx] = start
-            qs, e1, e2 = sv._arm_iterate(s, qs, tg, o.repair_sweep_iterations + 2, lambda _qa, r=start: r)
+            qs, e1, e2 = sv.arm[s].iterate(qs, tg, o.repair_sweep_iterations + 2, lambda _qa, r=start: r)
             ok = e1 + wr * e2 <= bound
             cand[ok], ep[ok], er[ok] = qs[ok], e1[ok], e2[ok]
         new = cand[:, idx]

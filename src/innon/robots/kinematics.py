@@ -233,3 +233,22 @@ class Plan:
         if not is_t:
             js = np.stack(js, 1) if js else np.zeros((T, 0, 4, 4))
         return fr, js
+
+
+def joint_axes(js, axes):
+    """World axes and origins of joints for Jacobians: joint poses js (N, K, 4, 4) from `Plan.run`,
+    axes (K, 3) in the joints' frames -> axes (N, K, 3), origins (N, K, 3)."""
+    a = (js[..., :3, :3] @ axes[..., None])[..., 0]
+    return a, js[..., :3, 3]
+
+
+def cross(a, b):
+    """Cross product over the last axis, broadcast (faster than np.cross on small stacks)."""
+    a, b = np.broadcast_arrays(a, b)
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(a.shape)
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out

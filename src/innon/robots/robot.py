@@ -49,6 +49,8 @@ def parse_mimic(urdf: Path) -> list[Mimic]:
 
 @dataclass(frozen=True)
 class HandModel:
+    """One hand's frames in the Pinocchio model (indices and placements)."""
+
     side: str
     wrist_joint: int  # Pinocchio joint the wrist link hangs on
     wrist_in_joint: np.ndarray  # canonical wrist frame in that joint's frame (4, 4)
@@ -58,6 +60,19 @@ class HandModel:
 
 
 class Robot:
+    """One robot: its joint space, limits and forward kinematics into the human-centric space, and the
+    inverse (`retarget`, `inverse`) through its `ik.Retargeter` (``solver``, built on first use).
+
+    Built by `load_robot` from a `RobotConfig` (one YAML of ``configs/``) and the description (URDF)
+    it names. q is (T, nq) in Pinocchio's joint order (``joint_names``, mimic joints included);
+    ``lower``/``upper`` are the effective limits (description, tightened by the config and by the
+    mimic joints' ranges), ``nominal_q`` the posture held by every joint outside ``groups``
+    (``left_arm``, ``right_arm``, ``left_hand``, ``right_hand``: q indices) and the default start of
+    the IK; ``hands[side]`` (`HandModel`) the wrist and fingertip frames. Numpy or torch in
+    `forward` (torch: differentiable); everything else numpy. Bad configs raise `RobotConfigError`
+    naming the YAML file and the field.
+    """
+
     def __init__(self, config: RobotConfig, description_path: Path):
         import pinocchio as pin
 
@@ -343,6 +358,7 @@ class Robot:
     # -- inverse kinematics ---------------------------------------------------------------------
     @property
     def solver(self):
+        """The robot's `ik.Retargeter` with default `IKOptions` (built once, on first use)."""
         if self._solver is None:
             from .ik import Retargeter
 
