@@ -1,4 +1,6 @@
-"""Robots under test: the built-in humanoid always, the official ones when ../shared/robots exists."""
+"""Robots under test: every robot of `list_robots()`, so a new YAML in ``innon/robots/configs`` is
+tested by itself (`test_conftest.py` checks that). Those whose description is not built in (the
+official ones) need ../shared/robots and skip without it."""
 
 from __future__ import annotations
 
@@ -6,8 +8,8 @@ import pytest
 
 from innon.robots import list_robots, load_config, load_robot
 
-OFFICIAL = ("g1_inspire", "h1_inspire", "gr1t1_fourier")
-BUILTIN = ("innon_humanoid", "innon_humanoid_gripper")
+ROBOTS = tuple(list_robots())
+OFFICIAL = tuple(n for n in ROBOTS if not load_config(n).description.builtin)
 _CACHE: dict = {}
 
 
@@ -17,19 +19,12 @@ def get_robot(name: str, robots_dir=None):
     return _CACHE[name]
 
 
-@pytest.fixture(params=BUILTIN + OFFICIAL)
+@pytest.fixture(params=ROBOTS)
 def any_robot(request):
+    """Every robot of `list_robots()`."""
     if request.param in OFFICIAL:
         return get_robot(request.param, request.getfixturevalue("robots_dir"))
     return get_robot(request.param)
-
-
-@pytest.fixture(params=list_robots())
-def listed_robot(request):
-    """Every robot of `list_robots()`; those whose description is not built in need ../shared/robots."""
-    if load_config(request.param).description.builtin:
-        return get_robot(request.param)
-    return get_robot(request.param, request.getfixturevalue("robots_dir"))
 
 
 @pytest.fixture

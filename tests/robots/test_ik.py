@@ -28,11 +28,11 @@ def in_limits(r, q):
     return np.isfinite(q).all() and (q >= r.lower - 1e-12).all() and (q <= r.upper + 1e-12).all()
 
 
-def test_round_trip_random_configurations(listed_robot):
+def test_round_trip_random_configurations(any_robot):
     """random in-limit q -> FK -> the default inverse -> FK: wrist <= 2 mm / 1 deg, tips <= 3 mm (median).
 
     The default is the exact inverse of `forward` (a robot's own actions): no human scaling."""
-    r = listed_robot
+    r = any_robot
     q = r.random_q(48, np.random.default_rng(11))
     hc, mask = r.forward(q)
     res = r.retarget(hc, mask)

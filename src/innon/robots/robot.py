@@ -13,15 +13,15 @@ from innon.space.se3 import inverse as se3_inverse
 from innon.space.se3 import inverse_transform_points
 
 from .assets import resolve_description
-from .config import CONFIG_DIR, Mimic, RobotConfig, RobotConfigError, load_config
+from .config import Mimic, RobotConfig, RobotConfigError, list_configs, load_config
 from .kinematics import Plan, Tree
 
 GROUPS = ("left_arm", "right_arm", "left_hand", "right_hand")
 
 
 def list_robots() -> list[str]:
-    """Names of the built-in robot configs."""
-    return sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+    """Names of the built-in robot configs: one YAML each in ``configs/`` (`config.list_configs`)."""
+    return list_configs()
 
 
 def load_robot(name_or_config, assets=None, allow_download: bool = True) -> Robot:
