@@ -1,18 +1,25 @@
-"""Lazy package exports: `innon` discovers every stage's commands at start-up, so a stage's
-`__init__` must not import torch, transformers or mujoco until a name is actually used."""
+"""Lazy package exports, the one way a stage's `__init__` exports its API: `innon` discovers every
+stage's commands at start-up, so a stage's `__init__` must not import torch, transformers or mujoco
+(nor anything else) until a name is actually used."""
 
 from __future__ import annotations
 
 import importlib
+import sys
 
 
-def lazy_exports(package: str, exports: dict[str, tuple[str, ...]]):
-    """-> (__getattr__, __all__) for ``package`` exporting ``{submodule: names}`` on first use."""
+def lazy_exports(package: str, exports: dict[str, tuple[str, ...]], modules: tuple[str, ...] = ()):
+    """-> (__getattr__, __all__) for ``package`` exporting ``{submodule: names}`` and the submodules
+    ``modules`` themselves, each imported on first use (and then kept as a package attribute)."""
     where = {name: mod for mod, names in exports.items() for name in names}
 
     def __getattr__(name: str):
+        if name in modules:
+            return importlib.import_module(f"{package}.{name}")
         if name in where:
-            return getattr(importlib.import_module(f"{package}.{where[name]}"), name)
+            value = getattr(importlib.import_module(f"{package}.{where[name]}"), name)
+            setattr(sys.modules[package], name, value)  # resolve once
+            return value
         raise AttributeError(f"module {package!r} has no attribute {name!r}")
 
-    return __getattr__, sorted(where)
+    return __getattr__, sorted(set(where) | set(modules))

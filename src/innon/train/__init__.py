@@ -3,40 +3,28 @@
     from innon.train import get_recipe, resolve, train
     result = train(resolve("demo", ["--steps", "50"]))
 
-Import-light: the loop (torch) loads on first use of :func:`train`.
+Exports are lazy (`innon._lazy.lazy_exports`): the loop (torch) loads on first use of `train`.
 """
 
-from .recipes import (
-    DataSpec,
-    ModelSpec,
-    OptimSpec,
-    RecipeError,
-    TrainRecipe,
-    apply_overrides,
-    get_recipe,
-    list_recipes,
-    parse_overrides,
-    resolve,
+from __future__ import annotations
+
+from innon._lazy import lazy_exports
+
+__getattr__, __all__ = lazy_exports(
+    __name__,
+    {
+        "loop": ("train",),
+        "recipes": (
+            "DataSpec",
+            "ModelSpec",
+            "OptimSpec",
+            "RecipeError",
+            "TrainRecipe",
+            "apply_overrides",
+            "get_recipe",
+            "list_recipes",
+            "parse_overrides",
+            "resolve",
+        ),
+    },
 )
-
-
-def train(recipe, **kw):
-    """Run a training recipe (see :func:`innon.train.loop.train`)."""
-    from .loop import train as _train
-
-    return _train(recipe, **kw)
-
-
-__all__ = [
-    "DataSpec",
-    "ModelSpec",
-    "OptimSpec",
-    "RecipeError",
-    "TrainRecipe",
-    "apply_overrides",
-    "get_recipe",
-    "list_recipes",
-    "parse_overrides",
-    "resolve",
-    "train",
-]
