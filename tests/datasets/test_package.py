@@ -16,7 +16,9 @@ def test_package_import_is_light_and_exports_resolve():
         "assert MixtureDataset is loader.MixtureDataset and LoaderConfig is loader.LoaderConfig\n"
         "assert MixtureRecipe is mixture.MixtureRecipe and get_recipe is mixture.get_recipe\n"
         "assert Normalizer is normalize.Normalizer and RunningStats is stats.RunningStats\n"
-        "assert set(d.__all__) == set(d._EXPORTS) and set(d.__all__) <= set(dir(d))\n"
+        "names = {'MixtureDataset', 'LoaderConfig', 'LoaderError', 'MixtureRecipe', 'MixtureSource',\n"
+        "         'MixtureSampler', 'get_recipe', 'Normalizer', 'RunningStats'}\n"
+        "assert set(d.__all__) == names and names <= set(dir(d))\n"
         "try:\n    d.NoSuchThing\nexcept AttributeError:\n    pass\nelse:\n    raise SystemExit('no error')\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
