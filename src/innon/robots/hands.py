@@ -108,7 +108,8 @@ class Hand:
                 break
             qa = q[act]
             tips, js = self.fk(qa)
-            cost, rr, JJ = obj.terms(tips, self.tip_jacobian(tips, js), act)
+            cost, terms = obj.evaluate(tips, act)
+            rr, JJ = obj.linearise(terms, self.tip_jacobian(tips, js))
             qi = qa[:, indep]
             worse = cost > prev_cost[act]
             tips_all[act[~worse]] = tips[~worse]

@@ -14,7 +14,7 @@ formulation):
 - `DexPilotObjective`: the same plus the thumb -> finger vectors, weighted up when the target pair
   pinches (DexPilot).
 
-A new hand formulation is a subclass of `HandObjective` with its ``terms``, added to `OBJECTIVES`
+A new hand formulation is a subclass of `HandObjective` with its ``evaluate``, added to `OBJECTIVES`
 (the ``objective=`` names). Every array may carry leading frame dimensions: (N, ...) in the batched
 solver, none in the single-frame one. Steps stay within the joint limits: joints pressed against a
 limit leave the step (an active set), a step is capped at ``max_step`` rad per joint and clamped.
@@ -22,6 +22,7 @@ limit leave the step (an active set), a step is capped at ``max_step`` rad per j
 
 from __future__ import annotations
 
+import functools
 from typing import ClassVar
 
 import numpy as np
@@ -31,7 +32,7 @@ from innon.space import so3_log
 
 def _sumsq(x):
     # of one vector (the single-frame solver): a dot product, one call less per step
-    return x @ x if np.ndim(x) == 1 else (x * x).sum(-1)
+    return x @ x if x.ndim == 1 else (x * x).sum(-1)
 
 
 def norm(x):
@@ -86,9 +87,19 @@ def active_set(solve, J, q, lo, hi, passes: int = 2):
 
 def limited_step(q, dq, max_step: float, lo, hi):
     """q + dq with dq scaled to at most ``max_step`` (rad, max over joints), clamped to the limits."""
-    m = np.abs(dq).max(-1, keepdims=True)
-    dq = dq * np.minimum(1.0, max_step / np.maximum(m, 1e-12))
+    if dq.ndim == 1:  # one frame: scalars (the same numbers, less overhead per step)
+        dq = dq * min(1.0, max_step / max(np.abs(dq).max(), 1e-12))
+    else:
+        m = np.abs(dq).max(-1, keepdims=True)
+        dq = dq * np.minimum(1.0, max_step / np.maximum(m, 1e-12))
     return np.minimum(np.maximum(q + dq, lo), hi)
+
+
+@functools.cache
+def _eye(n: int) -> np.ndarray:
+    e = np.eye(n)
+    e.flags.writeable = False
+    return e
 
 
 class WristPose:
@@ -130,12 +141,12 @@ class WristPose:
         null-space reference (..., n) -> the next q (..., n), within [lo, hi]."""
         o = self.opt
         lam = o.damping + o.error_damping * norm(e)
-        eye6 = np.eye(6)
-        eyen = np.eye(J.shape[-1])
+        lam = lam[..., None, None] if np.ndim(lam) else lam
+        eye6, eyen = _eye(6), _eye(J.shape[-1])
 
         def solve(J):
             Jt = np.swapaxes(J, -1, -2)
-            Jpinv = Jt @ np.linalg.inv(J @ Jt + lam[..., None, None] * eye6)  # (..., n, 6)
+            Jpinv = Jt @ np.linalg.inv(J @ Jt + lam * eye6)  # (..., n, 6)
             N = eyen - Jpinv @ J
             return _mv(Jpinv, e) + o.posture_gain * _mv(N, ref - q)
 
@@ -145,10 +156,14 @@ class WristPose:
 class HandObjective:
     """A hand's objective over its fingertips in the canonical wrist frame.
 
-    Built for the targets (..., 5, 3) (thumb..little, m) and which are given (..., 5); ``terms``
-    evaluates a posture from its tips (..., 5, 3) and their Jacobian (..., 5, 3, k) in the hand's
-    independent joints; ``step`` is Levenberg-Marquardt on those rows with a small pull
-    (``hand_regularization``) toward a reference posture.
+    Built for the targets (..., 5, 3) (thumb..little, m) and which are given (..., 5). A posture is
+    evaluated in two parts, so that a solver stopping on the cost skips the Jacobian: ``evaluate``
+    (its tips (..., 5, 3) -> the cost and the weighted vector residuals) and ``linearise`` (those and
+    the tips' Jacobian (..., 5, 3, k) in the hand's independent joints -> least-squares rows);
+    ``step`` is Levenberg-Marquardt on those rows with a small pull (``hand_regularization``) toward
+    a reference posture. Each residual vector goes through a Huber loss (``huber_delta``; robust to
+    targets the hand cannot follow, as dex-retargeting's), minimised by iteratively reweighted least
+    squares: rows scaled by sqrt(weight).
     """
 
     name: ClassVar[str]
@@ -158,16 +173,34 @@ class HandObjective:
         self.target = target
         self.weight = np.asarray(valid).astype(np.float64)
 
-    def terms(self, tips, Jt, rows=...):
-        """-> cost (...,), IRLS-weighted residuals (..., m) and Jacobian rows (..., m, k), for the frames
-        ``rows`` of the targets (an index array; all of them by default)."""
+    def evaluate(self, tips, rows=...):
+        """-> cost (...,) and the terms for `linearise`, for the frames ``rows`` of the targets (an index
+        array; all of them by default)."""
         raise NotImplementedError
+
+    def _term(self, v, target, w, pairs: bool):
+        """One group of K residual vectors: v, target (..., K, 3), weights (..., K)."""
+        r = (v - target) * w[..., None]
+        hw, cost = huber(norm(r), self.opt.huber_delta)
+        return cost, (r, hw, w, pairs)
+
+    def linearise(self, terms, Jt):
+        """Terms and the tips' Jacobian (..., 5, 3, k) -> residual rows (..., m), Jacobian rows (..., m, k)."""
+        res, J = [], []
+        for r, hw, w, pairs in terms:
+            lead, m = r.shape[:-2], 3 * r.shape[-2]
+            Jv = Jt[..., 1:, :, :] - Jt[..., :1, :, :] if pairs else Jt
+            res.append((r * hw[..., None]).reshape(*lead, m))
+            J.append((Jv * (w * hw)[..., None, None]).reshape(*lead, m, -1))
+        if len(terms) == 1:
+            return res[0], J[0]
+        return np.concatenate(res, -1), np.concatenate(J, -2)
 
     def step(self, J, r, q, ref, scale, lo, hi):
         """One LM step on rows J (..., m, k), r (..., m) from q (..., k), times ``scale`` (...,)."""
         o = self.opt
-        eyek = np.eye(J.shape[-1])
-        scale = np.asarray(scale)[..., None]
+        eyek = _eye(J.shape[-1])
+        scale = scale[..., None] if np.ndim(scale) else scale
 
         def solve(J):
             JT = np.swapaxes(J, -1, -2)
@@ -181,22 +214,13 @@ class HandObjective:
 
 class VectorObjective(HandObjective):
     """The wrist -> fingertip vectors onto the target's (the tips are already wrist-relative).
-
-    Huber loss per vector (``huber_delta``; robust to targets the hand cannot follow, as
-    dex-retargeting's), minimised by iteratively reweighted least squares: rows scaled by sqrt(weight).
-    Missing tips weigh 0.
-    """
+    Missing tips weigh 0."""
 
     name = "vector"
 
-    def terms(self, tips, Jt, rows=...):
-        w = self.weight[rows]
-        r = (tips - self.target[rows]) * w[..., None]
-        hw, cost = huber(norm(r), self.opt.huber_delta)
-        lead = r.shape[:-2]
-        res = (r * hw[..., None]).reshape(*lead, 15)
-        J = (Jt * (w * hw)[..., None, None]).reshape(*lead, 15, -1)
-        return cost, res, J
+    def evaluate(self, tips, rows=...):
+        cost, term = self._term(tips, self.target[rows], self.weight[rows], False)
+        return cost, [term]
 
 
 class DexPilotObjective(VectorObjective):
@@ -216,16 +240,11 @@ class DexPilotObjective(VectorObjective):
             o.pair_weight * (1.0 + 3.0 * (norm(self.pairs) < o.pinch_distance)) * (w[..., 1:] * w[..., :1])
         )
 
-    def terms(self, tips, Jt, rows=...):
-        cost, res, J = super().terms(tips, Jt, rows)
-        w = self.pair_weight[rows]
-        rp = ((tips[..., 1:, :] - tips[..., :1, :]) - self.pairs[rows]) * w[..., None]
-        hp, cp = huber(norm(rp), self.opt.huber_delta)
-        lead = rp.shape[:-2]
-        Jp = (Jt[..., 1:, :, :] - Jt[..., :1, :, :]) * (w * hp)[..., None, None]
-        res = np.concatenate([res, (rp * hp[..., None]).reshape(*lead, 12)], -1)
-        J = np.concatenate([J, Jp.reshape(*lead, 12, -1)], -2)
-        return cost + cp, res, J
+    def evaluate(self, tips, rows=...):
+        cost, terms = super().evaluate(tips, rows)
+        v = tips[..., 1:, :] - tips[..., :1, :]
+        cp, term = self._term(v, self.pairs[rows], self.pair_weight[rows], True)
+        return cost + cp, [*terms, term]
 
 
 OBJECTIVES: dict[str, type[HandObjective]] = {c.name: c for c in (VectorObjective, DexPilotObjective)}

@@ -179,12 +179,7 @@ class SingleFrame:
         o = self.s.opt
         H = self.s.hand[h.side]
         tips, P = self._tips(h.side, oMf)
-        # tip Jacobians in the canonical wrist frame, hand columns, mimic joints folded in
-        # (spatial world columns moved to each tip; only a tip's own finger joints move it)
-        Jh = self.data.J[:, H.q]
-        lin = (Jh[:3] - (P @ _SKEW).reshape(-1, 3, 3) @ Jh[3:]) * H.anc[:, None, :]
-        Jt = (oMf[self.fid[h.side]].rotation.T @ lin) @ H.S  # (5, 3, k)
-        cost, rr, JJ = h.objective.terms(tips, Jt)
+        cost, terms = h.objective.evaluate(tips)
         qi = q[h.idx]
         if cost > h.prev:
             H.set_q(q, h.last)
@@ -197,6 +192,12 @@ class SingleFrame:
             return
         h.prev = cost
         h.last = qi.copy()
+        # tip Jacobians in the canonical wrist frame, hand columns, mimic joints folded in
+        # (spatial world columns moved to each tip; only a tip's own finger joints move it)
+        Jh = self.data.J[:, H.q]
+        lin = (Jh[:3] - (P @ _SKEW).reshape(-1, 3, 3) @ Jh[3:]) * H.anc[:, None, :]
+        Jt = (oMf[self.fid[h.side]].rotation.T @ lin) @ H.S  # (5, 3, k)
+        rr, JJ = h.objective.linearise(terms, Jt)
         qn = h.objective.step(JJ, rr, qi, h.ref, h.scale, h.lo, h.hi)
         H.set_q(q, qn)
         if np.abs(qn - qi).max() <= 2e-5:
