@@ -104,3 +104,24 @@ def test_a_trial_where_every_policy_call_fails_is_an_error(robot, tmp_path):
     inst = get_task("language").sample(eval_seeds(1)[0], "id")
     with pytest.raises(TrialError, match="every one of 2 policy calls failed.*innon_humanoid"):
         run_trial(LocalClient(wrong), inst, robot, ClosedLoopConfig(seconds=0.5), variant="wrong")
+
+
+def test_the_policy_sees_the_state_the_training_data_recorded(robot, policy):
+    """Train/serve parity of the state: for the measured joints of a recorded robot episode, the
+    state the server computes (and normalises for the model) equals the episode's recorded state.
+    With base-frame FK at serve time the head slots sat 0.65 m off the trained (episode-world)
+    ones, far outside the normalised range, and every closed-loop trial was out of distribution."""
+    from innon.evaluation.data import robot_episode
+    from innon.serve.protocol import parse_request
+
+    inst = get_task("language").sample(train_seeds(1, start=530)[0], "id")
+    p = plan(inst, robot, inst.seed)
+    run = execute(p, robot, render=False)
+    ep = robot_episode(p, robot, run)
+    img = np.zeros((240, 320, 3), np.uint8)
+    for t in (0, len(ep.state) // 2, len(ep.state) - 1):
+        obs = {"observation/images/head": img, "observation/joint_positions": run["q_meas"][t],
+               "embodiment": ROBOT, "prompt": inst.instruction}  # fmt: skip
+        reply = policy.infer(parse_request(obs))
+        np.testing.assert_allclose(reply["state"], ep.state[t], atol=1e-5)
+        np.testing.assert_array_equal(reply["state_mask"], ep.state_mask[t])

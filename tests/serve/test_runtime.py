@@ -121,9 +121,9 @@ def test_runtime_with_a_real_server_records_a_unified_episode(kin, serve_policy,
     ep = ds.episode(0)
     assert ep["embodiment"] == ROBOT and ep["instruction"] == "wave hello"
     frames = ds.frames(0)
-    hc, mask = kin.forward(rec.arrays()["q"])
+    hc, mask = kin.forward(rec.arrays()["q"], episode_world=True)  # as every dataset episode
     np.testing.assert_allclose(frames["observation.state"], hc, atol=1e-5)
-    hc_cmd, _ = kin.forward(rec.arrays()["command"])
+    hc_cmd, _ = kin.forward(rec.arrays()["command"], episode_world=True)
     np.testing.assert_allclose(frames["action"], hc_cmd, atol=1e-5)
     video = ds.video_frames(0, indices=[0, 59])
     assert video.shape == (2, 240, 320, 3) and video.std() > 0  # a rendered scene, not a blank frame

@@ -15,6 +15,7 @@ from openpi_client.websocket_client_policy import WebsocketClientPolicy
 
 from innon.serve import ServerConfig, parse_request, serve_in_thread, wire
 from innon.serve.server import ERROR_PREFIX
+from innon.space import layout
 from innon.space.layout import DIM
 
 
@@ -290,8 +291,10 @@ def test_joint_positions_are_converted_and_joint_targets_come_back(server, serve
         "prompt": "wave",
     }
     reply = client.infer(obs)
-    hc, mask = robot.forward(q[None])
-    np.testing.assert_allclose(reply["state"], hc[0], atol=1e-5)  # forward kinematics on the server
+    hc, mask = robot.forward(q[None], episode_world=True)
+    # forward kinematics on the server, in the episode world the training data uses
+    np.testing.assert_allclose(reply["state"], hc[0], atol=1e-5)
+    assert np.abs(reply["state"][layout.HEAD_POSITION]).max() < 1e-6
     np.testing.assert_array_equal(reply["state_mask"], mask[0])
     H = serve_policy.action_horizon
     joints = reply["joint_actions"]

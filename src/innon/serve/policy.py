@@ -126,7 +126,13 @@ class Policy:
             state, mask = request.state, request.state_mask
         else:
             t = time.perf_counter()
-            hc, m = robot.forward(q[None])
+            # in the episode world, as every training episode is (converters and innon.evaluation
+            # record FK with episode_world=True): the head at the origin, yaw removed, pitch kept.
+            # In the base frame the head sits ~0.4-0.7 m up, far outside the trained state
+            # distribution. Anchoring this one frame is exact for robots whose head is fixed to
+            # the base (every configured robot: necks are held); a moving-head client sends
+            # `observation/state` in its own episode world instead.
+            hc, m = robot.forward(q[None], episode_world=True)
             state, mask = np.asarray(hc[0], np.float32), np.asarray(m[0], bool)
             timing["fk_ms"] = (time.perf_counter() - t) * 1000
         if not np.all(np.isfinite(state[mask])):

@@ -175,8 +175,9 @@ class Runtime:
         from innon.datasets.lerobot import HEAD_IMAGE, KEYPOINT_DIM, EpisodeData
 
         a = self.recording.arrays()
-        state, state_mask = self.kin.forward(a["q"])
-        action, action_mask = self.kin.forward(a["command"])
+        # the episode world, like every dataset episode and like the state the server computes
+        state, state_mask = self.kin.forward(a["q"], episode_world=True)
+        action, action_mask = self.kin.forward(a["command"], episode_world=True)
         T = len(a["q"])
         return EpisodeData(
             state=np.asarray(state, np.float32),
