@@ -172,14 +172,38 @@ class DatasetInfo:
 @command("dataset view")
 @dataclass(frozen=True)
 class DatasetView:
-    """Write an episode's head video with the projected wrists and fingertips drawn on it."""
+    """Look at an episode: its head video with the projected wrists and fingertips drawn on it
+    (an mp4), or, with --rerun, everything in the Rerun viewer (head image with keypoints, head
+    and wrist frames and fingertips in 3D, every state slot over time, the robot itself for robot
+    episodes); --save FILE.rrd writes the recording instead of opening a viewer (`rerun FILE.rrd`).
+    --rerun needs the optional rerun-sdk: pip install 'innon[viz]'.
+    """
 
     root: Path = arg(help="dataset folder", positional=True)
     episode: int = arg(0, help="episode index", min=0)
-    out: Path = arg(Path("clip.mp4"), help="output mp4")
+    out: Path = arg(Path("clip.mp4"), help="output mp4 (without --rerun)")
+    rerun: bool = arg(False, help="show the episode in the Rerun viewer instead of writing an mp4")
+    save: Path | None = arg(None, help="with --rerun: write this .rrd file instead of opening a viewer")
+    robot_assets: Path | None = arg(None, help="folder with the official robot descriptions (robot episodes)")
+    robot: bool = arg(True, help="with --rerun: show the robot of robot episodes")
 
     def run(self) -> int:
         from .lerobot import KEYPOINTS, LeRobotDataset
+
+        if self.rerun:
+            from .viewer import view_episode
+
+            v = view_episode(self.root, self.episode, save=self.save, robot_assets=self.robot_assets,
+                             with_robot=self.robot)  # fmt: skip
+            where = f"wrote {v.saved}" if v.saved else "sent to the Rerun viewer"
+            print(f"{where}: episode {v.episode} ({v.frames} frames, {v.embodiment}, '{v.instruction}')")
+            if v.robot:
+                print(f"robot: {v.robot}")
+            return 0
+        if self.save is not None:
+            from innon.errors import UserError
+
+            raise UserError("--save writes a Rerun recording: add --rerun (the mp4 goes to --out)")
         from .video import encode_video
         from .viz import draw_keypoints
 

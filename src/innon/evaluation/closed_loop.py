@@ -144,9 +144,12 @@ def run_trial(
     variant: str = "",
     video_path: Path | None = None,
     env_config=None,
+    record_dir: Path | None = None,
 ) -> TrialRecord:
     """One closed-loop trial of ``instance`` (a ``TaskInstance``) on ``robot`` (an ``innon.robots``
-    robot) with ``client``'s policy; writes an mp4 of the head camera to ``video_path`` if given."""
+    robot) with ``client``'s policy; writes an mp4 of the head camera to ``video_path`` if given,
+    and appends the trial as an episode to the unified dataset ``record_dir`` if given (with its
+    joint log, as `innon run` records: `innon dataset view --rerun` shows it)."""
     from .env import TaskEnv, TaskEnvConfig
 
     task = task_of(instance)
@@ -157,7 +160,7 @@ def run_trial(
         env.reset()
         rt, stages, steps = run_episode(
             client, env, robot, instance.instruction, seconds, cfg, success=env.success,
-            video=video_path is not None,
+            video=video_path is not None or record_dir is not None,
         )  # fmt: skip
         stages = {s: bool(stages.get(s, False)) for s in task.stages} if stages else dict(env.success())
         outcome = _jsonable(env.outcome()) if hasattr(env, "outcome") else None
@@ -167,6 +170,8 @@ def run_trial(
 
             write_mp4(video_path, np.stack(rt.recording.images).astype(np.uint8), fps=float(robot_rate(env)))
             video = str(video_path)
+        if record_dir is not None:
+            save_recording(rt, Path(record_dir), trial_origin(instance), variant)
     finally:
         env.close()
     rec = rt.recording
@@ -200,6 +205,23 @@ def run_trial(
         latency_ms=float(np.median(rec.latency_ms)) if rec.latency_ms else 0.0,
         video=video,
     )
+
+
+def trial_origin(instance) -> str:
+    """A trial's ``original_file`` in its recording: ``TASK/SPLIT/seed=S``."""
+    return f"{instance.task}/{instance.split}/seed={instance.seed}"
+
+
+def save_recording(rt, root: Path, origin: str, variant: str = "") -> Path:
+    """Append the runtime's recording to the unified dataset ``root`` unless an episode of the same
+    origin is there already (a trial rerun after an interruption must not record it twice)."""
+    from innon.datasets.lerobot import LeRobotDataset
+
+    if (root / "meta" / "info.json").is_file():
+        done = {e["original_file"] for e in LeRobotDataset(root).episodes(["original_file"])}
+        if origin in done:
+            return root
+    return rt.save(root, original_file=origin, source=f"innon eval {variant}".strip())
 
 
 def robot_rate(env) -> float:

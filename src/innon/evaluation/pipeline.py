@@ -14,6 +14,8 @@ tables):
     OUT/probe/trivial/                 the trivial probes (mean pixel value; state alone)
     OUT/trials/VARIANT/TASK/SPLIT/SEED.json   one closed-loop trial each
     OUT/videos/VARIANT/TASK_SPLIT_SEED.mp4    head-camera videos of the first trials of each cell
+    OUT/recordings/VARIANT/TASK_SPLIT/        the same trials as a unified dataset with their joint logs
+                                       (`innon dataset view DIR --episode K --rerun`)
     OUT/results.md, OUT/results.json   the tables (results.py)
 
 Trials and trainings run in ``preset.workers`` processes (one torch thread each on the CPU):
@@ -50,6 +52,8 @@ RESUMABLE_FIELDS = frozenset(
         "device",
         "server",
         "cpu_threads",
+        "wandb",
+        "wandb_project",
     }  # fmt: skip
 )
 
@@ -278,6 +282,11 @@ def trial_path(out: Path, variant: str, task: str, split: str, seed: int) -> Pat
     return out / "trials" / variant / task / split / f"{seed}.json"
 
 
+def recording_path(out: Path, variant: str, task: str, split: str) -> Path:
+    """The unified dataset of a cell's recorded trials (those with a video)."""
+    return out / "recordings" / variant / f"{task}_{split}"
+
+
 def _eval_job(variant: str, checkpoint: str, task: str, split: str, seeds: list[int], preset: EvalPreset,
               out: str) -> list[dict]:  # fmt: skip
     """Run (and store) the missing trials of one cell with one loaded policy."""
@@ -314,7 +323,8 @@ def _eval_job(variant: str, checkpoint: str, task: str, split: str, seeds: list[
         for s in todo:
             inst = get_task(task).sample(s, split)
             video = out_p / "videos" / variant / f"{task}_{split}_{s}.mp4" if s in video_seeds else None
-            rec = run_trial(client, inst, robot, cfg, variant=variant, video_path=video)
+            record = recording_path(out_p, variant, task, split) if s in video_seeds else None
+            rec = run_trial(client, inst, robot, cfg, variant=variant, video_path=video, record_dir=record)
             _write_json(trial_path(out_p, variant, task, split, s), rec.to_dict())
             done.append(rec.to_dict())
             print(f"trial {variant} {task}/{split} seed {s}: {'success' if rec.success else 'failure'} "
@@ -415,4 +425,34 @@ def run_eval(preset: EvalPreset, out: Path, progress: bool = True, title: str = 
         out, trials, tasks=preset.tasks, splits=preset.splits, stage_order=stage_order, probe=probe,
         probe_visual=probe_visual, trivial_probes=trivial, header=header, notes=notes, meta=meta,
     )  # fmt: skip
+    if preset.wandb:
+        log_eval_wandb(out, preset, run.results, boxes)
     return run
+
+
+def eval_figures(doc: dict[str, Any], boxes: dict[str, Any]) -> dict[str, str]:
+    """{W&B key: png} of an evaluation: the probe box plots and every variant's confusion matrices."""
+    images = {f"probe/{k}": str(v) for k, v in boxes.items() if v}
+    for kind, table in (("", doc.get("probe", {})), ("_visual", doc.get("probe_visual", {}))):
+        for v, p in table.items():
+            if p.get("confusion_png"):
+                images[f"probe/{v}/confusion{kind}"] = str(p["confusion_png"])
+    return images
+
+
+def log_eval_wandb(out: Path, preset: EvalPreset, doc: dict[str, Any], boxes: dict[str, Any]) -> list[str]:
+    """One W&B run for the evaluation (named after OUT, files in OUT/wandb): the probe figures as
+    images and the result tables as tables; -> the keys logged."""
+    from innon.train.tracking import init_wandb, log_media
+
+    from .results import results_tables
+
+    run = init_wandb(out, project=preset.wandb_project, name=out.resolve().name, config=preset.to_dict(),
+                     job_type="eval", resume=True)  # fmt: skip
+    try:
+        tables = {f"eval/{k}": t for k, t in results_tables(doc).items()}
+        keys = log_media(run, eval_figures(doc, boxes), tables)
+    finally:
+        run.finish()
+    _log(f"wandb: logged {len(keys)} figures and tables to run {run.id} ({out / 'wandb'})")
+    return keys

@@ -75,6 +75,11 @@ class EvalPreset:
     # --- probes
     probe_features: str = _f("disc_input", "feature set of the embodiment probe (innon.analysis)")
     probe_samples_per_episode: int = _f(8, "frames per episode for the probes")
+    # --- tracking
+    wandb: bool = _f(
+        False, "log the variants' training and, at the end, the probe figures and result tables to W&B"
+    )
+    wandb_project: str = _f("innon", "W&B project (WANDB_MODE=offline: local files only)")
 
     def __post_init__(self) -> None:
         if self.trials < 1:

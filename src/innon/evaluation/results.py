@@ -322,3 +322,43 @@ def write_results(
         md += ["## Notes", "", *(f"- {n}" for n in notes), ""]
     _atomic_write(Path(out) / "results.md", "\n".join(md).strip() + "\n")
     return doc
+
+
+def results_tables(doc: Mapping[str, Any]) -> dict[str, tuple[list[str], list[list[Any]]]]:
+    """The result tables of a ``results.json`` object as {name: (columns, rows)} (for W&B tables):
+    ``success`` (one row per variant, task and split) and ``probes`` (model probes on their
+    features and on the visual features alone, and the trivial probes)."""
+    success = []
+    for v, cells in doc.get("variants", {}).items():
+        for key, c in cells.items():
+            task, _, split = key.partition("/")
+            lo, hi = c.get("ci95", [float("nan")] * 2)
+            rate = c["successes"] / c["trials"] if c.get("trials") else float("nan")
+            success.append([v, task, split, c["successes"], c["trials"], rate, lo, hi,
+                            c.get("clip_fraction_mean", float("nan"))])  # fmt: skip
+    probes = []
+    for kind, table in (("model", doc.get("probe", {})), ("visual only", doc.get("probe_visual", {})),
+                        ("trivial", doc.get("trivial_probes", {}))):  # fmt: skip
+        for name, p in table.items():
+            probes.append([name, kind, str(p.get("features", name)), p.get("accuracy"),
+                           p.get("balanced_accuracy"), p.get("n_train"), p.get("n_test")])  # fmt: skip
+    return {
+        "success": (
+            [
+                "variant",
+                "task",
+                "split",
+                "successes",
+                "trials",
+                "rate",
+                "ci95_low",
+                "ci95_high",
+                "clip_fraction_mean",
+            ],
+            success,
+        ),  # fmt: skip
+        "probes": (
+            ["name", "kind", "features", "accuracy", "balanced_accuracy", "n_train", "n_test"],
+            probes,
+        ),
+    }

@@ -112,6 +112,8 @@ def variant_overrides(
         "log_every": max(min(10, preset.steps), 1),
         "cpu_threads": preset.cpu_threads,
         "tensorboard": False,
+        "wandb": preset.wandb,
+        "wandb_project": preset.wandb_project,
     }
     return ov
 
@@ -139,6 +141,17 @@ def variant_recipe(
     return dataclasses.replace(r, name=f"eval-{v.name}")
 
 
+# recipe fields that change how a run is watched, not what it trains
+LOGGING_FIELDS = ("progress", "tensorboard", "wandb", "wandb_project", "wandb_mode", "run_name")
+
+
+def _same_run(a: dict[str, Any] | None, b: dict[str, Any]) -> bool:
+    if a is None:
+        return False
+    strip = lambda d: {k: v for k, v in d.items() if k not in LOGGING_FIELDS}  # noqa: E731
+    return strip(a) == strip(b)
+
+
 def finished_checkpoint(run_dir: Path, steps: int) -> Path | None:
     """The run's checkpoint at ``steps`` (or later) if training got there, else None."""
     from innon.train.checkpoint import list_checkpoints
@@ -164,7 +177,7 @@ def train_variant(
     ck = finished_checkpoint(run_dir, recipe.steps)
     if ck is not None and summary_file.is_file():
         s = json.loads(summary_file.read_text())
-        if s.get("recipe") == recipe.to_dict():
+        if _same_run(s.get("recipe"), recipe.to_dict()):
             return {**s, "trained": False}
         raise VariantError(
             f"{run_dir}: holds a finished run of another recipe than variant {v.name} under preset "

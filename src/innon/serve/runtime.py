@@ -192,12 +192,13 @@ class Runtime:
             original_file=original_file,
         )
 
-    def save(self, out_dir, original_file: str = "") -> Path:
-        """Append the episode to the unified dataset ``out_dir`` and write the raw joint log."""
+    def save(self, out_dir, original_file: str = "", source: str = "innon run") -> Path:
+        """Append the episode to the unified dataset ``out_dir`` and write the raw joint log
+        (``joints/episode_XXXXXX.npz``, which `innon dataset view --rerun` poses the robot by)."""
         from innon.datasets.lerobot import LeRobotWriter
 
         out = Path(out_dir)
-        ep = self.episode(original_file=original_file)
+        ep = self.episode(source=source, original_file=original_file)
         with LeRobotWriter(out, fps=1.0 / self.dt, robot_type=self.kin.name) as w:
             index = w.add_episode(ep)
         log_path = out / "joints" / f"episode_{index:06d}.npz"

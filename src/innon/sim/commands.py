@@ -32,7 +32,9 @@ class Retarget:
 
     SRC is `example` (the built-in human sequence), a .npz with `state` (T, 59) and `mask`
     (T, 59), or a unified dataset folder (with --episode). Rendering is offscreen
-    (MUJOCO_GL=egl by default).
+    (MUJOCO_GL=egl by default). --rerun shows the human-centric sequence and every robot's
+    retargeted posture side by side in one 3D scene of the Rerun viewer (--save FILE.rrd writes
+    it to a file instead; needs the optional rerun-sdk: pip install 'innon[viz]').
     """
 
     src: str = arg(help="`example`, a .npz (state, mask) or a unified dataset folder", positional=True)
@@ -46,9 +48,14 @@ class Retarget:
     height: int = arg(540, help="video height", min=16)
     fps: float = arg(30.0, help="video frame rate", above=0.0)
     shadows: bool = arg(True, help="cast shadows (software GL: about half the render time)")
+    rerun: bool = arg(False, help="show the human sequence and the robots side by side in the Rerun viewer")
+    save: Path | None = arg(None, help="with --rerun: write this .rrd file instead of opening a viewer")
 
     def run(self) -> int:
         os.environ.setdefault("MUJOCO_GL", "egl")
+        if self.save is not None and not self.rerun:
+            print("innon retarget: --save writes a Rerun recording: add --rerun", file=sys.stderr)
+            return 2
         from .retarget import (
             RetargetInputError,
             load_source,
@@ -76,6 +83,12 @@ class Retarget:
                 f"video: {self.render} ({t['frames']} frames {self.width}x{self.height}, "
                 f"scene {t['build_s']:.1f} s, {t['render_s_per_frame']:.3f} s/frame, encode {t['encode_s']:.1f} s)"
             )
+        if self.rerun:
+            from innon.datasets.viewer import view_retarget
+
+            view_retarget(state, mask, robots, qs, fps=self.fps, save=self.save)
+            print(f"rerun: {'wrote ' + str(self.save) if self.save else 'sent to the Rerun viewer'} "
+                  f"(human sequence and {len(robots)} robots)")  # fmt: skip
         return 0
 
 

@@ -252,12 +252,16 @@ def _load_states(wrapped: nn.Module, opt, path: Path, optim_sd: dict | None, par
 
 
 class Logger:
-    """TensorBoard by default, wandb when asked (optional import), JSON lines always (rank 0)."""
+    """TensorBoard by default, wandb when asked (optional import), JSON lines always (rank 0).
+
+    TensorBoard and wandb get the same scalars: ``train/<metric>`` for every logged metric, plus
+    ``gpu/*`` memory (GiB) when training on CUDA."""
 
     def __init__(self, recipe: TrainRecipe, out: Path, info: DistInfo):
         self.on = info.is_main
         self.tb = self.wb = None
         self.jsonl = None
+        self.cuda = info.device if info.device.type == "cuda" else None
         if not self.on:
             return
         out.mkdir(parents=True, exist_ok=True)
@@ -270,26 +274,29 @@ class Logger:
             except ImportError:
                 warnings.warn("tensorboard is not installed: no TensorBoard logs", stacklevel=2)
         if recipe.wandb:
-            try:
-                import wandb
-            except ImportError as e:
-                raise RuntimeError(
-                    "--wandb asked for but the wandb package is not installed (pip install wandb)"
-                ) from e
-            self.wb = wandb.init(
-                project=recipe.wandb_project, name=recipe.label, config=recipe.to_dict(), dir=str(out)
-            )
+            from .tracking import start_wandb
+
+            self.wb = start_wandb(recipe, out)
+
+    def scalars(self, metrics: Mapping[str, float]) -> dict[str, float]:
+        out = {f"train/{k}": float(v) for k, v in metrics.items()}
+        if self.cuda is not None:
+            from .tracking import gpu_memory
+
+            out.update(gpu_memory(self.cuda))
+        return out
 
     def log(self, step: int, metrics: Mapping[str, float]) -> None:
         if not self.on:
             return
         self.jsonl.write(json.dumps({"step": step, **metrics}) + "\n")
         self.jsonl.flush()
+        scalars = self.scalars(metrics)
         if self.tb is not None:
-            for k, v in metrics.items():
-                self.tb.add_scalar(f"train/{k}", v, step)
+            for k, v in scalars.items():
+                self.tb.add_scalar(k, v, step)
         if self.wb is not None:
-            self.wb.log(dict(metrics), step=step)
+            self.wb.log(scalars, step=step)
 
     def close(self) -> None:
         if self.jsonl:

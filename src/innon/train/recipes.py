@@ -119,6 +119,8 @@ class TrainRecipe:
     tensorboard: bool = True
     wandb: bool = False
     wandb_project: str = "innon"
+    # "": wandb's own choice (WANDB_MODE, else online when logged in); "offline": local files only
+    wandb_mode: Literal["", "online", "offline", "disabled"] = ""
     progress: bool = True
 
     def replace(self, **kw: Any) -> TrainRecipe:
