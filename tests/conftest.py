@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.wandb_offline import wandb_offline  # noqa: F401 (a fixture for tests/train and tests/evaluation)
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("INNON_SHARED", REPO.parent / "shared"))
 

@@ -80,7 +80,9 @@ def test_trial_record_is_complete_and_reproducible(robot, policy, tmp_path):
 
     inst = get_task("language").sample(eval_seeds(1)[0], "ood")
     cfg = ClosedLoopConfig(seconds=1.0)
-    a = run_trial(LocalClient(policy), inst, robot, cfg, variant="random", video_path=tmp_path / "t.mp4")
+    rec_dir = tmp_path / "recordings"
+    a = run_trial(LocalClient(policy), inst, robot, cfg, variant="random", video_path=tmp_path / "t.mp4",
+                  record_dir=rec_dir)  # fmt: skip
     b = run_trial(LocalClient(policy), inst, robot, cfg, variant="random")
     assert a.split == "ood" and a.seed == inst.seed and a.instruction == inst.instruction
     assert set(a.stages) == set(get_task("language").stages) and a.success == a.stages["reach"]
@@ -93,6 +95,42 @@ def test_trial_record_is_complete_and_reproducible(robot, policy, tmp_path):
         d.pop("wall_s"), d.pop("video"), d.pop("latency_ms")
     assert da == db
     assert read_mp4(a.video).shape == (30, 240, 320, 3)  # every tick rendered for the video
+    # the recorded trial is a unified-dataset episode with its joint log (what `innon run` writes)
+    from innon.datasets.lerobot import LeRobotDataset
+
+    ds = LeRobotDataset(rec_dir)
+    ep = ds.episode(0)
+    assert ds.num_episodes == 1 and ep["length"] == 30 and ep["embodiment"] == ROBOT
+    assert ep["original_file"] == f"language/ood/seed={inst.seed}" and ep["source"] == "innon eval random"
+    assert np.load(rec_dir / "joints" / "episode_000000.npz")["q"].shape == (30, robot.nq)
+    # the same rendered frame, through two lossy encodes
+    assert np.abs(ds.video_frames(0, [29])[0].astype(float) - read_mp4(a.video)[29]).mean() < 6
+
+
+def test_a_recorded_trial_opens_in_the_rerun_viewer(robot, policy, tmp_path):
+    """An evaluation trial recording is a unified dataset: the viewer poses the robot by the
+    recorded joints; a rerun of the same trial does not record it twice."""
+    pytest.importorskip("rerun", reason="the viewer needs the optional rerun-sdk")
+    from innon.datasets import viewer
+    from innon.serve import LocalClient
+
+    inst = get_task("language").sample(eval_seeds(1)[0], "id")
+    cfg = ClosedLoopConfig(seconds=0.3)
+    rec_dir = tmp_path / "recordings"
+    for _ in range(2):
+        run_trial(LocalClient(policy), inst, robot, cfg, variant="random", record_dir=rec_dir)
+    from innon.datasets.lerobot import LeRobotDataset
+
+    assert LeRobotDataset(rec_dir).num_episodes == 1
+    v = viewer.view_episode(rec_dir, 0, save=tmp_path / "trial.rrd")
+    assert v.robot.startswith(f"{ROBOT}, recorded joints") and v.frames == 9
+    t = viewer.read_rrd(tmp_path / "trial.rrd")
+    q = np.load(rec_dir / "joints" / "episode_000000.npz")["q"]
+    assert len(v.robot_joints) == robot.nq and q.shape == (9, robot.nq)
+    assert (
+        len(viewer.column_frames(t[f"/world/robot/joints/{v.robot_joints[0]}"], "Transform3D:quaternion"))
+        == 9
+    )
 
 
 def test_a_trial_where_every_policy_call_fails_is_an_error(robot, tmp_path):

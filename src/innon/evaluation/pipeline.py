@@ -443,7 +443,7 @@ def eval_figures(doc: dict[str, Any], boxes: dict[str, Any]) -> dict[str, str]:
 def log_eval_wandb(out: Path, preset: EvalPreset, doc: dict[str, Any], boxes: dict[str, Any]) -> list[str]:
     """One W&B run for the evaluation (named after OUT, files in OUT/wandb): the probe figures as
     images and the result tables as tables; -> the keys logged."""
-    from innon.train.tracking import init_wandb, log_media
+    from innon.train.tracking import finish_wandb, init_wandb, log_media
 
     from .results import results_tables
 
@@ -453,6 +453,6 @@ def log_eval_wandb(out: Path, preset: EvalPreset, doc: dict[str, Any], boxes: di
         tables = {f"eval/{k}": t for k, t in results_tables(doc).items()}
         keys = log_media(run, eval_figures(doc, boxes), tables)
     finally:
-        run.finish()
+        finish_wandb(run)
     _log(f"wandb: logged {len(keys)} figures and tables to run {run.id} ({out / 'wandb'})")
     return keys

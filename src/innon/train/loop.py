@@ -304,7 +304,9 @@ class Logger:
         if self.tb is not None:
             self.tb.close()
         if self.wb is not None:
-            self.wb.finish()
+            from .tracking import finish_wandb
+
+            finish_wandb(self.wb)
 
 
 def _autocast(info: DistInfo, recipe: TrainRecipe):

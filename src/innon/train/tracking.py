@@ -71,6 +71,15 @@ def start_wandb(recipe, out: Path):
     )  # fmt: skip
 
 
+def finish_wandb(run) -> None:
+    """Finish ``run`` and, unless another run is active, stop wandb's local service: its files
+    (``run-<id>.wandb`` in offline mode) are complete when this returns, not some time later."""
+    wandb = _wandb()
+    run.finish()
+    if wandb.run is None:
+        wandb.teardown()
+
+
 def log_media(run, images: Mapping[str, str | Path] = (),
               tables: Mapping[str, tuple[Sequence[str], Sequence[Sequence[Any]]]] = ()) -> list[str]:  # fmt: skip
     """Log image files (missing ones are skipped) and tables ``{key: (columns, rows)}`` in one
