@@ -525,7 +525,7 @@ def retarget_blueprint(names: Sequence[str]):
 
 
 def log_retarget(rec, state: np.ndarray, mask: np.ndarray, robots: Sequence[Any], qs: dict[str, np.ndarray],
-                 tl: Timeline, spacing: float = 0.9) -> dict[str, dict[str, Any]]:  # fmt: skip
+                 tl: Timeline, spacing: float = 0.9, source: str = "") -> dict[str, dict[str, Any]]:  # fmt: skip
     """The human-centric sequence (``world/human``) and each robot's retargeted posture
     (``world/robots/<name>``: its description posed by q, and its own forward-kinematics
     skeleton) side by side along -y, each robot's head at the first frame level with the human's."""
@@ -547,16 +547,26 @@ def log_retarget(rec, state: np.ndarray, mask: np.ndarray, robots: Sequence[Any]
         log_skeleton(rec, f"{path}/skeleton", Skeleton.from_state(hc, hmask, world_from=X @ base), tl)
         for j, n in enumerate(r.joint_names):
             log_series(rec, f"joints/{r.name}/{n}", q[:, j], np.ones(len(q), bool), tl)
+    text = [f"# retargeting {source}".rstrip(), "", f"**frames**: {len(tl)}", "",
+            "**human-centric sequence**: world/human (y = 0)", ""]  # fmt: skip
+    text += [f"**{r.name}**: world/robots/{r.name} (y = -{(i + 1) * spacing:g} m): the description posed by "
+             "the retargeted joints, and its own forward-kinematics skeleton" for i, r in enumerate(robots)]  # fmt: skip
+    rec.log(
+        "info",
+        rr.TextDocument("\n\n".join(t for t in text if t), media_type=rr.MediaType.MARKDOWN),
+        static=True,
+    )
     return out
 
 
-def view_retarget(state, mask, robots, qs, fps: float = 30.0, save: Path | None = None, spawn: bool = True):
+def view_retarget(state, mask, robots, qs, fps: float = 30.0, save: Path | None = None, spawn: bool = True,
+                  source: str = ""):  # fmt: skip
     """`log_retarget` into a .rrd file or a spawned viewer -> the per-robot info."""
     tl = Timeline(np.arange(len(state)) / fps)
     r = Recording("innon retarget", save=save, spawn=spawn and save is None,
                   blueprint=retarget_blueprint([x.name for x in robots]))  # fmt: skip
     with r as rec:
-        return log_retarget(rec, state, mask, robots, qs, tl)
+        return log_retarget(rec, state, mask, robots, qs, tl, source=source)
 
 
 # --------------------------------------------------------------------------- reading back

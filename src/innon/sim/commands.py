@@ -86,7 +86,8 @@ class Retarget:
         if self.rerun:
             from innon.datasets.viewer import view_retarget
 
-            view_retarget(state, mask, robots, qs, fps=self.fps, save=self.save)
+            src = self.src if self.src == "example" else f"{self.src} (episode {self.episode})"
+            view_retarget(state, mask, robots, qs, fps=self.fps, save=self.save, source=src)
             print(f"rerun: {'wrote ' + str(self.save) if self.save else 'sent to the Rerun viewer'} "
                   f"(human sequence and {len(robots)} robots)")  # fmt: skip
         return 0
