@@ -203,3 +203,33 @@ def test_view_without_rerun_flag_refuses_save(egodex, tmp_path, capsys):
     assert main(["dataset", "view", str(egodex), "--save", str(tmp_path / "x.rrd")]) == 2
     assert "--rerun" in capsys.readouterr().err
     assert not (tmp_path / "x.rrd").exists()
+
+
+def test_the_viewer_itself_puts_the_robot_on_the_skeleton(tmp_path):
+    """A headless Rerun viewer opens the recording: no view reports an error, and the viewer's
+    own transform graph places the robot's wrist links on the recorded skeleton."""
+    root = tmp_path / "robot_ds"
+    robot, q = _robot_dataset(root, joints=False)
+    path = tmp_path / "robot.rrd"
+    viewer.view_episode(root, 0, save=path)
+    fr = LeRobotDataset(root).frames(0)
+    sk = viewer.Skeleton.from_state(fr["observation.state"], fr["observation.state_mask"])
+    try:
+        hv = viewer.HeadlessViewer(path).__enter__()
+    except viewer.ViewerError as e:
+        pytest.skip(str(e))
+    try:
+        for k in (2, len(q) - 1):
+            hv.at(k, settle_s=0.5)
+            for i, s in enumerate(("left", "right")):
+                P = hv.pose(f"{ROBOT}/{robot.config.hands[s].wrist_link}")
+                assert np.linalg.norm(P[:3, 3] - sk.wrists[k, i, :3, 3]) < 1e-3, (k, s)
+        errors = {n: [r.summary for r in rs if r.severity == "error"] for n, rs in hv.reports().items()}
+        assert not any(errors.values()), errors
+        png = hv.screenshot(tmp_path / "shot.png")
+    finally:
+        hv.__exit__(None, None, None)
+    from PIL import Image
+
+    img = np.asarray(Image.open(png).convert("RGB"), np.float64)
+    assert img.shape[0] >= 480 and img.std() > 10  # the viewer painted something

@@ -398,12 +398,22 @@ class Recording:
                     self._tmp.unlink(missing_ok=True)
 
 
-def episode_blueprint(with_image: bool = True):
+# the robots' collision shapes (Rerun's URDF loader logs them too) stay out of the 3D views
+NO_COLLISION = "- /world/**/collision_geometries/**"
+
+
+def episode_blueprint(with_image: bool = True, robot: bool = False):
+    """Head camera, the 3D world (seen from behind the head's right shoulder) and the episode
+    text on top; one plot per state slot below."""
     import rerun.blueprint as rrb
 
     series = [rrb.TimeSeriesView(origin="/gripper", name="gripper")]
     series += [rrb.TimeSeriesView(origin=f"/state/{s.name}", name=s.name) for s in SLOTS]
-    top = [rrb.Spatial3DView(origin="/world", name="world (W)")]
+    # W: the head at the origin facing +x, the hands ~0.4 m ahead and below; a robot reaches down
+    eye = rrb.EyeControls3D(position=[0.95, -0.95, 0.25] if robot else [-0.5, -0.35, 0.3],
+                            look_target=[0.35, 0.0, -0.45 if robot else -0.3], eye_up=[0.0, 0.0, 1.0])  # fmt: skip
+    top = [rrb.Spatial3DView(origin="/world", name="world (W)", contents=["$origin/**", NO_COLLISION],
+                             eye_controls=eye)]  # fmt: skip
     if with_image:
         top.insert(0, rrb.Spatial2DView(origin="/head/image", name="head camera"))
     return rrb.Blueprint(
@@ -412,7 +422,7 @@ def episode_blueprint(with_image: bool = True):
                 *top,
                 rrb.TextDocumentView(origin="/info", name="episode"),
                 column_shares=[3, 3, 1][: len(top) + 1],
-            ),
+            ),  # fmt: skip
             rrb.Tabs(*series),
             row_shares=[3, 2],
         ),
@@ -500,9 +510,11 @@ def view_episode(root: Path, k: int, save: Path | None = None, spawn: bool = Tru
     from .lerobot import HEAD_IMAGE, LeRobotDataset
 
     require_rerun()
-    with_image = HEAD_IMAGE in LeRobotDataset(root).image_keys
+    ds = LeRobotDataset(root)
+    with_image = HEAD_IMAGE in ds.image_keys
+    robot = with_robot and str(ds.episode(k).get("embodiment", "human")) not in ("", "human")
     r = Recording(f"innon dataset view {Path(root).name}", save=save, spawn=spawn and save is None,
-                  blueprint=episode_blueprint(with_image))  # fmt: skip
+                  blueprint=episode_blueprint(with_image, robot))  # fmt: skip
     with r as rec:
         view = log_episode(rec, Path(root), k, robot_assets, with_robot)
     view.saved = Path(save) if save is not None else None
@@ -512,14 +524,23 @@ def view_episode(root: Path, k: int, save: Path | None = None, spawn: bool = Tru
 # --------------------------------------------------------------------------- retargeting
 
 
-def retarget_blueprint(names: Sequence[str]):
+def retarget_blueprint(names: Sequence[str], spacing: float = 0.9):
+    """The scene seen from the front (the human faces +x, the robots stand along -y) with the
+    scene text beside it; each robot's joint trajectories in tabs below."""
     import rerun.blueprint as rrb
 
     series = [rrb.TimeSeriesView(origin=f"/joints/{n}", name=f"{n} joints") for n in names]
+    mid = -spacing * len(names) / 2
+    eye = rrb.EyeControls3D(position=[1.4 + 0.45 * len(names), mid - 0.5, 0.3], look_target=[0.0, mid, -0.5],
+                            eye_up=[0.0, 0.0, 1.0])  # fmt: skip
+    view = rrb.Spatial3DView(origin="/world", name="human and robots", contents=["$origin/**", NO_COLLISION],
+                             eye_controls=eye)  # fmt: skip
     return rrb.Blueprint(
         rrb.Vertical(
-            rrb.Spatial3DView(origin="/world", name="human and robots"), rrb.Tabs(*series), row_shares=[3, 1]
-        ),  # fmt: skip
+            rrb.Horizontal(view, rrb.TextDocumentView(origin="/info", name="scene"), column_shares=[5, 1]),
+            rrb.Tabs(*series),
+            row_shares=[3, 1],
+        ),
         collapse_panels=True,
     )
 
@@ -569,12 +590,104 @@ def view_retarget(state, mask, robots, qs, fps: float = 30.0, save: Path | None 
         return log_retarget(rec, state, mask, robots, qs, tl, source=source)
 
 
+# --------------------------------------------------------------------------- the viewer itself
+
+
+def viewer_executable() -> str:
+    """The ``rerun`` viewer binary: on PATH, else beside this Python (an unactivated venv)."""
+    import shutil
+    import sys
+
+    found = shutil.which("rerun")
+    if found:
+        return found
+    here = Path(sys.executable).parent / "rerun"
+    if here.is_file():
+        return str(here)
+    raise ViewerError("the Rerun viewer binary `rerun` is not on PATH (it comes with rerun-sdk)")
+
+
+class HeadlessViewer:
+    """A Rerun viewer without a window (``rr.Viewer.spawn(headless=True)``) with ``path`` open:
+    screenshots, its view reports and its own transform graph. Needs a Vulkan driver; on a
+    machine without a GPU, Mesa's software one (``apt-get install mesa-vulkan-drivers``)."""
+
+    def __init__(self, path: str | Path, port: int | None = None, timeout_s: float = 60.0):
+        self.path, self.port, self.timeout_s = Path(path).resolve(), port, timeout_s
+        self.viewer = None
+
+    def __enter__(self):
+        import socket
+        import time
+
+        rr = require_rerun()
+        if self.port is None:
+            with socket.socket() as s:
+                s.bind(("127.0.0.1", 0))
+                self.port = s.getsockname()[1]
+        try:
+            self.viewer = rr.Viewer.spawn(headless=True, port=self.port, hide_welcome_screen=True,
+                                          executable_path=viewer_executable())  # fmt: skip
+            self.viewer.open(str(self.path))
+            t0 = time.monotonic()
+            while self.viewer.get_state().loading and time.monotonic() - t0 < self.timeout_s:
+                time.sleep(0.2)
+        except Exception as e:
+            self.__exit__(None, None, None)
+            raise ViewerError(f"the headless Rerun viewer failed ({type(e).__name__}: {e}); it needs a "
+                              "Vulkan driver (CPU only: apt-get install mesa-vulkan-drivers)") from None  # fmt: skip
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.viewer is not None:
+            try:
+                self.viewer.quit()
+            except Exception:  # the viewer died already
+                pass
+            self.viewer = None
+
+    def at(self, frame: int, settle_s: float = 1.0) -> None:
+        """Put the time cursor on ``frame`` (paused) and let the viewer paint."""
+        import time
+
+        self.viewer.set_time("frame", sequence=int(frame), play_state="paused")
+        time.sleep(settle_s)
+
+    def reports(self) -> dict[str, list]:
+        """{view name: its warnings and errors} for the views that have any."""
+        return {v.name: v.reports for v in self.viewer.get_state().views if v.reports}
+
+    def screenshot(self, png: str | Path) -> Path:
+        png = Path(png).resolve()
+        png.parent.mkdir(parents=True, exist_ok=True)
+        self.viewer.save_screenshot(str(png))
+        return png
+
+    def pose(self, frame: str, root: str = "tf#/world") -> np.ndarray:
+        """The pose (4, 4) of the transform frame ``frame`` in ``root`` at the time cursor, composed
+        from the viewer's own transform graph (what it draws the frame's geometry with)."""
+        g = self.viewer.get_transform_graph(include_transforms=True)
+        up = {e["child"]: (e["parent"], np.asarray(e["source"]["parent_from_child"], np.float64))
+              for e in g["edges"] if "parent_from_child" in e.get("source", {})}  # fmt: skip
+        P, cur = np.eye(4), frame
+        for _ in range(1000):
+            if cur == root:
+                return P
+            if cur not in up:
+                raise KeyError(
+                    f"the viewer's transform graph has no path from {frame!r} to {root!r} (stuck at {cur!r})"
+                )
+            parent, M = up[cur]
+            P, cur = M @ P, parent
+        raise RuntimeError("transform frames form a cycle")
+
+
 # --------------------------------------------------------------------------- reading back
 
 
 def read_rrd(path: str | Path) -> dict[str, list]:
     """{entity path: [pyarrow RecordBatch per chunk]} of a .rrd file, read with rerun's own reader
-    (tests; `scripts/render_rrd.py`)."""
+    (the tests)."""
     rr = require_rerun()
     out: dict[str, list] = {}
     for c in rr.chunk.RrdReader(str(path)).store().stream().to_chunks():
