@@ -67,6 +67,15 @@ def test_run_writes_tables_plots_and_videos(first_run):
     assert (out / "probe" / "human0" / "probe_confusion.png").is_file()
     assert (out / "probe" / "probe_probabilities.png").is_file()
     assert len(list((out / "videos").rglob("*.mp4"))) == 8  # the first trial of each cell
+    # the same trials recorded as unified datasets with their joint logs (`innon dataset view --rerun`)
+    from innon.datasets.lerobot import LeRobotDataset
+
+    cells = sorted((out / "recordings").glob("*/*"))
+    assert len(cells) == 8
+    for d in cells:
+        ds = LeRobotDataset(d)
+        assert ds.num_episodes == 1 and (d / "joints" / "episode_000000.npz").is_file()
+        assert ds.episode(0)["original_file"].startswith(d.name.replace("_", "/", 1) + "/seed=")
     md = (out / "results.md").read_text()
     assert "| human0-no-human |" in md and "language O.O.D." in md
     assert "visual only: accuracy" in md

@@ -79,13 +79,13 @@ class Timeline:
     """The episode's clock: seconds and frame indices (T,)."""
 
     seconds: np.ndarray
-    frames: np.ndarray = field(default=None)  # type: ignore[assignment]
+    frames: np.ndarray | None = None  # None: 0..T-1
 
     def __post_init__(self) -> None:
         self.seconds = np.asarray(self.seconds, np.float64)
-        if self.frames is None:
-            self.frames = np.arange(len(self.seconds))
-        self.frames = np.asarray(self.frames, np.int64)
+        self.frames = np.asarray(
+            np.arange(len(self.seconds)) if self.frames is None else self.frames, np.int64
+        )
 
     def __len__(self) -> int:
         return len(self.seconds)
