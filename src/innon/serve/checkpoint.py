@@ -173,7 +173,13 @@ def load_model(path: Path, device: str = "cpu", weights: str = "auto"):
     file = ema if use_ema else path / "model.safetensors"
     if not file.is_file():
         raise CheckpointError(f"{file}: weights file missing")
-    missing, unexpected = model.load_state_dict(load_safetensors(file, device=device), strict=False)
+    state = load_safetensors(file, device=device)
+    if use_ema and (path / "model.safetensors").is_file():
+        # EMA tracks the trainable parameters only: frozen ones (a frozen vision tower, a fixed
+        # position embedding) come from the model weights
+        base = load_safetensors(path / "model.safetensors", device=device)
+        state = {**{k: v for k, v in base.items() if k not in state}, **state}
+    missing, unexpected = model.load_state_dict(state, strict=False)
     if missing or unexpected:
         raise CheckpointError(f"{file}: missing keys {missing[:5]}, unexpected keys {unexpected[:5]}")
     return model.to(device)
