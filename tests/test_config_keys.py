@@ -44,7 +44,7 @@ def test_train_recipe_from_dict_and_overrides_refuse_typos():
     d["optim"] = {**d["optim"], "lrr": 1.0}
     with pytest.raises(RecipeError, match=r"recipe: optim: unknown key 'lrr' \(did you mean 'lr'\?\)"):
         TrainRecipe.from_dict(d)
-    with pytest.raises(RecipeError, match=r"unknown key 'batch_sise' \(did you mean 'batch_size'\?\)"):
+    with pytest.raises(RecipeError, match=r"unknown key 'batch_sise' \(did you mean 'batch_size'"):
         TrainRecipe.from_dict({**r.to_dict(), "batch_sise": 4})
     # a typo in an override key gets a spelling suggestion too (not only same-leaf matches)
     with pytest.raises(RecipeError, match=r"'optim\.lrr' \(did you mean 'optim\.lr'"):

@@ -102,7 +102,8 @@ def embodiment_loss(logits: torch.Tensor, is_human: torch.Tensor) -> dict[str, t
     it on balanced batches and reward predicting "human" on 70 % human batches). A class absent
     from the batch contributes 0. D = sigmoid(logit), human = 1, robot = 0.
 
-    -> ``loss``; ``acc`` (fraction right), ``balanced_acc`` (mean of the present classes'
+    -> ``loss``; ``loss_human``, ``loss_robot`` (its two terms, for exact gradient accumulation
+    over micro-batches); ``acc`` (fraction right), ``balanced_acc`` (mean of the present classes'
     recalls), ``chance`` (the loss of D = 0.5: ln 2 per present class), all 0-d tensors.
     """
     z = logits.float()
@@ -119,6 +120,8 @@ def embodiment_loss(logits: torch.Tensor, is_human: torch.Tensor) -> dict[str, t
     present = (nh > 0).float() + (nr > 0).float()
     return {
         "loss": loss_h + loss_r,
+        "loss_human": loss_h,
+        "loss_robot": loss_r,
         "acc": right.mean(),
         "balanced_acc": (rec_h * (nh > 0) + rec_r * (nr > 0)) / present.clamp_min(1),
         "chance": present * math.log(2.0),

@@ -410,6 +410,8 @@ class Human0(nn.Module):
         ``disc_acc``, ``disc_bal_acc`` (balanced accuracy), ``disc_chance`` (L_D at D = 0.5: ln 2
         per class present), ``grl_coef`` and ``disc_logits``; without one none of these keys exist
         (a model without a discriminator has no discriminator accuracy, not an accuracy of 0).
+        ``disc_loss_human`` / ``disc_loss_robot`` are L_D's two class terms (the trainer re-weighs
+        them by each micro-batch's share of the class, so accumulation gives the big-batch L_D).
         ``keep_disc_inputs``: also return ``disc_inputs`` = the discriminator's inputs, detached
         (visual, visual_valid, state_latent), for extra discriminator-only updates.
         """
@@ -440,6 +442,8 @@ class Human0(nn.Module):
         d = embodiment_loss(logits, batch["is_human"])
         out.update(
             disc_loss=d["loss"],
+            disc_loss_human=d["loss_human"],
+            disc_loss_robot=d["loss_robot"],
             disc_acc=d["acc"].detach(),
             disc_bal_acc=d["balanced_acc"].detach(),
             disc_chance=d["chance"],

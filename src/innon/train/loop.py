@@ -12,6 +12,7 @@ the step, its draws seeded the same way (seed, step, position), so it keeps both
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import inspect
 import json
@@ -213,6 +214,103 @@ def _install_forward(model: nn.Module) -> None:
     model.forward = forward  # type: ignore[method-assign]
 
 
+@dataclass(frozen=True)
+class StepSpec:
+    """What every micro-batch of a run's steps needs (built once by :func:`train`)."""
+
+    recipe: TrainRecipe
+    info: DistInfo
+    augment: Any = None  # TrainData.augment
+    loss_kw: frozenset = frozenset()  # the parameters of the model's compute_loss
+    horizon: int | None = None
+    action_dim: int | None = None
+    via_forward: bool = False  # call compute_loss through the (DDP / FSDP2) wrapper's forward
+    bf16: bool = False
+    extra_disc: int = 0  # discriminator-only updates after the joint step
+
+    @classmethod
+    def for_model(
+        cls, model: nn.Module, wrapped: nn.Module, recipe: TrainRecipe, info: DistInfo, augment=None
+    ):
+        mcfg = getattr(model, "cfg", None) or getattr(model, "config", None)
+        extra = recipe.model.disc_steps - 1 if getattr(model, "discriminator", None) is not None else 0
+        return cls(
+            recipe=recipe,
+            info=info,
+            augment=augment,
+            loss_kw=frozenset(_loss_kwargs(model)),
+            horizon=getattr(mcfg, "action_horizon", None),
+            action_dim=getattr(mcfg, "action_dim", None),
+            via_forward=wrapped is not model or recipe.parallel == "fsdp",
+            bf16=_autocast(info, recipe)[1],
+            extra_disc=extra,
+        )
+
+
+def accumulate_gradients(
+    model: nn.Module, wrapped: nn.Module, micro: list, step: int, spec: StepSpec
+) -> tuple[dict[str, float], list]:
+    """Forward and backward over one step's micro-batches ``[(batch, global positions), ...]`` of
+    this rank. Afterwards the parameters' ``.grad`` hold the gradient of the loss of the step's
+    whole GLOBAL batch, as one process with the whole batch in one piece would compute it (up to
+    float rounding): the FM loss is a mean over the valid action slots of the global batch, so each
+    micro-batch's mean is weighed by its share of them (ranks / micro-batches with more padded
+    steps count as they would in one big batch), and L_D (per-class means, summed) by each
+    micro-batch's share of each class; DDP / FSDP2 then average over ranks exactly right. The
+    gradient all-reduce runs on the last micro-batch only. -> (the step's mean metrics on this
+    rank, the discriminator inputs kept for ``extra_disc`` updates)."""
+    recipe, info = spec.recipe, spec.info
+    autocast = (
+        torch.autocast(info.device.type, dtype=torch.bfloat16) if spec.bf16 else contextlib.nullcontext()
+    )
+    sums: dict[str, float] = {}
+    disc_batches: list = []
+    counts = [float(b["action_mask"].sum()) if "action_mask" in b else 0.0 for b, _ in micro]
+    humans = [float(b["is_human"].sum()) if "is_human" in b else 0.0 for b, _ in micro]
+    robots = [float(len(b["is_human"])) - h if "is_human" in b else 0.0 for (b, _), h in zip(micro, humans)]
+    glob = all_reduce_mean({"n": sum(counts), "h": sum(humans), "r": sum(robots)}, info)
+    total, n_h, n_r = (glob[k] * info.world_size for k in ("n", "h", "r"))
+    parts = len(micro) * info.world_size
+    dcfg = getattr(getattr(model, "cfg", None), "discriminator", None)
+    disc_weight = float(dcfg.loss_weight) if dcfg is not None else 0.0
+    for a, (batch, pos) in enumerate(micro):
+        batch = _to_device(batch, info.device)
+        if spec.augment is not None and "images" in batch:
+            augment_images(batch, spec.augment, recipe.seed, step, pos)
+        kw: dict[str, Any] = {}
+        if spec.horizon and spec.action_dim and "noise" in spec.loss_kw:
+            noise, tt = sample_noise_time(recipe.seed, step, pos, spec.horizon, spec.action_dim)
+            kw["noise"] = noise.to(info.device)
+            if "time" in spec.loss_kw:
+                kw["time"] = tt.to(info.device)
+        if "step" in spec.loss_kw:
+            kw["step"] = step
+        elif hasattr(model, "set_step"):  # the GRL coefficient's ramp over the run
+            model.set_step(step, recipe.steps)
+        if spec.extra_disc:
+            kw["keep_disc_inputs"] = True
+        with no_sync(wrapped, recipe.parallel, a < len(micro) - 1), autocast:
+            out_d = dict(_call_loss(model, wrapped, batch, kw, spec.via_forward))
+            if spec.extra_disc:
+                disc_batches.append((out_d.pop("disc_inputs"), batch["is_human"]))
+            if "fm_loss" in out_d and total > 0:
+                scale = counts[a] * parts / total
+                out_d["loss"] = out_d["loss"] + out_d["fm_loss"] * (scale - 1.0)
+                out_d["fm_loss"] = out_d["fm_loss"] * scale
+            if "disc_loss_human" in out_d:
+                sh = humans[a] * parts / n_h if n_h > 0 else 0.0
+                sr = robots[a] * parts / n_r if n_r > 0 else 0.0
+                d = out_d.pop("disc_loss_human") * sh + out_d.pop("disc_loss_robot") * sr
+                out_d["loss"] = out_d["loss"] + disc_weight * (d - out_d["disc_loss"])
+                out_d["disc_loss"] = d
+            loss = out_d["loss"] / len(micro)
+        loss.backward()
+        for k, v in out_d.items():
+            if isinstance(v, torch.Tensor) and v.numel() == 1:
+                sums[k] = sums.get(k, 0.0) + float(v.detach()) / len(micro)
+    return sums, disc_batches
+
+
 def _model_state(wrapped: nn.Module, info: DistInfo, parallel: str) -> dict[str, torch.Tensor]:
     if parallel == "fsdp":
         from torch.distributed.checkpoint.state_dict import StateDictOptions, get_model_state_dict
@@ -358,6 +456,7 @@ def train(
     model.to(info.device)
     model.train()
     autocast, bf16 = _autocast(info, recipe)
+    accum = recipe.accumulation(info.world_size)
     _install_forward(model)
     wrapped = wrap_model(model, info, recipe.parallel, bf16)
     disc_scale = recipe.model.disc_lr / recipe.optim.lr if recipe.model.disc_lr > 0 else 1.0
@@ -372,11 +471,8 @@ def train(
         else []
     )
     ema = EMA(model, recipe.optim.ema_decay) if recipe.optim.ema_decay > 0 else None
-    loss_kw = _loss_kwargs(model)
-    via_forward = wrapped is not model or recipe.parallel == "fsdp"
+    spec = StepSpec.for_model(model, wrapped, recipe, info, augment=data.augment)
     mcfg = getattr(model, "cfg", None) or getattr(model, "config", None)
-    horizon = getattr(mcfg, "action_horizon", None)
-    adim = getattr(mcfg, "action_dim", None)
 
     start = 0
     history: list[dict[str, float]] = []
@@ -407,7 +503,12 @@ def train(
         out.mkdir(parents=True, exist_ok=True)
         (out / "recipe.json").write_text(recipe.to_json())
     end = recipe.steps if stop_after is None else min(recipe.steps, start + stop_after)
-    batches = _StepBatches(data.stream, start, end, recipe.batch_size, info, recipe.grad_accum)
+    if info.is_main and (accum > 1 or info.distributed):
+        print(
+            f"train {recipe.label}: global batch {recipe.batch_size} = {info.world_size} process(es) x "
+            f"{accum} micro-batch(es) x {recipe.batch_size // (info.world_size * accum)}"
+        )
+    batches = _StepBatches(data.stream, start, end, recipe.batch_size, info, accum)
     loader = _Loader(data, batches, recipe.data.num_workers)
     pbar = None
     if info.is_main and recipe.progress:
@@ -430,43 +531,7 @@ def train(
     for step, micro in loader:
         lr = lr_at(step, recipe.optim, recipe.total_decay_steps)
         set_lr(opt, lr)
-        sums: dict[str, float] = {}
-        disc_batches: list = []
-        # The FM loss is a mean over the valid action slots of the GLOBAL batch: weigh each
-        # micro-batch's mean by its share of them, so that ranks / micro-batches with more padded
-        # steps count as they would in one big batch (DDP then averages exactly right).
-        counts = [float(b["action_mask"].sum()) if "action_mask" in b else 0.0 for b, _ in micro]
-        total = all_reduce_mean({"n": sum(counts)}, info)["n"] * info.world_size
-        parts = len(micro) * info.world_size
-        for a, (batch, pos) in enumerate(micro):
-            batch = _to_device(batch, info.device)
-            if data.augment is not None and "images" in batch:
-                augment_images(batch, data.augment, recipe.seed, step, pos)
-            kw: dict[str, Any] = {}
-            if horizon and adim and "noise" in loss_kw:
-                noise, tt = sample_noise_time(recipe.seed, step, pos, horizon, adim)
-                kw["noise"] = noise.to(info.device)
-                if "time" in loss_kw:
-                    kw["time"] = tt.to(info.device)
-            if "step" in loss_kw:
-                kw["step"] = step
-            elif hasattr(model, "set_step"):  # the GRL coefficient's ramp over the run
-                model.set_step(step, recipe.steps)
-            if extra_disc:
-                kw["keep_disc_inputs"] = True
-            with no_sync(wrapped, recipe.parallel, a < len(micro) - 1), autocast:
-                out_d = dict(_call_loss(model, wrapped, batch, kw, via_forward))
-                if extra_disc:
-                    disc_batches.append((out_d.pop("disc_inputs"), batch["is_human"]))
-                if "fm_loss" in out_d and total > 0:
-                    scale = counts[a] * parts / total
-                    out_d["loss"] = out_d["loss"] + out_d["fm_loss"] * (scale - 1.0)
-                    out_d["fm_loss"] = out_d["fm_loss"] * scale
-                loss = out_d["loss"] / len(micro)
-            loss.backward()
-            for k, v in out_d.items():
-                if isinstance(v, torch.Tensor) and v.numel() == 1:
-                    sums[k] = sums.get(k, 0.0) + float(v.detach()) / len(micro)
+        sums, disc_batches = accumulate_gradients(model, wrapped, micro, step, spec)
         gnorm = torch.nn.utils.clip_grad_norm_(params, recipe.optim.clip_norm)
         gnorm = float(gnorm.full_tensor() if hasattr(gnorm, "full_tensor") else gnorm)
         if not math.isfinite(gnorm):

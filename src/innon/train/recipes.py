@@ -104,6 +104,10 @@ class TrainRecipe:
     steps: int = 1000
     batch_size: int = 8  # global batch (all ranks, all accumulation micro-steps)
     grad_accum: int = 1
+    # the largest micro-batch one process runs (0: batch_size / (world_size x grad_accum)); when > 0
+    # the accumulation is derived from the world size, so the global batch stays batch_size on
+    # however many GPUs (e.g. 160 = 8 GPUs x 20, = 2 GPUs x 4 micro-batches x 20)
+    micro_batch_size: int = 0
     seed: int = 0
     precision: Literal["auto", "bf16", "fp32"] = "auto"  # auto: bf16 autocast on CUDA, fp32 on CPU
     parallel: Literal["ddp", "fsdp"] = "ddp"
@@ -156,14 +160,35 @@ class TrainRecipe:
     def total_decay_steps(self) -> int:
         return self.optim.decay_steps or self.steps
 
+    def accumulation(self, world_size: int = 1) -> int:
+        """Micro-batches per process per step at this world size (see ``micro_batch_size``)."""
+        if self.batch_size % world_size:
+            raise RecipeError(
+                f"recipe {self.name}: batch_size {self.batch_size} is not divisible by the "
+                f"{world_size} processes (world_size)"
+            )
+        per_rank = self.batch_size // world_size
+        if self.micro_batch_size <= 0:
+            if per_rank % self.grad_accum:
+                raise RecipeError(
+                    f"recipe {self.name}: batch_size {self.batch_size} is not divisible by "
+                    f"world_size x grad_accum = {world_size} x {self.grad_accum}"
+                )
+            return self.grad_accum
+        if self.grad_accum != 1:
+            raise RecipeError(
+                f"recipe {self.name}: give grad_accum or micro_batch_size, not both "
+                f"(grad_accum {self.grad_accum}, micro_batch_size {self.micro_batch_size})"
+            )
+        # the fewest micro-batches of at most micro_batch_size that split the rank's share evenly
+        for a in range(-(-per_rank // self.micro_batch_size), per_rank + 1):
+            if per_rank % a == 0:
+                return a
+        raise AssertionError("unreachable: a = per_rank always divides")
+
     def check(self, world_size: int = 1) -> None:
         _check_values(self)
-        per = world_size * self.grad_accum
-        if self.batch_size % per:
-            raise RecipeError(
-                f"recipe {self.name}: batch_size {self.batch_size} is not divisible by "
-                f"world_size x grad_accum = {world_size} x {self.grad_accum}"
-            )
+        self.accumulation(world_size)
         if self.steps <= 0:
             raise RecipeError(f"recipe {self.name}: steps must be > 0")
         if self.model.disc_steps < 1:
@@ -183,6 +208,7 @@ _MIN = {
     "steps": 1,
     "batch_size": 1,
     "grad_accum": 1,
+    "micro_batch_size": 0,
     "cpu_threads": 0,
     "save_every": 1,
     "keep_last": 0,
@@ -252,6 +278,8 @@ _PRE = TrainRecipe(
     optim=OptimSpec(lr=2.5e-5, min_lr=2.5e-6, warmup_steps=1000, decay_steps=100_000),
     steps=100_000,
     batch_size=160,
+    # 20 per GPU on the paper's 8 GPUs; fewer GPUs accumulate (4 GPUs: 2 x 20), more split the 160
+    micro_batch_size=20,
     parallel="fsdp",
     hardware="8x H200 (torchrun --nproc-per-node 8)",
     save_every=5000,
