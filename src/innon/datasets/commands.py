@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from innon.cli import arg, command
 
@@ -23,25 +24,65 @@ class _Convert:
     limit: int | None = arg(None, help="convert only the first N source episodes (a quick look)", min=1)
     progress: bool = arg(True, help="show a progress bar")
     json: bool = arg(False, help="print the shard summary as JSON")
+    engine: Literal["local", "ray", "slurm"] = arg(
+        "local",
+        help="local: --workers processes here; ray: each episode a Ray task (--workers > 1: tasks in "
+        "flight, else the cluster's CPUs); slurm: a job array of --jobs shards through submitit "
+        "(--workers processes per job)",
+    )
+    ray_address: str = arg(
+        "", help="--engine ray: the cluster ('auto', HOST:PORT; '': RAY_ADDRESS or a local one)"
+    )
+    jobs: int = arg(0, help="--engine slurm: shard jobs in the array", min=0)
+    slurm_partition: str = arg("", help="--engine slurm: partition")
+    slurm_time: int = arg(24 * 60, help="--engine slurm: time limit per job, minutes", min=1)
+    slurm_mem_gb: float = arg(
+        0.0, help="--engine slurm: memory per job in GB (0: the cluster's default)", min=0
+    )
+    slurm_parallel: int = arg(0, help="--engine slurm: array jobs running at once (0: no limit)", min=0)
+    slurm_retries: int = arg(1, help="--engine slurm: resubmissions of a shard whose job died", min=0)
+    slurm_cluster: Literal["auto", "slurm", "local", "debug"] = arg(
+        "auto",
+        help="--engine slurm: submitit's executor (auto: SLURM if sbatch exists; local: processes here)",
+    )
+    slurm_folder: Path = arg(
+        Path("submitit_logs"), help="--engine slurm: job files and logs (shared filesystem)"
+    )
+    wait: bool = arg(True, help="--engine slurm: follow the jobs to the end (--no-wait: submit and return)")
 
     source = ""
 
     def run(self) -> int:
+        from innon.errors import UserError
+
         from .convert import ConvertOptions, convert_dataset, parse_shard
 
         opts = ConvertOptions(
             robot_assets=str(self.robot_assets) if self.robot_assets else None,
             confidence_threshold=self.confidence_threshold,
         )
+        shard = parse_shard(self.shard)
+        if self.engine == "slurm":
+            if shard != (0, 1):
+                raise UserError("--engine slurm makes the shards itself (--jobs N): leave --shard out")
+            if self.jobs < 1:
+                raise UserError("--engine slurm needs --jobs N (the shard jobs of the array)")
+            return self._run_slurm(opts)
+        engine = None
+        if self.engine == "ray":
+            from .engines import RayEngine
+
+            engine = RayEngine(address=self.ray_address, max_inflight=self.workers if self.workers > 1 else 0)
         s = convert_dataset(
             self.source,
             self.src,
             self.out,
             workers=self.workers,
-            shard=parse_shard(self.shard),
+            shard=shard,
             opts=opts,
             progress=self.progress,
             limit=self.limit,
+            engine=engine,
         )
         if self.json:
             print(json.dumps(s, indent=2))
@@ -57,6 +98,53 @@ class _Convert:
                 f"dataset {'assembled' if s['finalized'] else 'not assembled yet (' + s['not_finalized_because'] + ')'}: {self.out}"
             )
         return 0
+
+    def _run_slurm(self, opts) -> int:
+        from .engines import SlurmSpec, convert_slurm
+
+        spec = SlurmSpec(
+            folder=str(self.slurm_folder),
+            cluster=None if self.slurm_cluster == "auto" else self.slurm_cluster,
+            partition=self.slurm_partition,
+            time_min=self.slurm_time,
+            mem_gb=self.slurm_mem_gb,
+            array_parallelism=self.slurm_parallel,
+            retries=self.slurm_retries,
+            wait=self.wait,
+        )
+        s = convert_slurm(
+            self.source,
+            self.src,
+            self.out,
+            jobs=self.jobs,
+            workers=self.workers,
+            opts=opts,
+            limit=self.limit,
+            spec=spec,
+            progress=self.progress,
+        )
+        if self.json:
+            print(json.dumps(s, indent=2))
+            return 1 if s.get("failed") else 0
+        if not self.wait:
+            print(
+                f"not waiting: the shard that finishes last assembles {self.out}; rerun to follow or resume"
+            )
+            return 0
+        print(
+            f"{self.source} on {len(s['jobs'])} job(s): {s['converted']} of {s['episodes']} episodes converted "
+            f"({s['resumed']} already done), {len(s['skipped'])} skipped, {s['dropped_frames']} frames "
+            f"dropped by sync, {len(s['resubmitted'])} job(s) resubmitted"
+        )
+        for r in s["skipped"]:
+            print(f"  skipped {r['file']}: {r['reason']}")
+        for f in s["failed"]:
+            print(f"  shard {f['shard']} failed: {f['error']}")
+        state = (
+            "assembled" if s["finalized"] else "not assembled (a shard failed: fix it and rerun to resume)"
+        )
+        print(f"dataset {state}: {self.out}")
+        return 1 if s["failed"] else 0
 
 
 @command("convert egodex")

@@ -315,21 +315,24 @@ def _shard_dir(out: Path) -> Path:
     return out / ".innon" / "shards"
 
 
-def convert_dataset(
-    source_name: str,
-    src,
-    out,
-    workers: int = 1,
-    shard: tuple[int, int] = (0, 1),
-    opts: ConvertOptions = ConvertOptions(),
-    progress: bool = True,
-    limit: int | None = None,
-) -> dict:
-    """Convert `src` into the LeRobot v3 dataset `out`. Returns this shard's summary.
+class EpisodeEngine(Protocol):
+    """Runs `_convert_one` over a shard's episodes somewhere (another engine's workers, other
+    machines): ``engine(args, handle)`` calls ``handle(result)`` for each episode's result dict (in
+    any order) and submits no more episodes once it returns False. An episode whose worker is lost
+    is redone once (its part is written atomically, so a lost worker leaves no half part); if it is
+    lost again, the engine hands ``lost_record(arg, why)`` to ``handle``. See innon.datasets.engines."""
 
-    Raises OutputRefused (OUT holds something else), ConversionBusy (this shard is being converted
-    by another live process) and ConversionStopped (an environment error; rerun to resume).
-    """
+    def __call__(self, args: list, handle: Callable[[dict], bool]) -> None: ...
+
+
+def lost_record(a: tuple, why: str) -> dict:
+    """The skip record of an episode whose worker died twice (`a`: a `_convert_one` argument)."""
+    return {"slot": a[3], "key": a[4].key, "file": a[4].path, "status": "skipped", "reason": why}
+
+
+def prepare_output(source_name: str, src, out, opts: ConvertOptions = ConvertOptions()) -> list[Item]:
+    """List SRC's episodes and check (then create) OUT's manifest, before a byte of an episode is
+    written. -> the listing. Raises SourceError and OutputRefused."""
     src, out = Path(src), Path(out)
     if not src.exists():
         raise SourceError(f"source folder {src} does not exist")
@@ -349,6 +352,31 @@ def convert_dataset(
     out.mkdir(parents=True, exist_ok=True)
     if not resumed_run:
         _create_manifest(out, manifest)
+    return items
+
+
+def convert_dataset(
+    source_name: str,
+    src,
+    out,
+    workers: int = 1,
+    shard: tuple[int, int] = (0, 1),
+    opts: ConvertOptions = ConvertOptions(),
+    progress: bool = True,
+    limit: int | None = None,
+    engine: EpisodeEngine | None = None,
+) -> dict:
+    """Convert `src` into the LeRobot v3 dataset `out`. Returns this shard's summary.
+
+    ``engine`` runs the episodes elsewhere (e.g. ``innon.datasets.engines.RayEngine``: tasks on a
+    Ray cluster) instead of ``workers`` local processes; this process still holds the shard, writes
+    its report and assembles the dataset.
+
+    Raises OutputRefused (OUT holds something else), ConversionBusy (this shard is being converted
+    by another live process) and ConversionStopped (an environment error; rerun to resume).
+    """
+    src, out = Path(src), Path(out)
+    items = prepare_output(source_name, src, out, opts)
     i, n = shard
     try:
         lock = OwnerLock(out / ".innon" / "locks" / f"shard-{i:05d}-of-{n:05d}.lock").acquire()
@@ -358,12 +386,12 @@ def convert_dataset(
             f"dead (on another machine), remove {e.path}"
         ) from None
     try:
-        return _convert_shard(source_name, src, out, items, workers, (i, n), opts, progress, limit)
+        return _convert_shard(source_name, src, out, items, workers, (i, n), opts, progress, limit, engine)
     finally:
         lock.release()
 
 
-def _convert_shard(source_name, src, out, items, workers, shard, opts, progress, limit) -> dict:
+def _convert_shard(source_name, src, out, items, workers, shard, opts, progress, limit, engine=None) -> dict:
     i, n = shard
     # --limit restricts the slots converted, never the listing (a quick look can be resumed in full).
     mine = [k for k in range(len(items) if limit is None else min(limit, len(items))) if k % n == i]
@@ -384,7 +412,9 @@ def _convert_shard(source_name, src, out, items, workers, shard, opts, progress,
         return True
 
     try:
-        if workers > 1 and len(args) > 1:
+        if engine is not None and args:
+            engine(args, handle)
+        elif workers > 1 and len(args) > 1:
             lost = _run_pool(args, workers, handle)
             if lost and not stopped:
                 # Which of the episodes in flight killed its worker is unknown: retry each once,
@@ -392,14 +422,11 @@ def _convert_shard(source_name, src, out, items, workers, shard, opts, progress,
                 remove_temporaries(part_temporaries(out, [a[3] for a in lost]))
                 for a in _run_pool(sorted(lost, key=lambda a: a[3]), 1, handle):
                     handle(
-                        {
-                            "slot": a[3],
-                            "key": a[4].key,
-                            "file": a[4].path,
-                            "status": "skipped",
-                            "reason": "the worker process died twice while converting this episode "
+                        lost_record(
+                            a,
+                            "the worker process died twice while converting this episode "
                             "(killed, or out of memory)",
-                        }
+                        )
                     )
         else:
             for a in args:

@@ -53,14 +53,22 @@ def _proc_stat(pid: int) -> tuple[str, int] | None:
     return fields[0], int(fields[19])
 
 
+# Set by a job of a cluster scheduler (innon.datasets.engines): its locks name the job, so that the
+# driver that saw the job die may break them from another host.
+JOB_ENV = "INNON_JOB_ID"
+
+
 def current_owner() -> dict[str, Any]:
     stat = _proc_stat(os.getpid())
-    return {
+    owner = {
         "pid": os.getpid(),
         "host": socket.gethostname(),
         "started": time.time(),
         "proc_start": stat[1] if stat else None,
     }
+    if os.environ.get(JOB_ENV):
+        owner["job"] = os.environ[JOB_ENV]
+    return owner
 
 
 def owner_alive(owner: dict) -> bool | None:
@@ -182,6 +190,17 @@ class OwnerLock:
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+
+def break_lock_of_job(path, job: str) -> bool:
+    """Remove the lock at `path` if its owner is the scheduler job `job`, which the caller knows is
+    dead (its scheduler said so): a lock on another host cannot be checked otherwise. -> removed."""
+    lock = OwnerLock(path)
+    owner = lock.read_owner()
+    if not owner or owner.get("job") != job:
+        return False
+    lock._break(owner)  # noqa: SLF001 (same module)
+    return not lock.path.exists() or lock.read_owner() != owner
 
 
 def tmp_pid(name: str) -> int | None:
