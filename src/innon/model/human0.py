@@ -87,12 +87,24 @@ class PrefixCache:
     pad: torch.Tensor | None = None  # (B, Lp) valid prefix tokens
 
 
-class Human0(nn.Module):
-    """See the module docstring. Build with ``Human0(get_config("tiny"))``."""
+ATTENTION = ("sdpa", "eager")
 
-    def __init__(self, cfg: Human0Config, tokenizer: PromptTokenizer | None = None) -> None:
+
+class Human0(nn.Module):
+    """See the module docstring. Build with ``Human0(get_config("tiny"))``.
+
+    ``attention``: ``sdpa`` (default) runs the shared attention through
+    ``torch.nn.functional.scaled_dot_product_attention`` (fused kernels: memory-efficient / cuDNN on
+    CUDA, flash on the CPU); ``eager`` is pi0's own matmul-softmax-matmul with the softmax in float32.
+    They agree to float rounding (tests/model/test_fast.py); a runtime choice, not saved.
+    """
+
+    def __init__(
+        self, cfg: Human0Config, tokenizer: PromptTokenizer | None = None, attention: str = "sdpa"
+    ) -> None:
         super().__init__()
         self.cfg = cfg
+        self.set_attention(attention)
         v, b, e = cfg.vision, cfg.backbone, cfg.expert
         self.vision_tower = SiglipVisionModel(
             SiglipVisionConfig(
@@ -150,6 +162,13 @@ class Human0(nn.Module):
             inv_freq, _ = rot.compute_default_rope_parameters(rot.config)
             rot.inv_freq.copy_(inv_freq)
             rot.original_inv_freq.copy_(inv_freq)
+
+    def set_attention(self, impl: str) -> Human0:
+        """``sdpa`` or ``eager`` (see the class docstring)."""
+        if impl not in ATTENTION:
+            raise ValueError(f"attention {impl!r}: expected one of {ATTENTION}")
+        self.attention = impl
+        return self
 
     # ------------------------------------------------------------------ small helpers
     @property
@@ -290,12 +309,20 @@ class Human0(nn.Module):
             k = torch.cat([cache.keys[idx].to(k.dtype), k], dim=2)
             v = torch.cat([cache.values[idx].to(v.dtype), v], dim=2)
         attn0 = layers[0].self_attn
+        # the single KV head repeated over the query heads (a copy; every fused kernel takes it)
         k = repeat_kv(k, attn0.num_key_value_groups)
         v = repeat_kv(v, attn0.num_key_value_groups)
-        # softmax in float32 as pi0's eager attention
-        scores = torch.matmul(q, k.transpose(2, 3)).float() * attn0.scaling + bias
-        probs = torch.softmax(scores, dim=-1).to(v.dtype)
-        out = torch.matmul(probs, v).transpose(1, 2)
+        if self.attention == "sdpa":
+            # the additive mask in the queries' dtype; finite, so a padded query's fully masked row
+            # gives a uniform softmax (no NaN), as pi0's eager attention does
+            mask = bias if bias.dtype == q.dtype else bias.clamp_min(torch.finfo(q.dtype).min).to(q.dtype)
+            out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, scale=attn0.scaling)
+        else:
+            # softmax in float32 as pi0's eager attention
+            scores = torch.matmul(q, k.transpose(2, 3)).float() * attn0.scaling + bias
+            probs = torch.softmax(scores, dim=-1).to(v.dtype)
+            out = torch.matmul(probs, v)
+        out = out.transpose(1, 2)
         out = out.reshape(*out.shape[:2], -1)
         new, start = [], 0
         for x, layer in zip(streams, layers):
