@@ -108,7 +108,9 @@ def lerobot_side(a) -> dict:
     def init(self, *args, **kw):
         original_init(self, *args, **kw)
         # LeRobot hard-codes projection_dim=2048 (Gemma 2B's width): match the shrunken backbone
-        self.paligemma.model.multi_modal_projector.linear = torch.nn.Linear(VISION["width"], BACKBONE["width"])
+        self.paligemma.model.multi_modal_projector.linear = torch.nn.Linear(
+            VISION["width"], BACKBONE["width"]
+        )
 
     mp.PaliGemmaWithExpertModel.__init__ = init
     torch.manual_seed(0)
@@ -222,7 +224,9 @@ def _side(a) -> None:
     if a.threads:
         torch.set_num_threads(a.threads)
     res = lerobot_side(a) if a.side == "lerobot" else innon_side(a)
-    res["device"] = torch.cuda.get_device_name() if a.device == "cuda" else f"CPU, {torch.get_num_threads()} thread(s)"
+    res["device"] = (
+        torch.cuda.get_device_name() if a.device == "cuda" else f"CPU, {torch.get_num_threads()} thread(s)"
+    )
     Path(a.result).write_text(json.dumps(res))
 
 
@@ -231,7 +235,9 @@ def main() -> int:
     ap.add_argument("--lerobot-python", default="/work/lerobot-venv/bin/python")
     ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     ap.add_argument("--dtype", default="float32", choices=["float32", "bfloat16"])
-    ap.add_argument("--compile", action="store_true", help="torch.compile on both sides (CUDA graphs on innon's)")
+    ap.add_argument(
+        "--compile", action="store_true", help="torch.compile on both sides (CUDA graphs on innon's)"
+    )
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (0: torch's default)")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--side", choices=["lerobot", "innon"], help=argparse.SUPPRESS)
@@ -241,9 +247,21 @@ def main() -> int:
         _side(a)
         return 0
     if not Path(a.lerobot_python).exists():
-        print(f"LeRobot's Python {a.lerobot_python} not found: create the venv (see docs/MODEL.md)", file=sys.stderr)
+        print(
+            f"LeRobot's Python {a.lerobot_python} not found: create the venv (see docs/MODEL.md)",
+            file=sys.stderr,
+        )
         return 2
-    common = ["--device", a.device, "--dtype", a.dtype, "--threads", str(a.threads), "--repeats", str(a.repeats)]
+    common = [
+        "--device",
+        a.device,
+        "--dtype",
+        a.dtype,
+        "--threads",
+        str(a.threads),
+        "--repeats",
+        str(a.repeats),
+    ]
     common += ["--compile"] if a.compile else []
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
