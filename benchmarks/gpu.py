@@ -266,6 +266,15 @@ def largest_batch(config: str, info, out: Path, deadline: float) -> dict:
         (b0, r0), (b1, r1) = min(done.items()), max(done.items())
         res["gib_per_sample"] = (r1["peak_gb"] - r0["peak_gb"]) / (b1 - b0)
         res["gib_fixed"] = r0["peak_gb"] - b0 * res["gib_per_sample"]
+    from innon.model import Human0, get_config
+
+    with __import__("torch").device("meta"):  # the parameter count without allocating
+        n = sum(p.numel() for p in Human0(get_config(config)).parameters())
+    # fp32 weights, gradients, AdamW's two moments, the EMA copy: what FSDP2 splits N ways on N GPUs
+    res["params"], res["gib_states"] = n, n * (4 + 4 + 8 + 4) / 2**30
+    print(
+        f"  training states of {n / 1e9:.2f} B parameters: {res['gib_states']:.1f} GiB (1/N of it per GPU on N GPUs)"
+    )
     bound = "" if res["exact"] else " (a lower bound: the time budget ended the search)"
     print(f"  largest pretrain micro-batch on this GPU (FSDP2, world size 1): {lo}{bound}")
     if "gib_per_sample" in res:
