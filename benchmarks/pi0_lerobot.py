@@ -11,7 +11,8 @@ Sizes (both sides): Gemma backbone 512 x 6 layers (MLP 2048), action expert 256 
 224 px, one camera, a 48-token prompt, horizon 50, 32-d state/action. Measured: 10-step sampling at
 batch 1 (LeRobot ``sample_actions``; innon ``Human0.sample_actions`` with each attention and the
 fixed-shape ``Sampler``), a training step at batch 4 (loss, backward, AdamW step), the parameter
-counts. Times are the process's CPU time on the CPU (robust to other jobs on a shared machine; with
+counts (with ``--compile`` also innon's ``compile_layers()``: the training step compiled, as
+LeRobot's ``compile_model`` compiles its forward). Times are the process's CPU time on the CPU (robust to other jobs on a shared machine; with
 one thread, the compute time) and wall time on CUDA. ``--compile``: LeRobot's own ``compile_model`` (torch.compile of sample_actions and forward)
 and innon's ``Sampler(compile=True)`` (+ ``cuda_graph=True`` on CUDA). Medians of ``--repeats``
 after a warm-up call. LeRobot's venv: see docs/MODEL.md (``pip install 'lerobot[pi]==0.6.1'``).
@@ -205,7 +206,15 @@ def innon_side(a) -> dict:
         model.train()
         train = run(step, max(1, a.repeats // 2))
         rows.append({"what": f"sample_actions, {impl} attention", "sample_s": sample, "train_s": train})
-    model.set_attention("sdpa").eval()
+    model.set_attention("sdpa")
+    if a.compile:  # LeRobot's compile_model compiles its forward: the training step compiled here too
+        model.compile_layers()
+        model.eval()
+        sample = run(lambda: model.sample_actions(batch1, noise=x1["noise"], num_steps=STEPS), a.repeats)
+        model.train()
+        train = run(step, max(1, a.repeats // 2))
+        rows.append({"what": "compiled layers, sdpa", "sample_s": sample, "train_s": train})
+    model.eval()
     kw = {"compile": a.compile, "cuda_graph": a.compile and a.device == "cuda"}
     sampler = Sampler(model, num_steps=STEPS, **kw)
     what = "Sampler" + (" (compile" + (" + CUDA graph)" if kw["cuda_graph"] else ")") if a.compile else "")

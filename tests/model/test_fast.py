@@ -109,3 +109,45 @@ def test_cuda_graph_replay_equals_eager():
         batch["state"] = torch.randn_like(batch["state"]) * (seed + 1)
         ref = m.sample_actions(batch, noise=noise)
         assert _max(sampler(batch, noise), ref) <= 1e-5 * float(ref.abs().max())
+
+
+def test_compiled_layers_give_the_eager_loss_gradients_and_samples():
+    # regional compilation: one traced layer serves every layer (the modules are arguments)
+    torch.manual_seed(0)
+    m = Human0(get_config("tiny")).train()
+    batch = make_batch(m, bsz=3, ncam=2)
+    noise = torch.randn(3, m.cfg.action_horizon, m.cfg.action_dim, generator=torch.Generator().manual_seed(3))
+    t = torch.tensor([0.8, 0.3, 0.1])
+
+    def loss_and_grads():
+        m.zero_grad(set_to_none=True)
+        out = m.compute_loss(batch, noise=noise, time=t)
+        out["loss"].backward()
+        return float(out["loss"].detach()), {
+            n: p.grad.clone() for n, p in m.named_parameters() if p.grad is not None
+        }
+
+    ref_loss, ref = loss_and_grads()
+    m.eval()
+    ref_sample = m.sample_actions(batch, noise=noise)
+    torch._dynamo.reset()
+    torch._dynamo.utils.counters.clear()
+    m.compile_layers(backend="aot_eager").train()
+    loss, grads = loss_and_grads()
+    m.gradient_checkpointing = True  # recomputation calls the compiled layer again
+    ck_loss, ck = loss_and_grads()
+    m.gradient_checkpointing = False
+    m.eval()
+    sample = m.sample_actions(batch, noise=noise)
+    # training, the prefix cache and the cached step: one graph each, whatever the depth
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] <= 3
+    assert loss == pytest.approx(ref_loss, rel=1e-5) and ck_loss == pytest.approx(ref_loss, rel=1e-5)
+    scale = max(float(v.abs().max()) for v in ref.values())
+    for g in (grads, ck):
+        # the compiled graph hands zeros (eager: None) to the backbone's last o_proj/MLP, whose
+        # output nothing reads
+        extra = set(g) - set(ref)
+        assert set(ref) <= set(g) and all(k.startswith("language_model.layers.2.") for k in extra)
+        assert all(float(g[k].abs().max()) == 0.0 for k in extra)
+        assert max(_max(g[k], ref[k]) for k in ref) <= 1e-5 * scale
+    assert _max(sample, ref_sample) <= 1e-5 * float(ref_sample.abs().max())

@@ -79,3 +79,13 @@ def test_micro_batch_size_keeps_the_global_batch_on_fewer_gpus():
         r.check(world_size=3)
     with pytest.raises(RecipeError, match="grad_accum or micro_batch_size, not both"):
         resolve("pretrain", ["--grad-accum", "2"]).check(world_size=1)
+
+
+def test_model_compile_switch():
+    from innon.model.human0 import shared_layer
+
+    r = resolve("demo", ["model.compile=true"])
+    model = prepare_model(build_model(r.model), r.model)
+    assert model._layer_fn is not shared_layer  # the compiled layer (compiles on first use)
+    with pytest.raises(RecipeError, match="model.compile is not supported with parallel=fsdp"):
+        resolve("pretrain", ["model.compile=true"]).check(world_size=8)

@@ -87,6 +87,66 @@ class PrefixCache:
     pad: torch.Tensor | None = None  # (B, Lp) valid prefix tokens
 
 
+def shared_layer(
+    layers: tuple[nn.Module, nn.Module],
+    streams: list[torch.Tensor | None],
+    bias: torch.Tensor,
+    cos: torch.Tensor,
+    sin: torch.Tensor,
+    cache_k: torch.Tensor | None,
+    cache_v: torch.Tensor | None,
+    attention: str,
+) -> tuple[list[torch.Tensor | None], torch.Tensor, torch.Tensor]:
+    """One layer of both streams with their shared attention -> (new streams, this layer's keys and
+    values after RoPE, before the cache's are prepended: what a prefix cache stores).
+
+    A module-level function of the two Gemma layers (not of a layer index), so ``torch.compile``
+    traces it once for all layers (see ``Human0.compile_layers``)."""
+    qs, ks, vs = [], [], []
+    for x, layer in zip(streams, layers):
+        if x is None:
+            continue
+        attn = layer.self_attn
+        h = layer.input_layernorm(x)
+        shape = (*h.shape[:-1], -1, attn.head_dim)
+        qs.append(attn.q_proj(h).view(shape).transpose(1, 2))
+        ks.append(attn.k_proj(h).view(shape).transpose(1, 2))
+        vs.append(attn.v_proj(h).view(shape).transpose(1, 2))
+    q, k, v = torch.cat(qs, 2), torch.cat(ks, 2), torch.cat(vs, 2)
+    q, k = apply_rotary_pos_emb(q, k, cos, sin)
+    new_k, new_v = k, v
+    if cache_k is not None:
+        k = torch.cat([cache_k.to(k.dtype), k], dim=2)
+        v = torch.cat([cache_v.to(v.dtype), v], dim=2)
+    attn0 = layers[0].self_attn
+    # the single KV head repeated over the query heads (a copy; every fused kernel takes it)
+    k = repeat_kv(k, attn0.num_key_value_groups)
+    v = repeat_kv(v, attn0.num_key_value_groups)
+    if attention == "sdpa":
+        # the additive mask in the queries' dtype; finite, so a padded query's fully masked row
+        # gives a uniform softmax (no NaN), as pi0's eager attention does
+        mask = bias if bias.dtype == q.dtype else bias.clamp_min(torch.finfo(q.dtype).min).to(q.dtype)
+        out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, scale=attn0.scaling)
+    else:
+        # softmax in float32 as pi0's eager attention
+        scores = torch.matmul(q, k.transpose(2, 3)).float() * attn0.scaling + bias
+        probs = torch.softmax(scores, dim=-1).to(v.dtype)
+        out = torch.matmul(probs, v)
+    out = out.transpose(1, 2)
+    out = out.reshape(*out.shape[:2], -1)
+    new, start = [], 0
+    for x, layer in zip(streams, layers):
+        if x is None:
+            new.append(None)
+            continue
+        part = out[:, start : start + x.shape[1]].to(layer.self_attn.o_proj.weight.dtype)
+        start += x.shape[1]
+        x = x + layer.self_attn.o_proj(part)
+        x = x + layer.mlp(layer.post_attention_layernorm(x))
+        new.append(x)
+    return new, new_k, new_v
+
+
 ATTENTION = ("sdpa", "eager")
 
 
@@ -105,6 +165,7 @@ class Human0(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.set_attention(attention)
+        self._layer_fn = shared_layer  # compile_layers() swaps in a compiled one
         v, b, e = cfg.vision, cfg.backbone, cfg.expert
         self.vision_tower = SiglipVisionModel(
             SiglipVisionConfig(
@@ -289,52 +350,21 @@ class Human0(nn.Module):
         cache: PrefixCache | None,
         store: PrefixCache | None,
     ) -> list[torch.Tensor | None]:
-        layers = [self.language_model.layers[idx], self.action_expert.layers[idx]]
-        qs, ks, vs = [], [], []
-        for x, layer in zip(streams, layers):
-            if x is None:
-                continue
-            attn = layer.self_attn
-            h = layer.input_layernorm(x)
-            shape = (*h.shape[:-1], -1, attn.head_dim)
-            qs.append(attn.q_proj(h).view(shape).transpose(1, 2))
-            ks.append(attn.k_proj(h).view(shape).transpose(1, 2))
-            vs.append(attn.v_proj(h).view(shape).transpose(1, 2))
-        q, k, v = torch.cat(qs, 2), torch.cat(ks, 2), torch.cat(vs, 2)
-        q, k = apply_rotary_pos_emb(q, k, cos, sin)
+        layers = (self.language_model.layers[idx], self.action_expert.layers[idx])
+        ck, cv = (cache.keys[idx], cache.values[idx]) if cache is not None else (None, None)
+        new, k, v = self._layer_fn(layers, streams, bias, cos, sin, ck, cv, self.attention)
         if store is not None:
             store.keys.append(k)
             store.values.append(v)
-        if cache is not None:
-            k = torch.cat([cache.keys[idx].to(k.dtype), k], dim=2)
-            v = torch.cat([cache.values[idx].to(v.dtype), v], dim=2)
-        attn0 = layers[0].self_attn
-        # the single KV head repeated over the query heads (a copy; every fused kernel takes it)
-        k = repeat_kv(k, attn0.num_key_value_groups)
-        v = repeat_kv(v, attn0.num_key_value_groups)
-        if self.attention == "sdpa":
-            # the additive mask in the queries' dtype; finite, so a padded query's fully masked row
-            # gives a uniform softmax (no NaN), as pi0's eager attention does
-            mask = bias if bias.dtype == q.dtype else bias.clamp_min(torch.finfo(q.dtype).min).to(q.dtype)
-            out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, scale=attn0.scaling)
-        else:
-            # softmax in float32 as pi0's eager attention
-            scores = torch.matmul(q, k.transpose(2, 3)).float() * attn0.scaling + bias
-            probs = torch.softmax(scores, dim=-1).to(v.dtype)
-            out = torch.matmul(probs, v)
-        out = out.transpose(1, 2)
-        out = out.reshape(*out.shape[:2], -1)
-        new, start = [], 0
-        for x, layer in zip(streams, layers):
-            if x is None:
-                new.append(None)
-                continue
-            part = out[:, start : start + x.shape[1]].to(layer.self_attn.o_proj.weight.dtype)
-            start += x.shape[1]
-            x = x + layer.self_attn.o_proj(part)
-            x = x + layer.mlp(layer.post_attention_layernorm(x))
-            new.append(x)
         return new
+
+    def compile_layers(self, **compile_kw) -> Human0:
+        """``torch.compile`` the shared-attention layer (regional compilation: the layer modules are
+        arguments, so one graph serves every layer of a depth; a graph per stream pattern: training,
+        prefix cache, cached step). Training and sampling both use it; ``compile_kw`` go to
+        ``torch.compile`` (e.g. ``backend="aot_eager"``, ``mode="max-autotune"``)."""
+        self._layer_fn = torch.compile(shared_layer, dynamic=False, **compile_kw)
+        return self
 
     def transformer(
         self,

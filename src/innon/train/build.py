@@ -67,12 +67,16 @@ def build_model(spec: ModelSpec) -> nn.Module:
 
 
 def prepare_model(model: nn.Module, spec: ModelSpec) -> nn.Module:
-    """Gradient checkpointing, vision-tower freezing and LoRA, as the spec asks."""
+    """Gradient checkpointing, compiled layers, vision-tower freezing and LoRA, as the spec asks."""
     if spec.gradient_checkpointing:
         if hasattr(model, "gradient_checkpointing"):
             model.gradient_checkpointing = True
         else:
             warnings.warn(f"{type(model).__name__} does not support gradient checkpointing", stacklevel=2)
+    if spec.compile:
+        if not hasattr(model, "compile_layers"):
+            raise RecipeError(f"model.compile: {type(model).__name__} has no compile_layers()")
+        model.compile_layers()
     if spec.freeze_vision:
         tower = getattr(model, "vision_tower", None)
         if tower is None:

@@ -49,6 +49,8 @@ class ModelSpec:
     # vectors through pi0's own linear projections, re-initialised at that width (32 in pi0).
     vector_dim: int = 0
     gradient_checkpointing: bool = False
+    # torch.compile the shared-attention layer (regional: one graph for every layer; not with FSDP2)
+    compile: bool = False
     freeze_vision: bool = False
     lora_rank: int = 0  # >0: LoRA adapters (peft) on the backbone's attention/MLP projections
     lora_alpha: int = 16
@@ -196,6 +198,11 @@ class TrainRecipe:
         if self.model.disc_steps > 1 and self.parallel == "fsdp":
             raise RecipeError(
                 f"recipe {self.name}: model.disc_steps > 1 is not supported with parallel=fsdp (use ddp)"
+            )
+        if self.model.compile and self.parallel == "fsdp":
+            raise RecipeError(
+                f"recipe {self.name}: model.compile is not supported with parallel=fsdp (FSDP2's "
+                "hooks inside the compiled layer are untested): use ddp, or leave model.compile off"
             )
         if self.model.disc_lr < 0:
             raise RecipeError(f"recipe {self.name}: model.disc_lr must be >= 0 (0: the policy's lr)")
