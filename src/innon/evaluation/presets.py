@@ -137,8 +137,8 @@ QUICK = _register(
         budget="< 60 min",
         human_episodes=80,
         robot_episodes=40,
-        # sized from CPU time measured on the demo preset (docs/EVALUATION.md): ~0.4 core-s per step
-        steps=2000,
+        # sized by measurement (docs/EVALUATION.md): the `mini` model at ~0.27 core-s per step
+        steps=3000,
         batch_size=16,
         trials=20,
         video_trials=2,

@@ -150,7 +150,7 @@ _SIGLIP_SO400M = VisionSpec()
 _GEMMA_2B = GemmaSpec(width=2048, depth=18, mlp_dim=16384)
 _GEMMA_300M = GemmaSpec(width=1024, depth=18, mlp_dim=4096, vocab_size=0)
 _NO_DISC = DiscriminatorConfig(enabled=False)
-# the CPU configs' language backbone and action expert (tiny and mini differ in vision and horizon)
+# the tiny config's language backbone and action expert
 _CPU_BACKBONE = GemmaSpec(
     width=256, depth=3, mlp_dim=512, num_heads=4, num_kv_heads=1, head_dim=32, vocab_size=512
 )
@@ -193,13 +193,19 @@ _REGISTRY: dict[str, Human0Config] = {
         discriminator=DiscriminatorConfig(dim=64, num_heads=4, mlp_dim=64),
     ),
     # the evaluation's quick preset on the CPU, sized by measurement (docs/MODEL.md): 128 px
-    # images (a 6 cm object on the table ~10 px wide; 64 tokens of 16 px), 3.3 M parameters,
-    # horizon 16 (30 Hz, replanning every ~8-10 steps), word vocabulary from the training tasks
+    # images (a 6 cm object on the table ~10 px wide; 64 tokens of 16 px), two layers of width 128
+    # in every tower (~2x the steps per second of three layers at 192/256 wide, which reached the
+    # named object no more often on validation seeds), horizon 16 (30 Hz, replanning every 10
+    # steps), word vocabulary from the training tasks
     "mini": Human0Config(
         name="mini",
-        vision=VisionSpec(width=192, depth=3, mlp_dim=384, num_heads=4, image_size=128, patch_size=16),
-        backbone=_CPU_BACKBONE,
-        expert=_CPU_EXPERT,
+        vision=VisionSpec(width=128, depth=2, mlp_dim=256, num_heads=4, image_size=128, patch_size=16),
+        backbone=GemmaSpec(
+            width=128, depth=2, mlp_dim=256, num_heads=4, num_kv_heads=1, head_dim=32, vocab_size=512
+        ),
+        expert=GemmaSpec(
+            width=128, depth=2, mlp_dim=256, num_heads=4, num_kv_heads=1, head_dim=32, vocab_size=0
+        ),
         action_horizon=16,
         max_token_len=16,
         tokenizer="word",
