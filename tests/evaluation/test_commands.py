@@ -116,3 +116,21 @@ def test_rerun_resumes_and_same_seeds_give_the_same_table(first_run, tmp_path, c
 def test_changed_preset_refuses_to_resume(first_run, capsys):
     assert main([*ARGS, "--out", str(first_run), "--steps", "3"]) == 2
     assert "steps" in capsys.readouterr().err
+
+
+def test_validation_seed_set_writes_its_own_tables_from_the_same_checkpoints(first_run, capsys):
+    """Tuning happens on validation seeds: the same trained variants, trials on validation seeds
+    (disjoint from training data and evaluation seeds), written to results_validation.* while
+    results.* (the evaluation table) stays as it was."""
+    from innon.evaluation.tasks import VALIDATION_SEED_OFFSET
+
+    before = (first_run / "results.json").read_bytes()
+    args = [*ARGS, "--out", str(first_run), "--seed-set", "validation", "--variants", "pi0"]
+    assert main(args) == 0
+    assert "reused" in capsys.readouterr().out
+    doc = json.loads((first_run / "results_validation.json").read_text())
+    seeds = {t["seed"] for t in doc["trials"]}
+    assert seeds == {VALIDATION_SEED_OFFSET, VALIDATION_SEED_OFFSET + 1}
+    assert "on validation seeds 900000..900001" in (first_run / "results_validation.md").read_text()
+    assert (first_run / "results.json").read_bytes() == before
+    assert main([*ARGS, "--out", str(first_run), "--seed-set", "test", "--dry-run"]) == 2

@@ -6,7 +6,7 @@ import pytest
 from innon.evaluation.data import episode_specs, execute, generate, human_episode
 from innon.evaluation.env import matched_planner
 from innon.evaluation.planner import plan
-from innon.evaluation.tasks import EVAL_SEED_OFFSET, OOD_WORDS, get_task
+from innon.evaluation.tasks import EVAL_SEED_OFFSET, OOD_WORDS, VALIDATION_SEED_OFFSET, get_task
 
 
 @pytest.fixture(scope="module")
@@ -84,9 +84,11 @@ def test_rerun_resumes_and_rewrites_nothing(dataset, robot):
 def test_evaluation_seeds_and_ood_robot_data_are_refused(tmp_path):
     with pytest.raises(ValueError, match="evaluation seeds"):
         generate(tmp_path / "x", "language", 1, 1, seed=EVAL_SEED_OFFSET - 1, progress=False)
+    with pytest.raises(ValueError, match="validation seeds"):
+        generate(tmp_path / "v", "language", 1, 1, seed=VALIDATION_SEED_OFFSET - 1, progress=False)
     with pytest.raises(ValueError, match="O.O.D."):
         generate(tmp_path / "y", "language", 1, 1, robot_splits=("id", "ood"), progress=False)
-    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+    assert not any((tmp_path / d).exists() for d in ("x", "y", "v"))
 
 
 def test_ood_words_never_occur_in_robot_episodes():

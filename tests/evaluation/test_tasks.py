@@ -10,10 +10,14 @@ from innon.evaluation.tasks import (
     OOD_COLOURS,
     OOD_SHAPES,
     OOD_WORDS,
+    VALIDATION_SEED_OFFSET,
     eval_seeds,
     get_task,
+    is_eval_seed,
+    is_validation_seed,
     list_tasks,
     train_seeds,
+    validation_seeds,
 )
 
 
@@ -69,6 +73,15 @@ def test_seed_spaces_are_disjoint():
     assert min(eval_seeds(5)) == EVAL_SEED_OFFSET
     with pytest.raises(ValueError):
         train_seeds(10, start=EVAL_SEED_OFFSET - 5)
+    # validation seeds: between the two, reachable by neither
+    val = validation_seeds(3)
+    assert val == [VALIDATION_SEED_OFFSET + k for k in range(3)] and max(val) < EVAL_SEED_OFFSET
+    assert all(is_validation_seed(s) and not is_eval_seed(s) for s in val)
+    assert not is_validation_seed(EVAL_SEED_OFFSET) and not is_validation_seed(0)
+    with pytest.raises(ValueError):
+        train_seeds(10, start=VALIDATION_SEED_OFFSET - 5)
+    with pytest.raises(ValueError):
+        validation_seeds(10, start=EVAL_SEED_OFFSET - VALIDATION_SEED_OFFSET - 5)
 
 
 def test_pick_place_instances():

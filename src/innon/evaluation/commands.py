@@ -43,7 +43,7 @@ class _EvalRunBase:
 
             print(json.dumps(preset.to_dict(), indent=1))
             return 0
-        from .pipeline import run_eval
+        from .pipeline import results_name, run_eval
 
         try:
             run = run_eval(preset, self.out, progress=self.progress)
@@ -51,10 +51,11 @@ class _EvalRunBase:
             print(f"innon eval run: {e}", file=sys.stderr)
             return 2
         print()
-        print((self.out / "results.md").read_text())
+        name = results_name(preset)
+        print((self.out / f"{name}.md").read_text())
         t = run.timings
         print("wall time: " + ", ".join(f"{k.removesuffix('_s')} {v:.0f} s" for k, v in t.items()))
-        print(f"results: {self.out / 'results.md'}, {self.out / 'results.json'}")
+        print(f"results: {self.out / f'{name}.md'}, {self.out / f'{name}.json'}")
         return 0
 
 

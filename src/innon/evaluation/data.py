@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from .planner import DEFAULT_PLANNER, HUMAN, Plan, PlannerConfig, plan
-from .tasks import EVAL_SEED_OFFSET, get_task, is_eval_seed
+from .tasks import EVAL_SEED_OFFSET, VALIDATION_SEED_OFFSET, get_task, is_eval_seed
 
 SOURCE = "innon_eval_sim"
 
@@ -47,10 +47,11 @@ def episode_specs(
         if not splits and (n_human if name == "human_splits" else n_robot):
             raise ValueError(f"{name} is empty")
     last = seed + n_human + n_robot - 1
-    if seed < 0 or is_eval_seed(last):
+    if seed < 0 or last >= VALIDATION_SEED_OFFSET:
+        what = "evaluation" if is_eval_seed(last) else "validation"
         raise ValueError(
-            f"data seeds [{seed}, {last}] reach the evaluation seeds (>= {EVAL_SEED_OFFSET}): "
-            "training data must never use them"
+            f"data seeds [{seed}, {last}] reach the {what} seeds (validation >= {VALIDATION_SEED_OFFSET}, "
+            f"evaluation >= {EVAL_SEED_OFFSET}): training data must never use them"
         )
     out: list[EpisodeSpec] = []
     for k in range(max(n_human, n_robot)):

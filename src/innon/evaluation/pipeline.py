@@ -44,6 +44,7 @@ RESUMABLE_FIELDS = frozenset(
         "budget",
         "hardware",
         "trials",
+        "seed_set",  # trial files are named by seed, and each seed set writes its own results file
         "video_trials",
         "variants",
         "tasks",
@@ -332,9 +333,19 @@ def _eval_job(variant: str, checkpoint: str, task: str, split: str, seeds: list[
     return done
 
 
-def eval_seeds_for(preset: EvalPreset) -> list[int]:
-    from .tasks import eval_seeds, is_eval_seed
+def results_name(preset: EvalPreset) -> str:
+    """``results`` (OUT/results.md, .json) or, on validation seeds, ``results_validation``."""
+    return "results" if preset.seed_set == "evaluation" else "results_validation"
 
+
+def eval_seeds_for(preset: EvalPreset) -> list[int]:
+    """The trial seeds: evaluation seeds, or validation seeds with ``seed_set="validation"``."""
+    from .tasks import eval_seeds, is_eval_seed, is_validation_seed, validation_seeds
+
+    if preset.seed_set == "validation":
+        seeds = validation_seeds(preset.trials)
+        assert all(is_validation_seed(s) for s in seeds)
+        return seeds
     seeds = eval_seeds(preset.trials)
     assert all(is_eval_seed(s) for s in seeds)
     return seeds
@@ -374,7 +385,7 @@ def filter_warnings(trials: Sequence[TrialRecord]) -> list[str]:
 
 def run_eval(preset: EvalPreset, out: Path, progress: bool = True, title: str = "") -> EvalRun:
     """The whole evaluation of ``preset`` into ``out`` (see the module docstring)."""
-    from .tasks import EVAL_SEED_OFFSET, get_task
+    from .tasks import VALIDATION_SEED_OFFSET, get_task
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -396,12 +407,13 @@ def run_eval(preset: EvalPreset, out: Path, progress: bool = True, title: str = 
     run.timings["total_s"] = time.perf_counter() - t_all
     stage_order = {t: get_task(t).stages for t in preset.tasks}
     clip = max((t.clip_fraction for t in trials), default=0.0)
+    seeds = eval_seeds_for(preset)
     header = [
         f"# {title or f'innon eval: preset {preset.name}'}",
         "",
         f"{preset.description}. Robot {preset.robot}; {preset.trials} closed-loop trials per task and split "
-        f"on evaluation seeds {EVAL_SEED_OFFSET}..{EVAL_SEED_OFFSET + preset.trials - 1} (training data: seeds "
-        f"< {EVAL_SEED_OFFSET}); {preset.human_episodes} human + {preset.robot_episodes} robot episodes per task; "
+        f"on {preset.seed_set} seeds {seeds[0]}..{seeds[-1]} (training data: seeds "
+        f"< {VALIDATION_SEED_OFFSET}); {preset.human_episodes} human + {preset.robot_episodes} robot episodes per task; "
         f"{preset.steps} training steps per variant (model {preset.model_config}, pi0 twin {preset.pi0_config}).",
     ]
     unprobed = [v for v in preset.variants if v not in probe]
@@ -424,6 +436,7 @@ def run_eval(preset: EvalPreset, out: Path, progress: bool = True, title: str = 
     run.results = write_results(
         out, trials, tasks=preset.tasks, splits=preset.splits, stage_order=stage_order, probe=probe,
         probe_visual=probe_visual, trivial_probes=trivial, header=header, notes=notes, meta=meta,
+        name=results_name(preset),
     )  # fmt: skip
     if preset.wandb:
         log_eval_wandb(out, preset, run.results, boxes)

@@ -58,6 +58,9 @@ class EvalPreset:
     # --- closed loop
     splits: tuple[str, ...] = _f(("id", "ood"), "evaluation splits")
     trials: int = _f(20, "trials per task and split (evaluation seeds EVAL_SEED_OFFSET + k)")
+    # "validation" runs the trials on validation seeds (VALIDATION_SEED_OFFSET + k): for choosing
+    # sizes and settings, so that nothing is ever tuned on the evaluation seeds
+    seed_set: str = _f("evaluation", "trial seeds: evaluation (the reported tables) or validation (tuning)")
     video_trials: int = _f(2, "trials per cell with a video (the first seeds; at most all trials)")
     seconds: float = _f(0.0, "trial length in robot seconds (0: the task's horizon)")
     replan_every: int = _f(10, "control ticks between policy calls")
@@ -87,6 +90,10 @@ class EvalPreset:
         if not 0 <= self.video_trials <= self.trials:
             raise PresetError(
                 f"preset {self.name}: video_trials must be in 0..trials, got {self.video_trials}"
+            )
+        if self.seed_set not in ("evaluation", "validation"):
+            raise PresetError(
+                f"preset {self.name}: seed_set must be evaluation or validation, got {self.seed_set!r}"
             )
         if self.steps < 1 or self.batch_size < 1 or self.workers < 1:
             raise PresetError(f"preset {self.name}: steps, batch_size and workers must be >= 1")

@@ -280,8 +280,10 @@ def write_results(
     header: Sequence[str] = (),
     notes: Sequence[str] = (),
     meta: Mapping[str, Any] | None = None,
+    name: str = "results",
 ) -> dict[str, Any]:
-    """Write ``out/results.json`` and ``out/results.md`` (atomically); returns the JSON object."""
+    """Write ``out/NAME.json`` and ``out/NAME.md`` (atomically; ``results``, or ``results_validation``
+    for trials on validation seeds); returns the JSON object."""
     variants = summarize(trials, stage_order)
     probe = {k: dict(v) for k, v in (probe or {}).items()}
     trivial = {k: dict(v) for k, v in (trivial_probes or {}).items()}
@@ -296,7 +298,7 @@ def write_results(
         **({"meta": dict(meta)} if meta else {}),
     }
     check_results(doc)
-    _atomic_write(Path(out) / "results.json", json.dumps(doc, indent=1, sort_keys=False) + "\n")
+    _atomic_write(Path(out) / f"{name}.json", json.dumps(doc, indent=1, sort_keys=False) + "\n")
     md = [*header, "", "## Closed-loop success (successes/trials [Wilson 95 % interval])", ""]
     md += [main_table(variants, tasks, splits), ""]
     for t in tasks:
@@ -320,7 +322,7 @@ def write_results(
     ]
     if notes:
         md += ["## Notes", "", *(f"- {n}" for n in notes), ""]
-    _atomic_write(Path(out) / "results.md", "\n".join(md).strip() + "\n")
+    _atomic_write(Path(out) / f"{name}.md", "\n".join(md).strip() + "\n")
     return doc
 
 

@@ -8,8 +8,10 @@ seed)``, so data generation and evaluation agree on what a seed means.
 I.D. / O.O.D.: O.O.D. colours, shapes, instruction verbs and scene variations (other table
 heights, table colours, lighting) only ever appear in O.O.D. instances, and robot data is
 generated from I.D. instances only (`innon.evaluation.data`), so everything O.O.D. reaches a
-model through human data alone. Training seeds are ``0 <= seed < EVAL_SEED_OFFSET``,
-evaluation seeds ``EVAL_SEED_OFFSET + k``; data generation refuses evaluation seeds.
+model through human data alone. Three disjoint seed spaces: training data ``0 <= seed <
+VALIDATION_SEED_OFFSET``; validation trials ``VALIDATION_SEED_OFFSET + k`` (for choosing sizes and
+settings); evaluation trials ``EVAL_SEED_OFFSET + k`` (the reported tables, never used to choose
+anything). Data generation refuses validation and evaluation seeds.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import numpy as np
 from innon.sim.tabletop import TableObject, TabletopConfig
 
 EVAL_SEED_OFFSET = 1_000_000
+VALIDATION_SEED_OFFSET = 900_000
 SPLITS = ("id", "ood")
 
 # colour words -> rgba; each split's words are disjoint
@@ -413,10 +416,20 @@ def get_task(name: str) -> Task:
 
 
 def train_seeds(n: int, start: int = 0) -> list[int]:
-    """``n`` training seeds from ``start`` (all below `EVAL_SEED_OFFSET`)."""
-    if start < 0 or start + n > EVAL_SEED_OFFSET:
-        raise ValueError(f"training seeds must lie in [0, {EVAL_SEED_OFFSET}); got [{start}, {start + n})")
+    """``n`` training seeds from ``start`` (all below `VALIDATION_SEED_OFFSET`)."""
+    if start < 0 or start + n > VALIDATION_SEED_OFFSET:
+        raise ValueError(
+            f"training seeds must lie in [0, {VALIDATION_SEED_OFFSET}); got [{start}, {start + n})"
+        )
     return list(range(start, start + n))
+
+
+def validation_seeds(n: int, start: int = 0) -> list[int]:
+    """``n`` validation seeds (`VALIDATION_SEED_OFFSET` + k): trials for choosing settings, disjoint
+    from training data and from the evaluation seeds."""
+    if start < 0 or VALIDATION_SEED_OFFSET + start + n > EVAL_SEED_OFFSET:
+        raise ValueError(f"validation seeds must lie in [{VALIDATION_SEED_OFFSET}, {EVAL_SEED_OFFSET})")
+    return [VALIDATION_SEED_OFFSET + start + k for k in range(n)]
 
 
 def eval_seeds(n: int, start: int = 0) -> list[int]:
@@ -426,3 +439,7 @@ def eval_seeds(n: int, start: int = 0) -> list[int]:
 
 def is_eval_seed(seed: int) -> bool:
     return int(seed) >= EVAL_SEED_OFFSET
+
+
+def is_validation_seed(seed: int) -> bool:
+    return VALIDATION_SEED_OFFSET <= int(seed) < EVAL_SEED_OFFSET
