@@ -134,7 +134,16 @@ def test_download_into_the_cache_from_a_local_server(tmp_path, monkeypatch):
         }
         monkeypatch.setenv("INNON_CACHE", str(tmp_path / "cache"))
         monkeypatch.setenv("INNON_ROBOT_ASSETS", "")
-        r = load_robot(_write(tmp_path, d), assets=tmp_path / "empty")
+        yaml_path = _write(tmp_path, d)
+        # loading never downloads by itself (a server's startup, a conversion, a test): it says how
+        with pytest.raises(AssetNotFoundError, match="innon robots download downloaded"):
+            load_robot(yaml_path, assets=tmp_path / "empty")
+        assert not (tmp_path / "cache").exists()
+        # the one explicit command fetches it into the cache; then loading finds it there
+        from innon.cli import main
+
+        assert main(["robots", "download", str(yaml_path)]) == 0
+        r = load_robot(yaml_path, assets=tmp_path / "empty")
         assert r.description_path == tmp_path / "cache/robots/remote/innon_humanoid.urdf"
         assert r.description_path.read_bytes() == (root / "innon_humanoid.urdf").read_bytes()
     finally:

@@ -2,8 +2,10 @@
 
 Search order: the ``assets=`` argument (``--assets DIR``), ``$INNON_ROBOT_ASSETS`` (one or
 more directories separated by ``os.pathsep``), the cache ``~/.cache/innon/robots`` (or
-``$INNON_CACHE/robots``), then a download of the description file from the official URL in
-the config into the cache. Built-in descriptions (written for innon) ship in the package.
+``$INNON_CACHE/robots``). Only when asked (``allow_download=True``, i.e. ``innon robots download
+NAME``) is the description file fetched from the official URL in the config into the cache:
+loading a robot never reaches the network by itself. Built-in descriptions (written for innon)
+ship in the package.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ def download(url: str, dest: Path, timeout: float = 20.0) -> Path:
 
 
 def resolve_description(
-    config: RobotConfig, assets: str | Path | None = None, allow_download: bool = True
+    config: RobotConfig, assets: str | Path | None = None, allow_download: bool = False
 ) -> Path:
     d = config.description
     if d.builtin:
@@ -60,7 +62,10 @@ def resolve_description(
         if p.is_file():
             return p
     tried = [str(r / d.path) for r in roots]
-    reason = "no download URL in the config (description.url)"
+    if not d.url:
+        reason = "no download URL in the config (description.url)"
+    elif not allow_download:
+        reason = f"fetch it once from {d.url} with `innon robots download {config.name}`"
     if allow_download and d.url:
         dest = cache_dir() / d.path
         try:

@@ -24,6 +24,30 @@ class RobotsList:
         return 0
 
 
+@command("robots download")
+@dataclass(frozen=True)
+class RobotsDownload:
+    """Fetch a robot's official description file into the cache (~/.cache/innon/robots or
+    $INNON_CACHE/robots) from the URL in its config: the one command that reaches the network."""
+
+    robot: str = arg(help="built-in robot name or path to a robot YAML config", positional=True)
+
+    def run(self) -> int:
+        import sys
+
+        from .assets import AssetNotFoundError, resolve_description
+        from .config import RobotConfigError, load_config
+
+        try:
+            cfg = load_config(self.robot)
+            path = resolve_description(cfg, allow_download=True)
+        except (RobotConfigError, AssetNotFoundError, ValueError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 1
+        print(f"{cfg.name}: {path}")
+        return 0
+
+
 @command("robots check")
 @dataclass(frozen=True)
 class RobotsCheck:

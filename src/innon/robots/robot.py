@@ -24,8 +24,11 @@ def list_robots() -> list[str]:
     return list_configs()
 
 
-def load_robot(name_or_config, assets=None, allow_download: bool = True) -> Robot:
-    """A built-in name, a YAML path or a `RobotConfig`; ``assets`` is a folder of descriptions."""
+def load_robot(name_or_config, assets=None, allow_download: bool = False) -> Robot:
+    """A built-in name, a YAML path or a `RobotConfig`; ``assets`` is a folder of descriptions.
+
+    Nothing is downloaded unless ``allow_download`` (what ``innon robots download`` does): a
+    server, a conversion or a test never reaches the network by itself."""
     cfg = name_or_config if isinstance(name_or_config, RobotConfig) else load_config(name_or_config)
     path = resolve_description(cfg, assets, allow_download=allow_download)
     return Robot(cfg, path)
