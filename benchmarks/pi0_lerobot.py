@@ -80,40 +80,12 @@ def lerobot_side(a) -> dict:
     import torch
     from lerobot.configs.types import FeatureType, PolicyFeature
     from lerobot.policies.pi0.configuration_pi0 import PI0Config
-    from transformers import PaliGemmaConfig
-    from transformers.models.auto import CONFIG_MAPPING as real_mapping
 
-    # the shrinking replaces LeRobot's size tables in this process only (as scripts/lerobot_parity.py)
-    mp.get_gemma_config = lambda variant: mp.GemmaConfig(**(BACKBONE if variant == "gemma_2b" else EXPERT))
+    # the shrinking replaces LeRobot's size tables in this process only (scripts/lerobot_parity.py)
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from lerobot_parity import shrink_lerobot_pi0
 
-    class _Mapping:
-        def __getitem__(self, name):
-            if name != "paligemma":
-                return real_mapping[name]
-            return lambda: PaliGemmaConfig(
-                vision_config={
-                    "model_type": "siglip_vision_model",
-                    "hidden_size": VISION["width"],
-                    "num_hidden_layers": VISION["depth"],
-                    "num_attention_heads": VISION["num_heads"],
-                    "patch_size": VISION["patch_size"],
-                    "image_size": VISION["image_size"],
-                    "intermediate_size": VISION_MLP,
-                    "vision_use_head": False,
-                },
-            )
-
-    mp.CONFIG_MAPPING = _Mapping()
-    original_init = mp.PaliGemmaWithExpertModel.__init__
-
-    def init(self, *args, **kw):
-        original_init(self, *args, **kw)
-        # LeRobot hard-codes projection_dim=2048 (Gemma 2B's width): match the shrunken backbone
-        self.paligemma.model.multi_modal_projector.linear = torch.nn.Linear(
-            VISION["width"], BACKBONE["width"]
-        )
-
-    mp.PaliGemmaWithExpertModel.__init__ = init
+    shrink_lerobot_pi0(mp, BACKBONE, EXPERT, VISION, VISION_MLP)
     torch.manual_seed(0)
     s = VISION["image_size"]
     cfg = PI0Config(

@@ -33,19 +33,16 @@ HORIZON, BSZ, NCAM, LTOK, STATE_DIM = 10, 2, 2, 12, 14
 TOL = 1e-4
 
 
-def lerobot_side(out: Path) -> None:
-    import lerobot.policies.pi0.modeling_pi0 as mp
+def shrink_lerobot_pi0(mp, backbone: dict, expert: dict, vision: dict, vision_mlp: int) -> None:
+    """Shrink LeRobot's PI0 in this process only, by replacing its size tables (its code paths are
+    untouched): both Gemma variants, the PaliGemma vision config and the projector LeRobot sizes for
+    Gemma 2B. ``mp`` is ``lerobot.policies.pi0.modeling_pi0``. Also used by benchmarks/pi0_lerobot.py."""
     import torch
-    from lerobot.configs.types import FeatureType, PolicyFeature
-    from lerobot.policies.common.vla_utils import pad_vector
-    from lerobot.policies.pi0.configuration_pi0 import PI0Config
-    from safetensors.torch import save_file
     from transformers import PaliGemmaConfig
     from transformers.models.auto import CONFIG_MAPPING as real_mapping
 
     def gemma(variant):
-        spec = BACKBONE if variant == "gemma_2b" else EXPERT
-        return mp.GemmaConfig(**spec)
+        return mp.GemmaConfig(**(backbone if variant == "gemma_2b" else expert))
 
     class _Mapping:
         def __getitem__(self, name):
@@ -54,12 +51,12 @@ def lerobot_side(out: Path) -> None:
             return lambda: PaliGemmaConfig(
                 vision_config={
                     "model_type": "siglip_vision_model",
-                    "hidden_size": VISION["width"],
-                    "num_hidden_layers": VISION["depth"],
-                    "num_attention_heads": VISION["num_heads"],
-                    "patch_size": VISION["patch_size"],
-                    "image_size": VISION["image_size"],
-                    "intermediate_size": VISION_MLP,
+                    "hidden_size": vision["width"],
+                    "num_hidden_layers": vision["depth"],
+                    "num_attention_heads": vision["num_heads"],
+                    "patch_size": vision["patch_size"],
+                    "image_size": vision["image_size"],
+                    "intermediate_size": vision_mlp,
                     "vision_use_head": False,
                 },
             )
@@ -72,10 +69,21 @@ def lerobot_side(out: Path) -> None:
         original_init(self, *a, **k)
         # LeRobot hard-codes projection_dim=2048 (Gemma 2B's width): match the shrunken backbone
         self.paligemma.model.multi_modal_projector.linear = torch.nn.Linear(
-            VISION["width"], BACKBONE["width"]
+            vision["width"], backbone["width"]
         )
 
     mp.PaliGemmaWithExpertModel.__init__ = init
+
+
+def lerobot_side(out: Path) -> None:
+    import lerobot.policies.pi0.modeling_pi0 as mp
+    import torch
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.common.vla_utils import pad_vector
+    from lerobot.policies.pi0.configuration_pi0 import PI0Config
+    from safetensors.torch import save_file
+
+    shrink_lerobot_pi0(mp, BACKBONE, EXPERT, VISION, VISION_MLP)
 
     torch.manual_seed(0)
     s = VISION["image_size"]
