@@ -19,8 +19,6 @@ PACKAGE = REPO / "src" / "innon"
 DOC = REPO / "docs" / "ARCHITECTURE.md"
 SHARED = {"errors", "_lazy"}  # top-level helpers every stage may use (not stages)
 CLI_NAMES = {"command", "arg"}
-# registries rather than export surfaces: they build a table from their submodules' classes
-REGISTRY_INITS = {"datasets/sources/__init__.py"}
 
 
 def stages() -> list[str]:
@@ -152,7 +150,7 @@ def test_stage_inits_export_lazily():
     bad = []
     for f in sorted(PACKAGE.rglob("__init__.py")):
         rel = f.relative_to(PACKAGE).as_posix()
-        if rel == "__init__.py" or rel in REGISTRY_INITS:
+        if rel == "__init__.py":
             continue
         tree = ast.parse(f.read_text())
         for node in tree.body:

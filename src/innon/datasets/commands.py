@@ -147,44 +147,21 @@ class _Convert:
         return 1 if s["failed"] else 0
 
 
-@command("convert egodex")
-@dataclass(frozen=True)
-class ConvertEgoDex(_Convert):
-    """Convert EgoDex (<split>/<task>/<i>.hdf5 + .mp4) into a unified LeRobot v3 dataset."""
+def _convert_commands() -> None:
+    """`innon convert <source>` for every entry of `SOURCES` (innon.datasets.sources): a source module
+    is the one edit that adds a source; its class docstring is the command's help."""
+    from .sources import source_entries
 
-    source = "egodex"
-
-
-@command("convert ph2d")
-@dataclass(frozen=True)
-class ConvertPH2D(_Convert):
-    """Convert PH2D (processed 128-d files: human and H1; raw recordings) into a unified dataset."""
-
-    source = "ph2d"
+    for name, entry in source_entries().items():
+        cls = type(
+            f"Convert{entry.cls.removesuffix('Source')}",
+            (_Convert,),
+            {"__doc__": entry.help, "__module__": __name__, "source": name},
+        )
+        command(f"convert {name}")(dataclass(frozen=True)(cls))
 
 
-@command("convert actionnet")
-@dataclass(frozen=True)
-class ConvertActionNet(_Convert):
-    """Convert Fourier ActionNet (GR1-T1 joints through forward kinematics, top camera) into a unified dataset."""
-
-    source = "actionnet"
-
-
-@command("convert visionpro")
-@dataclass(frozen=True)
-class ConvertVisionPro(_Convert):
-    """Convert on-task Vision Pro recordings (Vuer frame logs or the PH2D raw layout) into a unified dataset."""
-
-    source = "visionpro"
-
-
-@command("convert aria")
-@dataclass(frozen=True)
-class ConvertAria(_Convert):
-    """Convert on-task Meta Aria recordings (MPS trajectory + hand tracking, RGB export) into a unified dataset."""
-
-    source = "aria"
+_convert_commands()
 
 
 def dataset_summary(root) -> dict:

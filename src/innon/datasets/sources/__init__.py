@@ -1,17 +1,6 @@
-"""Source converters, one module per source; `SOURCES` maps the CLI name to the converter class."""
+"""Source converters, one module per source (`_registry.py` says what makes one); `SOURCES` maps
+the CLI name to the converter class, found in this package's files."""
 
-from .actionnet import ActionNetSource
-from .aria import AriaSource
-from .egodex import EgoDexSource
-from .ph2d import PH2DSource
-from .visionpro import VisionProSource
+from innon._lazy import lazy_exports
 
-SOURCES = {
-    "egodex": EgoDexSource,
-    "ph2d": PH2DSource,
-    "actionnet": ActionNetSource,
-    "visionpro": VisionProSource,
-    "aria": AriaSource,
-}
-
-__all__ = ["SOURCES", "ActionNetSource", "AriaSource", "EgoDexSource", "PH2DSource", "VisionProSource"]
+__getattr__, __all__ = lazy_exports(__name__, {"_registry": ("SOURCES", "SourceEntry", "source_entries")})

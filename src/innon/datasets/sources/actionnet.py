@@ -70,6 +70,8 @@ def find_prompts(src: Path, folder: Path) -> dict[str, str]:
 
 
 class ActionNetSource:
+    """Convert Fourier ActionNet (GR1-T1 joints through forward kinematics, top camera) into a unified dataset."""
+
     name = "actionnet"
 
     def items(self, src: Path) -> list[Item]:

@@ -61,6 +61,8 @@ def col(table: dict, key: str, path: Path, file) -> np.ndarray:
 
 
 class AriaSource:
+    """Convert on-task Meta Aria recordings (MPS trajectory + hand tracking, RGB export) into a unified dataset."""
+
     name = "aria"
 
     def items(self, src: Path) -> list[Item]:

@@ -55,6 +55,8 @@ def egodex_instruction(attrs, file) -> str:
 
 
 class EgoDexSource:
+    """Convert EgoDex (<split>/<task>/<i>.hdf5 + .mp4) into a unified LeRobot v3 dataset."""
+
     name = "egodex"
 
     def items(self, src: Path) -> list[Item]:

@@ -121,6 +121,8 @@ def check_fingers_ahead(tips: np.ndarray, valid: np.ndarray, file) -> None:
 
 
 class PH2DSource:
+    """Convert PH2D (processed 128-d files: human and H1; raw recordings) into a unified dataset."""
+
     name = "ph2d"
 
     def items(self, src: Path) -> list[Item]:

@@ -71,6 +71,8 @@ def read_vuer_log(path: Path) -> dict[str, np.ndarray]:
 
 
 class VisionProSource:
+    """Convert on-task Vision Pro recordings (Vuer frame logs or the PH2D raw layout) into a unified dataset."""
+
     name = "visionpro"
 
     def items(self, src: Path) -> list[Item]:

@@ -1,0 +1,96 @@
+"""`SOURCES`: every source converter of this package, found in its files.
+
+A source is a public module here (`<source>.py`, no leading underscore) holding a top-level class
+with a literal ``name = "<source>"`` and a docstring (the help of `innon convert <source>`):
+`innon.datasets.commands` makes one `convert` command per entry. Names and help are read from the
+files' syntax trees, not by importing them, so command discovery imports no numpy, pyarrow or PyAV;
+a module is imported when its class is first looked up. A module without such a class is a helper
+(`robot_common.py`). Only each top-level class's head (up to its first method) is parsed: parsing
+the whole files would add ~30 ms to every `innon --help`.
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib
+import re
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+_HERE = Path(__file__).resolve().parent
+# a top-level class statement, then its body up to the first method (or the next top-level line)
+_CLASS_HEAD = re.compile(r"^class \w+.*:\n(?:(?:[ \t]*|    (?!def |async def |@).*)\n)*", re.M)
+
+
+@dataclass(frozen=True)
+class SourceEntry:
+    name: str  # the CLI name: `innon convert <name>`
+    module: str  # innon.datasets.sources.<module>
+    cls: str
+    help: str  # the class docstring
+
+
+def _declared_name(node: ast.ClassDef) -> str | None:
+    for stmt in node.body:
+        if (
+            isinstance(stmt, ast.Assign)
+            and len(stmt.targets) == 1
+            and isinstance(stmt.targets[0], ast.Name)
+            and stmt.targets[0].id == "name"
+            and isinstance(stmt.value, ast.Constant)
+            and isinstance(stmt.value.value, str)
+        ):
+            return stmt.value.value
+    return None
+
+
+def scan(folder: Path, package: str) -> dict[str, SourceEntry]:
+    """{name: entry} of every source module in ``folder`` (the modules of ``package``), sorted by name."""
+    found: dict[str, SourceEntry] = {}
+    for path in sorted(Path(folder).glob("*.py")):
+        if path.name.startswith("_"):
+            continue
+        heads = [ast.parse(m.group(0), str(path)).body[0] for m in _CLASS_HEAD.finditer(path.read_text())]
+        classes = [
+            (node, n) for node in heads if isinstance(node, ast.ClassDef) and (n := _declared_name(node))
+        ]
+        if len(classes) > 1:
+            raise TypeError(f"{path}: more than one source class ({', '.join(c.name for c, _ in classes)})")
+        if not classes:
+            continue
+        node, name = classes[0]
+        doc = ast.get_docstring(node)
+        if not doc:
+            raise TypeError(f"{path}: {node.name} needs a docstring (the help of `innon convert {name}`)")
+        if name in found:
+            raise TypeError(f"{path}: source name {name!r} is also declared in {found[name].module}")
+        found[name] = SourceEntry(name, f"{package}.{path.stem}", node.name, doc)
+    return dict(sorted(found.items()))
+
+
+@cache
+def source_entries() -> dict[str, SourceEntry]:
+    """{name: entry} of this package's source modules."""
+    return scan(_HERE, __package__)
+
+
+class _Sources(Mapping[str, type]):
+    """name -> source class; the keys come from the files, a class is imported on first lookup."""
+
+    def __getitem__(self, name: str) -> type:
+        e = source_entries()[name]
+        return getattr(importlib.import_module(e.module), e.cls)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(source_entries())
+
+    def __len__(self) -> int:
+        return len(source_entries())
+
+    def __repr__(self) -> str:
+        return f"SOURCES({', '.join(source_entries())})"
+
+
+SOURCES: Mapping[str, type] = _Sources()
