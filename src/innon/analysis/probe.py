@@ -41,6 +41,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from innon.space import keys as K
+
 CLASSES = ("robot", "human")  # label 0, 1 (the discriminator's convention: human = 1)
 FeatureSet = Literal["disc_input", "disc_visual", "tokens", "state_token", "disc_pooled"]
 FEATURE_SETS: tuple[str, ...] = ("disc_input", "disc_visual", "tokens", "state_token", "disc_pooled")
@@ -243,7 +245,7 @@ def features_of(
         b = {k: (v.to(dev) if isinstance(v, torch.Tensor) else v) for k, v in b.items()}
         f = model.extract_features(b)
         feats.append(feature_vector(model, f, feature_set, pool).cpu().numpy())
-        labels += [int(bool(s["is_human"])) for s in samples]
+        labels += [int(bool(s[K.IS_HUMAN])) for s in samples]
         groups += [f"{s.get('source', '')}/{s.get('episode_index', j)}" for s, j in zip(samples, indices[i:])]
     names, gid = np.unique(np.asarray(groups), return_inverse=True)
     uses_pool = feature_set in VISUAL_SETS

@@ -37,6 +37,7 @@ import pyarrow.parquet as pq
 
 from innon.errors import UserError
 from innon.space import DIM, FINGERS, SIDES, SLOTS
+from innon.space.keys import ACTION, ACTION_MASK, HEAD_IMAGE, KEYPOINTS, OBS_STATE, OBS_STATE_MASK
 
 from .locks import OwnerLock, owner_alive, remove_temporaries, tmp_pid
 from .stats import (
@@ -52,19 +53,13 @@ from .video import DEFAULT_SPEC, VideoReader, VideoSpec, encode_video
 
 CODEBASE_VERSION = "v3.0"
 _HOST = socket.gethostname()
-HEAD_IMAGE = "observation.images.head"
-STATE = "observation.state"
-STATE_MASK = "observation.state_mask"
-ACTION = "action"
-ACTION_MASK = "action_mask"
-KEYPOINTS = "observation.keypoints_2d"
 IMAGE_SHAPE = (240, 320, 3)
 KEYPOINT_POINTS = ("wrist",) + tuple(f"{f}_tip" for f in FINGERS)
 KEYPOINT_DIM = 2 * len(KEYPOINT_POINTS) * 2  # sides x points x (u, v) = 24
 PART_FORMAT = "innon.episode_part/1"
 EXTRA_EPISODE_COLUMNS = ("embodiment", "source", "instruction", "original_file")
 DEFAULT_CHUNKS_SIZE = 1000
-MERGED_FEATURES = ("observation.state", "action")
+MERGED_FEATURES = (OBS_STATE, ACTION)
 
 
 class DatasetError(UserError, ValueError):
@@ -122,10 +117,10 @@ class EpisodeData:
         """Check shapes, dtypes, finiteness of valid slots and timestamps; raise DatasetError."""
         T = len(self)
         if T < 1:
-            raise DatasetError(where, STATE, "episode has no frames")
+            raise DatasetError(where, OBS_STATE, "episode has no frames")
         for name, arr, shape in (
-            (STATE, self.state, (T, DIM)),
-            (STATE_MASK, self.state_mask, (T, DIM)),
+            (OBS_STATE, self.state, (T, DIM)),
+            (OBS_STATE_MASK, self.state_mask, (T, DIM)),
             (ACTION, self.action, (T, DIM)),
             (ACTION_MASK, self.action_mask, (T, DIM)),
             (KEYPOINTS, self.keypoints_2d, (T, KEYPOINT_DIM)),
@@ -134,7 +129,7 @@ class EpisodeData:
             if np.shape(arr) != shape:
                 raise DatasetError(where, name, f"shape {np.shape(arr)}, expected {shape}")
         for name, arr, mask in (
-            (STATE, self.state, self.state_mask),
+            (OBS_STATE, self.state, self.state_mask),
             (ACTION, self.action, self.action_mask),
         ):
             bad = np.asarray(mask, bool) & ~np.isfinite(arr)
@@ -163,8 +158,8 @@ def _list_type(dtype: pa.DataType, n: int) -> pa.DataType:
 
 
 _NUMERIC_FEATURES: tuple[tuple[str, str, int, list[str] | None], ...] = (
-    (STATE, "float32", DIM, STATE_NAMES),
-    (STATE_MASK, "bool", DIM, STATE_NAMES),
+    (OBS_STATE, "float32", DIM, STATE_NAMES),
+    (OBS_STATE_MASK, "bool", DIM, STATE_NAMES),
     (ACTION, "float32", DIM, STATE_NAMES),
     (ACTION_MASK, "bool", DIM, STATE_NAMES),
     (KEYPOINTS, "float32", KEYPOINT_DIM, KEYPOINT_NAMES),
@@ -259,9 +254,9 @@ def _image_stats(frames: np.ndarray) -> RunningStats:
 def _episode_stats(ep: EpisodeData, image_keys: Sequence[str]) -> dict[str, RunningStats]:
     T = len(ep)
     out = {
-        STATE: RunningStats(DIM, name=STATE).update(ep.state, ep.state_mask),
+        OBS_STATE: RunningStats(DIM, name=OBS_STATE).update(ep.state, ep.state_mask),
         ACTION: RunningStats(DIM, name=ACTION).update(ep.action, ep.action_mask),
-        STATE_MASK: RunningStats(DIM, name=STATE_MASK).update(ep.state_mask.astype(np.float64)),
+        OBS_STATE_MASK: RunningStats(DIM, name=OBS_STATE_MASK).update(ep.state_mask.astype(np.float64)),
         ACTION_MASK: RunningStats(DIM, name=ACTION_MASK).update(ep.action_mask.astype(np.float64)),
         KEYPOINTS: RunningStats(KEYPOINT_DIM, name=KEYPOINTS).update(ep.keypoints_2d, ignore_nan=True),
         "timestamp": RunningStats(1).update(np.asarray(ep.timestamps, np.float32)[:, None]),
@@ -317,8 +312,8 @@ def write_part(
             encode_video(tmp / _pending_video(key), ep.images[key], fps=fps, spec=spec)
         T = len(ep)
         cols = {
-            STATE: _fixed_list(np.asarray(ep.state, np.float32), pa.float32()),
-            STATE_MASK: _fixed_list(np.asarray(ep.state_mask, bool), pa.bool_()),
+            OBS_STATE: _fixed_list(np.asarray(ep.state, np.float32), pa.float32()),
+            OBS_STATE_MASK: _fixed_list(np.asarray(ep.state_mask, bool), pa.bool_()),
             ACTION: _fixed_list(np.asarray(ep.action, np.float32), pa.float32()),
             ACTION_MASK: _fixed_list(np.asarray(ep.action_mask, bool), pa.bool_()),
             KEYPOINTS: _fixed_list(np.asarray(ep.keypoints_2d, np.float32), pa.float32()),

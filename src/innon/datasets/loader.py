@@ -37,10 +37,12 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
+from innon.space import keys as K
 from innon.space.images import fit_size
+from innon.space.keys import ACTION, ACTION_MASK, OBS_STATE, OBS_STATE_MASK
 
 from .decoding import FrameDecoder, index_video
-from .lerobot import ACTION, ACTION_MASK, STATE, STATE_MASK, DatasetError, LeRobotDataset
+from .lerobot import DatasetError, LeRobotDataset
 from .mixture import MixtureRecipe, MixtureSampler, MixtureSource, episode_task, get_recipe, select_episodes
 from .normalize import Normalizer
 from .stats import RunningStats, load_stats_state, merge_groups
@@ -128,7 +130,7 @@ def _open_source(src: MixtureSource, root: Path, cfg: LoaderConfig, decoder: Fra
     for k in keys:
         if k not in ds.image_keys:
             raise LoaderError(f"{root}/meta/info.json: no camera {k!r} (has {ds.image_keys})")
-    cols = {STATE: [], STATE_MASK: [], ACTION: [], ACTION_MASK: []}
+    cols = {OBS_STATE: [], OBS_STATE_MASK: [], ACTION: [], ACTION_MASK: []}
     videos: dict[str, list[str]] = {k: [] for k in keys}
     first: dict[str, list[int]] = {k: [] for k in keys}
     for e in kept:
@@ -167,7 +169,7 @@ def _open_source(src: MixtureSource, root: Path, cfg: LoaderConfig, decoder: Fra
         except (KeyError, ValueError) as err:
             raise LoaderError(f"{stats_path}: unreadable statistics: {err}") from err
         for emb in {e.get("embodiment") for e in kept}:
-            for feat in (STATE, ACTION):
+            for feat in (OBS_STATE, ACTION):
                 if feat not in stats.get(emb, {}):
                     raise LoaderError(f"{stats_path}: no {feat} statistics for embodiment {emb!r}")
     lengths = np.array([e["length"] for e in kept], np.int64)
@@ -179,8 +181,8 @@ def _open_source(src: MixtureSource, root: Path, cfg: LoaderConfig, decoder: Fra
         starts=starts,
         lengths=lengths,
         rows=starts.copy(),
-        state=np.concatenate(cols[STATE]).astype(np.float32),
-        state_mask=np.concatenate(cols[STATE_MASK]).astype(bool),
+        state=np.concatenate(cols[OBS_STATE]).astype(np.float32),
+        state_mask=np.concatenate(cols[OBS_STATE_MASK]).astype(bool),
         action=np.concatenate(cols[ACTION]).astype(np.float32),
         action_mask=np.concatenate(cols[ACTION_MASK]).astype(bool),
         embodiment=[str(e.get("embodiment", "")) for e in kept],
@@ -222,7 +224,7 @@ class MixtureDataset(torch.utils.data.Dataset):
         if normalizer is None and config.normalization != "none":
             merged = merge_groups(*(s.stats for s in self.sources if s.stats))
             merged = {
-                e: {f: v for f, v in feats.items() if f in (STATE, ACTION)} for e, feats in merged.items()
+                e: {f: v for f, v in feats.items() if f in (OBS_STATE, ACTION)} for e, feats in merged.items()
             }
             normalizer = Normalizer.from_running(merged, mode=config.normalization)
         self.normalizer = normalizer
@@ -341,7 +343,7 @@ class MixtureDataset(torch.utils.data.Dataset):
         action = src.action[rows]
         action_mask = src.action_mask[rows] & valid[:, None]
         if self.normalizer is not None:
-            state = self.normalizer.normalize(state, emb, STATE, mask=state_mask)
+            state = self.normalizer.normalize(state, emb, OBS_STATE, mask=state_mask)
             action = self.normalizer.normalize(action, emb, ACTION, mask=action_mask)
         out: dict[str, Any] = {}
         rng = np.random.default_rng([self.config.seed, self.epoch, index]) if self.transform.train else None
@@ -358,23 +360,23 @@ class MixtureDataset(torch.utils.data.Dataset):
             img = self.decoder.frame(path, int(src.video_first[k][e]) + f, size=size)
             out[k] = self.transform(img, rng, wrist=is_wrist_camera(k))
         if self.batch_augment is not None:
-            out["augment_wrist"] = torch.tensor(self.wrist_cameras, dtype=torch.bool)
+            out[K.AUGMENT_WRIST] = torch.tensor(self.wrist_cameras, dtype=torch.bool)
         out.update(
             {
-                STATE: torch.from_numpy(np.ascontiguousarray(state, np.float32)),
-                STATE_MASK: torch.from_numpy(state_mask.copy()),
+                OBS_STATE: torch.from_numpy(np.ascontiguousarray(state, np.float32)),
+                OBS_STATE_MASK: torch.from_numpy(state_mask.copy()),
                 ACTION: torch.from_numpy(np.ascontiguousarray(action, np.float32)),
                 ACTION_MASK: torch.from_numpy(action_mask),
-                "action_is_pad": torch.from_numpy(~valid),
-                "task": src.task[e],
-                "embodiment": emb,
-                "embodiment_id": self.embodiments.index(emb),
-                "is_human": emb == "human",
-                "source": src.id,
-                "source_id": s,
-                "episode_index": int(src.episodes[e]),
-                "frame_index": f,
-                "index": index,
+                K.ACTION_IS_PAD: torch.from_numpy(~valid),
+                K.TASK: src.task[e],
+                K.EMBODIMENT: emb,
+                K.EMBODIMENT_ID: self.embodiments.index(emb),
+                K.IS_HUMAN: emb == "human",
+                K.SOURCE: src.id,
+                K.SOURCE_ID: s,
+                K.EPISODE_INDEX: int(src.episodes[e]),
+                K.FRAME_INDEX: f,
+                K.INDEX: index,
             }
         )
         if self.tokenizer is not None:

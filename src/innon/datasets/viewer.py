@@ -463,13 +463,15 @@ class EpisodeView:
 def log_episode(rec, root: Path, k: int, robot_assets: Path | None = None, with_robot: bool = True,
                 quality: int = JPEG_QUALITY) -> EpisodeView:  # fmt: skip
     """Everything of episode ``k`` of the unified dataset ``root`` into ``rec`` (see the module docstring)."""
-    from .lerobot import HEAD_IMAGE, KEYPOINTS, STATE, STATE_MASK, LeRobotDataset
+    from innon.space.keys import HEAD_IMAGE, KEYPOINTS, OBS_STATE, OBS_STATE_MASK
+
+    from .lerobot import LeRobotDataset
 
     rr = require_rerun()
     ds = LeRobotDataset(root)
     ep = ds.episode(k)
     fr = ds.frames(k)
-    state, mask = np.asarray(fr[STATE], np.float64), np.asarray(fr[STATE_MASK], bool)
+    state, mask = np.asarray(fr[OBS_STATE], np.float64), np.asarray(fr[OBS_STATE_MASK], bool)
     tl = Timeline(fr["timestamp"], fr.get("frame_index"))
     view = EpisodeView(k, len(tl), str(ep.get("embodiment", "")), str(ep.get("instruction", "")))
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)

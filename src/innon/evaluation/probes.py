@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from innon.space import keys as K
+
 # the second model probe of every variant: the discriminator's visual input without the state
 # latent (the state alone separates human from robot, see ``state`` below)
 VISUAL_PROBE = "disc_visual"
@@ -59,11 +61,9 @@ def trivial_features(
     for i in idx:
         s = ds[i]
         pix.append(float(s[key].float().mean()))
-        mask = s["observation.state_mask"].numpy()
-        state.append(
-            np.concatenate([np.where(mask, s["observation.state"].numpy(), 0.0), mask.astype(np.float32)])
-        )
-        labels.append(int(bool(s["is_human"])))
+        mask = s[K.OBS_STATE_MASK].numpy()
+        state.append(np.concatenate([np.where(mask, s[K.OBS_STATE].numpy(), 0.0), mask.astype(np.float32)]))
+        labels.append(int(bool(s[K.IS_HUMAN])))
         groups.append(f"{s['source']}/{s['episode_index']}")
     _, gid = np.unique(np.asarray(groups), return_inverse=True)
     from innon.space.layout import DIM, HEAD

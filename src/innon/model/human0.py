@@ -27,6 +27,7 @@ from torch import nn
 from transformers import GemmaConfig, GemmaModel, SiglipVisionConfig, SiglipVisionModel
 from transformers.models.gemma.modeling_gemma import apply_rotary_pos_emb, repeat_kv
 
+from innon.space import keys as K
 from innon.space.images import resize_with_pad  # the loader's and the server's, too
 
 from .config import Human0Config
@@ -304,14 +305,14 @@ class Human0(nn.Module):
 
     def embed_prefix(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """-> (embeddings (B, Lp, Wb), valid (B, Lp), visual tokens (B, Nv, Wb), visual valid (B, Nv))."""
-        images, image_masks = batch["images"], batch["image_masks"].bool()
+        images, image_masks = batch[K.IMAGES], batch[K.IMAGE_MASKS].bool()
         visual = self.embed_images(images)
         per_cam = visual.shape[1] // images.shape[1]
         visual_valid = image_masks.repeat_interleave(per_cam, dim=1)
         # transformers' Gemma embedding already multiplies by sqrt(width), as pi0 does
-        lang = self.language_model.embed_tokens(batch["tokens"]).to(visual.dtype)
+        lang = self.language_model.embed_tokens(batch[K.TOKENS]).to(visual.dtype)
         emb = torch.cat([visual, lang], dim=1)
-        pad = torch.cat([visual_valid, batch["token_mask"].bool()], dim=1)
+        pad = torch.cat([visual_valid, batch[K.TOKEN_MASK].bool()], dim=1)
         return emb, pad, visual, visual_valid
 
     def embed_state(self, state: torch.Tensor, state_mask: torch.Tensor | None) -> torch.Tensor:
@@ -442,7 +443,7 @@ class Human0(nn.Module):
 
     # ------------------------------------------------------------------ public API
     def _targets(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
-        actions, mask = batch["actions"], batch.get("action_mask")
+        actions, mask = batch[K.ACTIONS], batch.get(K.ACTION_MASK)
         if mask is None:
             mask = torch.ones_like(actions, dtype=torch.bool)
         if actions.shape[1] != self.cfg.action_horizon:
@@ -483,7 +484,7 @@ class Human0(nn.Module):
         x_t = t * noise + (1 - t) * actions
         u_t = noise - actions
         prefix, prefix_pad, visual, visual_valid = self.embed_prefix(batch)
-        state_latent = self.embed_state(batch["state"], batch.get("state_mask"))
+        state_latent = self.embed_state(batch[K.STATE], batch.get(K.STATE_MASK))
         v_t = self.velocity(prefix, prefix_pad, state_latent, x_t, time.float())
         w = mask.float()
         fm = ((v_t - u_t) ** 2 * w).sum() / w.sum().clamp_min(1.0)
@@ -491,12 +492,12 @@ class Human0(nn.Module):
         if self.discriminator is None:
             out["loss"] = fm
             return out
-        if "is_human" not in batch:
+        if K.IS_HUMAN not in batch:
             raise KeyError(
                 f"batch has no 'is_human' (B,) labels, needed by config {self.cfg.name}'s discriminator"
             )
         logits = self.discriminate(visual, visual_valid, state_latent)
-        d = embodiment_loss(logits, batch["is_human"])
+        d = embodiment_loss(logits, batch[K.IS_HUMAN])
         out.update(
             disc_loss=d["loss"],
             disc_loss_human=d["loss_human"],
@@ -541,7 +542,7 @@ class Human0(nn.Module):
         num_steps = num_steps or self.cfg.num_steps
         prefix, prefix_pad, _, _ = self.embed_prefix(batch)
         bsz = prefix.shape[0]
-        state_latent = self.embed_state(batch["state"], batch.get("state_mask"))
+        state_latent = self.embed_state(batch[K.STATE], batch.get(K.STATE_MASK))
         if noise is None:
             noise = torch.randn(bsz, self.cfg.action_horizon, self.cfg.action_dim, device=prefix.device)
         cache = self.prefix_cache(prefix, prefix_pad) if use_cache else None
@@ -561,7 +562,7 @@ class Human0(nn.Module):
         layer (it sees only the prefix and itself, so no actions are needed).
         """
         prefix, prefix_pad, visual, visual_valid = self.embed_prefix(batch)
-        state_latent = self.embed_state(batch["state"], batch.get("state_mask"))
+        state_latent = self.embed_state(batch[K.STATE], batch.get(K.STATE_MASK))
         bsz = prefix.shape[0]
         suffix = state_latent[:, None]
         pad = torch.cat([prefix_pad, prefix_pad.new_ones(bsz, 1)], 1)

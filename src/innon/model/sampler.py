@@ -31,10 +31,9 @@ from collections.abc import Callable
 
 import torch
 
-from .human0 import Human0, PrefixCache
+from innon.space import keys as K
 
-# the batch keys sampling reads (state_mask is optional)
-_KEYS = ("images", "image_masks", "tokens", "token_mask", "state", "state_mask")
+from .human0 import Human0, PrefixCache
 
 
 class Sampler:
@@ -70,7 +69,7 @@ class Sampler:
     def _prefix(self, inputs: dict[str, torch.Tensor]):
         m = self.model
         prefix, pad, _, _ = m.embed_prefix(inputs)
-        latent = m.embed_state(inputs["state"], inputs.get("state_mask"))
+        latent = m.embed_state(inputs[K.STATE], inputs.get(K.STATE_MASK))
         cache = m.prefix_cache(prefix, pad)
         return latent, tuple(cache.keys), tuple(cache.values), pad
 
@@ -91,13 +90,13 @@ class Sampler:
 
     def _inputs(self, batch: dict) -> dict[str, torch.Tensor]:
         dev = self.model.device
-        return {k: batch[k].to(dev) for k in _KEYS if k in batch}
+        return {k: batch[k].to(dev) for k in K.MODEL_INPUTS if k in batch}
 
     @torch.no_grad()
     def __call__(self, batch: dict, noise: torch.Tensor | None = None) -> torch.Tensor:
         """-> (B, H, action_dim) float32 actions in the normalised space, as ``sample_actions``."""
         inputs = self._inputs(batch)
-        bsz = inputs["images"].shape[0]
+        bsz = inputs[K.IMAGES].shape[0]
         cfg = self.model.cfg
         if noise is None:
             noise = torch.randn(bsz, cfg.action_horizon, cfg.action_dim, device=self.model.device)

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from innon.errors import UserError
+from innon.space import keys as K
 from innon.space.images import image_to_model
 from innon.space.layout import DIM
 
@@ -25,8 +26,8 @@ from .protocol import PolicyError
 
 NORMALIZER_FILE = "normalizer.json"
 SERVE_FILE = "serve.json"
-STATE_FEATURE = "observation.state"
-ACTION_FEATURE = "action"
+STATE_FEATURE = K.OBS_STATE  # the normaliser's feature names
+ACTION_FEATURE = K.ACTION
 
 
 class CheckpointError(UserError, ValueError):
@@ -110,14 +111,14 @@ class Human0Predictor:
         except PromptTooLongError as e:
             raise PolicyError(f"field 'prompt': {e}") from e
         return {
-            "images": torch.stack(frames)[None].to(dev, dt),
-            "image_masks": torch.tensor([present], device=dev),
-            "tokens": tokens.to(dev),
-            "token_mask": token_mask.to(dev),
-            "state": torch.from_numpy(np.where(mask, norm_state[0], 0.0).astype(np.float32))[None].to(
+            K.IMAGES: torch.stack(frames)[None].to(dev, dt),
+            K.IMAGE_MASKS: torch.tensor([present], device=dev),
+            K.TOKENS: tokens.to(dev),
+            K.TOKEN_MASK: token_mask.to(dev),
+            K.STATE: torch.from_numpy(np.where(mask, norm_state[0], 0.0).astype(np.float32))[None].to(
                 dev, dt
             ),
-            "state_mask": torch.from_numpy(mask.copy())[None].to(dev),
+            K.STATE_MASK: torch.from_numpy(mask.copy())[None].to(dev),
         }
 
     def __call__(self, images, prompt, state, mask, embodiment) -> np.ndarray:

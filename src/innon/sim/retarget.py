@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from innon.space.keys import OBS_STATE, OBS_STATE_MASK
 from innon.space.layout import DIM
 
 
@@ -78,10 +79,10 @@ def _dataset_episode(root: Path, episode: int) -> tuple[np.ndarray, np.ndarray]:
     if not 0 <= episode < ds.num_episodes:
         raise RetargetInputError(f"{root}: episode {episode} out of range (0..{ds.num_episodes - 1})")
     f = ds.frames(episode)
-    for key in ("observation.state", "observation.state_mask"):
+    for key in (OBS_STATE, OBS_STATE_MASK):
         if key not in f:
             raise RetargetInputError(f"{root} (episode {episode}): field '{key}' missing")
-    return np.asarray(f["observation.state"], np.float64), np.asarray(f["observation.state_mask"], bool)
+    return np.asarray(f[OBS_STATE], np.float64), np.asarray(f[OBS_STATE_MASK], bool)
 
 
 def retarget(robots: Sequence[Any], state: np.ndarray, mask: np.ndarray) -> dict[str, np.ndarray]:

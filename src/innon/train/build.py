@@ -9,6 +9,8 @@ from typing import Any
 
 from torch import nn
 
+from innon.space import keys as K
+
 from .recipes import DataSpec, ModelSpec, RecipeError, TrainRecipe
 
 
@@ -212,27 +214,25 @@ class ModelCollate:
     def __call__(self, samples: list[dict]) -> dict:
         import torch
 
-        from innon.datasets.lerobot import ACTION, ACTION_MASK, STATE, STATE_MASK
-
         b: dict[str, Any] = {
-            "images": torch.stack([torch.stack([s[k] for k in self.image_keys]) for s in samples]),
-            "image_masks": torch.ones(len(samples), len(self.image_keys), dtype=torch.bool),
+            K.IMAGES: torch.stack([torch.stack([s[k] for k in self.image_keys]) for s in samples]),
+            K.IMAGE_MASKS: torch.ones(len(samples), len(self.image_keys), dtype=torch.bool),
             # which cameras are wrist cameras (no crop/rotation in the batched augmentation)
-            "image_is_wrist": torch.tensor([self.wrist] * len(samples), dtype=torch.bool),
-            "state": torch.stack([s[STATE] for s in samples]),
-            "state_mask": torch.stack([s[STATE_MASK] for s in samples]),
-            "actions": torch.stack([s[ACTION] for s in samples]),
-            "action_mask": torch.stack([s[ACTION_MASK] for s in samples]),
-            "is_human": torch.tensor([bool(s["is_human"]) for s in samples]),
-            "embodiment_id": torch.tensor([int(s["embodiment_id"]) for s in samples]),
-            "index": torch.tensor([int(s["index"]) for s in samples]),
-            "task": [s["task"] for s in samples],
-            "embodiment": [s["embodiment"] for s in samples],
+            K.IMAGE_IS_WRIST: torch.tensor([self.wrist] * len(samples), dtype=torch.bool),
+            K.STATE: torch.stack([s[K.OBS_STATE] for s in samples]),
+            K.STATE_MASK: torch.stack([s[K.OBS_STATE_MASK] for s in samples]),
+            K.ACTIONS: torch.stack([s[K.ACTION] for s in samples]),
+            K.ACTION_MASK: torch.stack([s[K.ACTION_MASK] for s in samples]),
+            K.IS_HUMAN: torch.tensor([bool(s[K.IS_HUMAN]) for s in samples]),
+            K.EMBODIMENT_ID: torch.tensor([int(s[K.EMBODIMENT_ID]) for s in samples]),
+            K.INDEX: torch.tensor([int(s[K.INDEX]) for s in samples]),
+            K.TASK: [s[K.TASK] for s in samples],
+            K.EMBODIMENT: [s[K.EMBODIMENT] for s in samples],
         }
         if self.tokenize is not None:
             # training warns (once per distinct prompt) about a prompt longer than the model's limit
             kw = {"overflow": "warn"} if self._overflow_kw else {}
-            b["tokens"], b["token_mask"] = self.tokenize(b["task"], **kw)
+            b[K.TOKENS], b[K.TOKEN_MASK] = self.tokenize(b[K.TASK], **kw)
         return b
 
 
