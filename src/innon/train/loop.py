@@ -14,19 +14,22 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import inspect
 import json
 import math
 import time
 import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 import torch
 from torch import nn
+
+from innon.model.policy import Policy
+from innon.space import keys as K
 
 from . import checkpoint as ckpt
 from .dist import DistInfo, all_reduce_mean, barrier, init_distributed, no_sync, unwrap, wrap_model
@@ -53,7 +56,7 @@ class TrainData:
     collate: Callable[[list[dict]], dict[str, Any]]
     normalizer: Any = None  # has .save(path); copied into every checkpoint
     description: str = ""
-    # pi0 augmentation to apply to each micro-batch's "images" on the device (None: the loader did
+    # pi0 augmentation to apply to each micro-batch's images (keys.IMAGES) on the device (None: the loader did
     # it or it is off); an innon.datasets.transforms.AugmentConfig
     augment: Any = None
 
@@ -85,13 +88,13 @@ def sample_noise_time(
 
 
 def augment_images(batch: dict[str, Any], cfg, seed: int, step: int, positions: Sequence[int]) -> None:
-    """pi0's augmentation of the batch's ``images`` (B, ncam, 3, H, W) in place of the dict entry,
-    on their device, each sample's draws from (seed, step, global position)."""
+    """pi0's augmentation of the batch's images (``keys.IMAGES``, (B, ncam, 3, H, W)) in place of the
+    dict entry, on their device, each sample's draws from (seed, step, global position)."""
     from innon.datasets.transforms import augment_batch, augment_params_for
 
-    images = batch["images"]
+    images = batch[K.IMAGES]
     params = augment_params_for(seed, step, positions, images.shape[1], cfg)
-    batch["images"] = augment_batch(images, cfg=cfg, wrist=batch.get("image_is_wrist"), params=params)
+    batch[K.IMAGES] = augment_batch(images, cfg=cfg, wrist=batch.get(K.IMAGE_IS_WRIST), params=params)
 
 
 def _to_device(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]:
@@ -182,14 +185,15 @@ class _FlatPlan:
                 yield ids
 
 
-def _loss_kwargs(model: nn.Module) -> set[str]:
-    fn = getattr(model, "compute_loss", None)
-    if fn is None:
-        raise TypeError(f"{type(model).__name__} has no compute_loss(batch) -> dict(loss, ...)")
-    try:
-        return set(inspect.signature(fn).parameters)
-    except (TypeError, ValueError):
-        return set()
+def as_policy(model: nn.Module) -> Policy:
+    """``model``, checked to be an `innon.model.Policy` (compute_loss, sample_actions, set_step, cfg)."""
+    if not isinstance(model, Policy):
+        members = ("cfg", "compute_loss", "sample_actions", "set_step")
+        missing = [m for m in members if not hasattr(model, m)]
+        raise TypeError(
+            f"{type(model).__name__} is not an innon.model.Policy: it has no {', '.join(missing)}"
+        )
+    return model
 
 
 def _call_loss(
@@ -220,31 +224,35 @@ class StepSpec:
 
     recipe: TrainRecipe
     info: DistInfo
+    horizon: int  # the model's action chunk and width: the flow-matching noise's shape
+    action_dim: int
     augment: Any = None  # TrainData.augment
-    loss_kw: frozenset = frozenset()  # the parameters of the model's compute_loss
-    horizon: int | None = None
-    action_dim: int | None = None
     via_forward: bool = False  # call compute_loss through the (DDP / FSDP2) wrapper's forward
     bf16: bool = False
     extra_disc: int = 0  # discriminator-only updates after the joint step
+    disc_weight: float = 0.0  # L = L_FM + disc_weight * L_D
 
     @classmethod
     def for_model(
         cls, model: nn.Module, wrapped: nn.Module, recipe: TrainRecipe, info: DistInfo, augment=None
     ):
-        mcfg = getattr(model, "cfg", None) or getattr(model, "config", None)
-        extra = recipe.model.disc_steps - 1 if getattr(model, "discriminator", None) is not None else 0
+        cfg = as_policy(model).cfg
         return cls(
             recipe=recipe,
             info=info,
+            horizon=cfg.action_horizon,
+            action_dim=cfg.action_dim,
             augment=augment,
-            loss_kw=frozenset(_loss_kwargs(model)),
-            horizon=getattr(mcfg, "action_horizon", None),
-            action_dim=getattr(mcfg, "action_dim", None),
             via_forward=wrapped is not model or recipe.parallel == "fsdp",
             bf16=_autocast(info, recipe)[1],
-            extra_disc=extra,
+            extra_disc=_extra_disc_steps(model, recipe),
+            disc_weight=float(cfg.discriminator.loss_weight),
         )
+
+
+def _extra_disc_steps(model: Policy, recipe: TrainRecipe) -> int:
+    """k - 1 discriminator-only updates per step for ``model.disc_steps = k`` (0 without a discriminator)."""
+    return recipe.model.disc_steps - 1 if model.cfg.discriminator.enabled else 0
 
 
 def accumulate_gradients(
@@ -265,34 +273,25 @@ def accumulate_gradients(
     )
     sums: dict[str, float] = {}
     disc_batches: list = []
-    counts = [float(b["action_mask"].sum()) if "action_mask" in b else 0.0 for b, _ in micro]
-    humans = [float(b["is_human"].sum()) if "is_human" in b else 0.0 for b, _ in micro]
-    robots = [float(len(b["is_human"])) - h if "is_human" in b else 0.0 for (b, _), h in zip(micro, humans)]
+    counts = [float(b[K.ACTION_MASK].sum()) if K.ACTION_MASK in b else 0.0 for b, _ in micro]
+    humans = [float(b[K.IS_HUMAN].sum()) if K.IS_HUMAN in b else 0.0 for b, _ in micro]
+    robots = [float(len(b[K.IS_HUMAN])) - h if K.IS_HUMAN in b else 0.0 for (b, _), h in zip(micro, humans)]
     glob = all_reduce_mean({"n": sum(counts), "h": sum(humans), "r": sum(robots)}, info)
     total, n_h, n_r = (glob[k] * info.world_size for k in ("n", "h", "r"))
     parts = len(micro) * info.world_size
-    dcfg = getattr(getattr(model, "cfg", None), "discriminator", None)
-    disc_weight = float(dcfg.loss_weight) if dcfg is not None else 0.0
     for a, (batch, pos) in enumerate(micro):
         batch = _to_device(batch, info.device)
-        if spec.augment is not None and "images" in batch:
+        if spec.augment is not None and K.IMAGES in batch:
             augment_images(batch, spec.augment, recipe.seed, step, pos)
-        kw: dict[str, Any] = {}
-        if spec.horizon and spec.action_dim and "noise" in spec.loss_kw:
-            noise, tt = sample_noise_time(recipe.seed, step, pos, spec.horizon, spec.action_dim)
-            kw["noise"] = noise.to(info.device)
-            if "time" in spec.loss_kw:
-                kw["time"] = tt.to(info.device)
-        if "step" in spec.loss_kw:
-            kw["step"] = step
-        elif hasattr(model, "set_step"):  # the GRL coefficient's ramp over the run
-            model.set_step(step, recipe.steps)
+        noise, tt = sample_noise_time(recipe.seed, step, pos, spec.horizon, spec.action_dim)
+        kw: dict[str, Any] = {"noise": noise.to(info.device), "time": tt.to(info.device)}
+        model.set_step(step, recipe.steps)  # the GRL coefficient's ramp over the run
         if spec.extra_disc:
             kw["keep_disc_inputs"] = True
         with no_sync(wrapped, recipe.parallel, a < len(micro) - 1), autocast:
             out_d = dict(_call_loss(model, wrapped, batch, kw, spec.via_forward))
             if spec.extra_disc:
-                disc_batches.append((out_d.pop("disc_inputs"), batch["is_human"]))
+                disc_batches.append((out_d.pop("disc_inputs"), batch[K.IS_HUMAN]))
             if "fm_loss" in out_d and total > 0:
                 scale = counts[a] * parts / total
                 out_d["loss"] = out_d["loss"] + out_d["fm_loss"] * (scale - 1.0)
@@ -301,7 +300,7 @@ def accumulate_gradients(
                 sh = humans[a] * parts / n_h if n_h > 0 else 0.0
                 sr = robots[a] * parts / n_r if n_r > 0 else 0.0
                 d = out_d.pop("disc_loss_human") * sh + out_d.pop("disc_loss_robot") * sr
-                out_d["loss"] = out_d["loss"] + disc_weight * (d - out_d["disc_loss"])
+                out_d["loss"] = out_d["loss"] + spec.disc_weight * (d - out_d["disc_loss"])
                 out_d["disc_loss"] = d
             loss = out_d["loss"] / len(micro)
         loss.backward()
@@ -428,18 +427,64 @@ def train(
     info: DistInfo | None = None,
     stop_after: int | None = None,
 ) -> TrainResult:
-    """Train ``recipe``. ``model``/``data`` default to what the recipe builds (innon.model, innon.datasets).
+    """Train ``recipe``. ``model``/``data`` default to what the recipe builds (innon.model, innon.datasets);
+    a given model must be an `innon.model.Policy`.
 
     ``stop_after``: return after this many steps of this call (tests, benchmarks).
     """
-    from .build import build_data, build_model, mixture_for, mixture_has_human, mixture_tasks, prepare_model
-
     info = info or init_distributed()
     recipe.check(info.world_size)
     if recipe.cpu_threads > 0 and info.device.type == "cpu":
         torch.set_num_threads(recipe.cpu_threads)
+    recipe, model, data = _build(recipe, model, data, info)
+    run = _Run.create(recipe, model, data, info)
     out = run_dir(recipe)
     ck_root = out / "checkpoints"
+    start, history = _resume(run, ck_root)
+
+    logger = Logger(recipe, out, info)
+    if info.is_main:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "recipe.json").write_text(recipe.to_json())
+    end = recipe.steps if stop_after is None else min(recipe.steps, start + stop_after)
+    if info.is_main and (run.accum > 1 or info.distributed):
+        print(
+            f"train {recipe.label}: global batch {recipe.batch_size} = {info.world_size} process(es) x "
+            f"{run.accum} micro-batch(es) x {recipe.batch_size // (info.world_size * run.accum)}"
+        )
+    batches = _StepBatches(data.stream, start, end, recipe.batch_size, info, run.accum)
+    loader = _Loader(data, batches, recipe.data.num_workers)
+    if info.device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(info.device)
+    progress = _Progress(recipe, info, logger, start, history)
+    last_ck = None
+    for step, micro in loader:
+        cur = step + 1
+        progress.record(cur, run.step(step, micro))
+        if cur % recipe.save_every == 0 or cur == recipe.steps:
+            last_ck = run.save(ck_root, cur, batches.state_after[step], progress.metrics, progress.history)
+    el = progress.close()
+    peak = torch.cuda.max_memory_allocated(info.device) / 2**30 if info.device.type == "cuda" else None
+    done = progress.done
+    return TrainResult(
+        out_dir=out,
+        step=start + done,
+        metrics=progress.metrics,
+        history=progress.history,
+        checkpoint=last_ck,
+        steps_per_s=done / el if el > 0 else 0.0,
+        samples_per_s=done * recipe.batch_size / el if el > 0 else 0.0,
+        peak_memory_gb=peak,
+    )
+
+
+def _build(
+    recipe: TrainRecipe, model: nn.Module | None, data: TrainData | None, info: DistInfo
+) -> tuple[TrainRecipe, Policy, TrainData]:
+    """The run's recipe, model and data: the model and data the recipe names unless given (same
+    initial weights on every rank), the discriminator switched off when the data hold no human."""
+    from .build import build_data, build_model, mixture_for, mixture_has_human, mixture_tasks, prepare_model
+
     mix = mixture_for(recipe.data) if data is None else None
     if mix is not None and recipe.model.discriminator and not mixture_has_human(mix):
         # the discriminator has nothing to tell apart: train (and save) the model without one
@@ -454,94 +499,68 @@ def train(
     np.random.seed(recipe.seed)
     if model is None:
         model = build_model(recipe.model)
-    model = prepare_model(model, recipe.model)
+    policy = as_policy(prepare_model(model, recipe.model))
     if data is None:
-        if hasattr(model, "fit_vocabulary"):
+        if hasattr(policy, "fit_vocabulary"):
             # a word-level tokenizer learns the training tasks' words (saved with every checkpoint)
-            new = model.fit_vocabulary(mixture_tasks(mix))
+            new = policy.fit_vocabulary(mixture_tasks(mix))
             if new and info.is_main:
                 print(f"train {recipe.label}: {len(new)} words added to the vocabulary")
-        data = build_data(recipe, model, rank=info.rank, world_size=info.world_size, mixture=mix)
-    model.to(info.device)
-    model.train()
-    autocast, bf16 = _autocast(info, recipe)
-    accum = recipe.accumulation(info.world_size)
-    _install_forward(model)
-    wrapped = wrap_model(model, info, recipe.parallel, bf16)
-    disc_scale = recipe.model.disc_lr / recipe.optim.lr if recipe.model.disc_lr > 0 else 1.0
-    opt = build_optimizer(wrapped, recipe.optim, disc_lr_scale=disc_scale)
-    # k > 1 discriminator updates per step: the model keeps its discriminator's inputs for them
-    extra_disc = recipe.model.disc_steps - 1 if getattr(model, "discriminator", None) is not None else 0
-    if extra_disc and "keep_disc_inputs" not in _loss_kwargs(model):
-        raise TypeError(f"{type(model).__name__}.compute_loss has no keep_disc_inputs: model.disc_steps > 1")
-    disc_params = (
-        [p for n, p in model.named_parameters() if p.requires_grad and is_discriminator_param(n)]
-        if extra_disc
-        else []
-    )
-    ema = EMA(model, recipe.optim.ema_decay) if recipe.optim.ema_decay > 0 else None
-    spec = StepSpec.for_model(model, wrapped, recipe, info, augment=data.augment)
-    mcfg = getattr(model, "cfg", None) or getattr(model, "config", None)
+        data = build_data(recipe, policy, rank=info.rank, world_size=info.world_size, mixture=mix)
+    return recipe, policy, data
 
-    start = 0
-    history: list[dict[str, float]] = []
-    latest, skipped = ckpt.latest_usable_checkpoint(ck_root) if recipe.resume else (None, [])
-    if info.is_main:
-        for bad, why in skipped:  # e.g. truncated by a full disk: fall back to the previous one
-            print(f"--resume: {bad.name} is unusable ({why}); falling back to the previous checkpoint")
-    if recipe.resume and latest is None and info.is_main:
-        print(f"--resume: no usable checkpoint under {ck_root}, starting from step 0")
-    if latest is not None:
-        st = ckpt.read_checkpoint(latest, info.rank)
-        _load_states(wrapped, opt, latest, st.get("optimizer"), recipe.parallel, info.device)
-        if ema is not None:
-            ema.load_state_dict(ckpt.load_weights(latest / "ema.safetensors"))
-        ts = st["trainer_state"]
-        data.stream.load_state_dict(ts["sampler"])
-        start = int(ts["step"])
-        history = list(ts.get("history", []))
-        ckpt.set_rng_state(st["rng"])
-        if info.is_main:
-            print(f"resumed from {latest} at step {start}")
-    else:
-        torch.manual_seed(recipe.seed * 1000 + info.rank)
-        np.random.seed(recipe.seed * 1000 + info.rank)
 
-    logger = Logger(recipe, out, info)
-    if info.is_main:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "recipe.json").write_text(recipe.to_json())
-    end = recipe.steps if stop_after is None else min(recipe.steps, start + stop_after)
-    if info.is_main and (accum > 1 or info.distributed):
-        print(
-            f"train {recipe.label}: global batch {recipe.batch_size} = {info.world_size} process(es) x "
-            f"{accum} micro-batch(es) x {recipe.batch_size // (info.world_size * accum)}"
+@dataclass
+class _Run:
+    """One process's model, its (DDP / FSDP2) wrapper, the optimiser and EMA: what a step updates
+    and a checkpoint stores."""
+
+    recipe: TrainRecipe
+    info: DistInfo
+    model: Any  # the Policy (an nn.Module)
+    wrapped: nn.Module
+    opt: torch.optim.Optimizer
+    ema: EMA | None
+    spec: StepSpec
+    data: TrainData
+    accum: int
+    autocast: Any
+    disc_params: list = field(default_factory=list)  # the discriminator's, for extra_disc updates
+
+    @classmethod
+    def create(cls, recipe: TrainRecipe, model: Policy, data: TrainData, info: DistInfo) -> _Run:
+        model.to(info.device)
+        model.train()
+        autocast, bf16 = _autocast(info, recipe)
+        accum = recipe.accumulation(info.world_size)
+        _install_forward(model)
+        wrapped = wrap_model(model, info, recipe.parallel, bf16)
+        disc_scale = recipe.model.disc_lr / recipe.optim.lr if recipe.model.disc_lr > 0 else 1.0
+        opt = build_optimizer(wrapped, recipe.optim, disc_lr_scale=disc_scale)
+        # k > 1 discriminator updates per step: the model keeps its discriminator's inputs for them
+        extra_disc = _extra_disc_steps(model, recipe)
+        disc_params = (
+            [p for n, p in model.named_parameters() if p.requires_grad and is_discriminator_param(n)]
+            if extra_disc
+            else []
         )
-    batches = _StepBatches(data.stream, start, end, recipe.batch_size, info, accum)
-    loader = _Loader(data, batches, recipe.data.num_workers)
-    pbar = None
-    if info.is_main and recipe.progress:
-        from tqdm import tqdm
+        ema = EMA(model, recipe.optim.ema_decay) if recipe.optim.ema_decay > 0 else None
+        spec = StepSpec.for_model(model, wrapped, recipe, info, augment=data.augment)
+        return cls(recipe, info, model, wrapped, opt, ema, spec, data, accum, autocast, disc_params)
 
-        pbar = tqdm(
-            total=recipe.steps, initial=start, desc=f"train {recipe.label}", unit="step", dynamic_ncols=True
-        )
-    params = [p for p in wrapped.parameters() if p.requires_grad]
-    if info.device.type == "cuda":
-        torch.cuda.reset_peak_memory_stats(info.device)
-    t0 = time.perf_counter()
-    done = 0
-    metrics: dict[str, float] = {}
-    window: dict[str, list[float]] = {}
-    last_ck = None
-    # Human0 checkpoints stay loadable with Human0.from_pretrained: its own files, plus ours
-    can_save = recipe.parallel != "fsdp" and hasattr(model, "save_pretrained") and recipe.model.lora_rank == 0
-    cfg_json = _config_json(mcfg)
-    for step, micro in loader:
+    @cached_property
+    def params(self) -> list[torch.Tensor]:
+        """The trainable parameters (taken once the resumed states are loaded)."""
+        return [p for p in self.wrapped.parameters() if p.requires_grad]
+
+    def step(self, step: int, micro: list) -> dict[str, float]:
+        """One optimiser step on this rank's micro-batches ``[(batch, global positions), ...]`` ->
+        the step's metrics, averaged over ranks (with ``lr`` and ``grad_norm``)."""
+        recipe, info, opt = self.recipe, self.info, self.opt
         lr = lr_at(step, recipe.optim, recipe.total_decay_steps)
         set_lr(opt, lr)
-        sums, disc_batches = accumulate_gradients(model, wrapped, micro, step, spec)
-        gnorm = torch.nn.utils.clip_grad_norm_(params, recipe.optim.clip_norm)
+        sums, disc_batches = accumulate_gradients(self.model, self.wrapped, micro, step, self.spec)
+        gnorm = torch.nn.utils.clip_grad_norm_(self.params, recipe.optim.clip_norm)
         gnorm = float(gnorm.full_tensor() if hasattr(gnorm, "full_tensor") else gnorm)
         if not math.isfinite(gnorm):
             if info.is_main:
@@ -550,80 +569,155 @@ def train(
         else:
             opt.step()
             opt.zero_grad(set_to_none=True)
-            if extra_disc:
+            if self.spec.extra_disc:
                 sums["disc_extra_loss"] = _discriminator_steps(
-                    model, opt, disc_params, disc_batches, extra_disc, recipe, info, autocast
+                    self.model,
+                    opt,
+                    self.disc_params,
+                    disc_batches,
+                    self.spec.extra_disc,
+                    recipe,
+                    info,
+                    self.autocast,
                 )
-            if ema is not None:
-                ema.update(model)
+            if self.ema is not None:
+                self.ema.update(self.model)
         disc_batches.clear()
         sums = all_reduce_mean(sums, info)
         sums.update(lr=lr, grad_norm=gnorm)
-        for k, v in sums.items():
-            window.setdefault(k, []).append(v)
-        done += 1
-        cur = step + 1
-        if cur % recipe.log_every == 0 or cur == recipe.steps:
-            metrics = {k: float(np.mean(v)) for k, v in window.items()}
-            window = {}
-            if "disc_loss" in metrics and metrics.get("disc_chance", 0) > 0:
-                # 1.0: the discriminator does no better than D = 0.5 (ln 2 per class); < 1: it wins
-                metrics["disc_loss_vs_chance"] = metrics["disc_loss"] / metrics["disc_chance"]
-            el = time.perf_counter() - t0
-            metrics["steps_per_s"] = done / el
-            metrics["samples_per_s"] = done * recipe.batch_size / el
-            history.append({"step": cur, **metrics})
-            logger.log(cur, metrics)
-            if pbar is not None:
-                post = {"loss": f"{metrics.get('loss', float('nan')):.4f}"}
-                if "disc_bal_acc" in metrics:  # only a model with a discriminator logs these
-                    post["disc_bal_acc"] = f"{metrics['disc_bal_acc']:.2f}"
-                    post["L_D/chance"] = f"{metrics.get('disc_loss_vs_chance', float('nan')):.2f}"
-                post["samples/s"] = f"{metrics['samples_per_s']:.1f}"
-                pbar.set_postfix(post, refresh=False)
-        if pbar is not None:
-            pbar.update(1)
-        if cur % recipe.save_every == 0 or cur == recipe.steps:
-            last_ck = ckpt.write_checkpoint(
-                ck_root,
-                cur,
-                rank=info.rank,
-                model_state=_model_state(wrapped, info, recipe.parallel) if not can_save else None,
-                write_model=(lambda d: model.save_pretrained(d))
-                if can_save
-                else (lambda d: _tokenizer_files(model, d)),
-                ema_state=ema.state_dict() if ema is not None else None,
-                optimizer_state=_optim_state(wrapped, opt, recipe.parallel),
-                trainer_state={
-                    "step": cur,
-                    "sampler": batches.state_after[step],
-                    "metrics": metrics,
-                    "history": history,
-                    "world_size": info.world_size,
-                },
-                config_json=cfg_json,
-                recipe_json=recipe.to_json(),
-                normalizer=data.normalizer,
-                barrier=lambda: barrier(info),
-                keep_last=recipe.keep_last,
+        return sums
+
+    def load(self, path: Path) -> dict:
+        """Model, optimiser and EMA states from checkpoint ``path`` -> its trainer state and RNG."""
+        st = ckpt.read_checkpoint(path, self.info.rank)
+        _load_states(
+            self.wrapped, self.opt, path, st.get("optimizer"), self.recipe.parallel, self.info.device
+        )
+        if self.ema is not None:
+            self.ema.load_state_dict(ckpt.load_weights(path / "ema.safetensors"))
+        return st
+
+    def save(self, ck_root: Path, cur: int, sampler: dict, metrics: dict, history: list) -> Path:
+        """Checkpoint ``ck_root/<cur>`` (all ranks take part; rank 0 writes the shared files)."""
+        recipe, info, model = self.recipe, self.info, self.model
+        # Human0 checkpoints stay loadable with Human0.from_pretrained: its own files, plus ours
+        can_save = (
+            recipe.parallel != "fsdp" and hasattr(model, "save_pretrained") and recipe.model.lora_rank == 0
+        )
+        return ckpt.write_checkpoint(
+            ck_root,
+            cur,
+            rank=info.rank,
+            model_state=_model_state(self.wrapped, info, recipe.parallel) if not can_save else None,
+            write_model=(lambda d: model.save_pretrained(d))
+            if can_save
+            else (lambda d: _tokenizer_files(model, d)),
+            ema_state=self.ema.state_dict() if self.ema is not None else None,
+            optimizer_state=_optim_state(self.wrapped, self.opt, recipe.parallel),
+            trainer_state={
+                "step": cur,
+                "sampler": sampler,
+                "metrics": metrics,
+                "history": history,
+                "world_size": info.world_size,
+            },
+            config_json=_config_json(model.cfg),
+            recipe_json=recipe.to_json(),
+            normalizer=self.data.normalizer,
+            barrier=lambda: barrier(info),
+            keep_last=recipe.keep_last,
+        )
+
+
+def _resume(run: _Run, ck_root: Path) -> tuple[int, list[dict[str, float]]]:
+    """With ``--resume``, the run's states from the newest usable checkpoint under ``ck_root``
+    (index stream, step, history, RNG); else the per-rank seeds. -> (first step, history)."""
+    recipe, info = run.recipe, run.info
+    latest, skipped = ckpt.latest_usable_checkpoint(ck_root) if recipe.resume else (None, [])
+    if info.is_main:
+        for bad, why in skipped:  # e.g. truncated by a full disk: fall back to the previous one
+            print(f"--resume: {bad.name} is unusable ({why}); falling back to the previous checkpoint")
+    if recipe.resume and latest is None and info.is_main:
+        print(f"--resume: no usable checkpoint under {ck_root}, starting from step 0")
+    if latest is None:
+        torch.manual_seed(recipe.seed * 1000 + info.rank)
+        np.random.seed(recipe.seed * 1000 + info.rank)
+        return 0, []
+    st = run.load(latest)
+    ts = st["trainer_state"]
+    run.data.stream.load_state_dict(ts["sampler"])
+    start = int(ts["step"])
+    history = list(ts.get("history", []))
+    ckpt.set_rng_state(st["rng"])
+    if info.is_main:
+        print(f"resumed from {latest} at step {start}")
+    return start, history
+
+
+class _Progress:
+    """The steps' metrics: averaged over each ``log_every`` window into a log line (`Logger`) and
+    the run's history, and the progress bar (rank 0)."""
+
+    def __init__(
+        self, recipe: TrainRecipe, info: DistInfo, logger: Logger, start: int, history: list[dict[str, float]]
+    ):
+        self.recipe, self.logger, self.history = recipe, logger, history
+        self.metrics: dict[str, float] = {}  # the last log line's
+        self.window: dict[str, list[float]] = {}  # the steps since
+        self.done = 0
+        self.pbar = None
+        if info.is_main and recipe.progress:
+            from tqdm import tqdm
+
+            self.pbar = tqdm(
+                total=recipe.steps,
+                initial=start,
+                desc=f"train {recipe.label}",
+                unit="step",
+                dynamic_ncols=True,
             )
-    el = time.perf_counter() - t0
-    if pbar is not None:
-        pbar.close()
-    logger.close()
-    if window:  # steps since the last log line
-        metrics = {**metrics, **{k: float(np.mean(v)) for k, v in window.items()}}
-    peak = torch.cuda.max_memory_allocated(info.device) / 2**30 if info.device.type == "cuda" else None
-    return TrainResult(
-        out_dir=out,
-        step=start + done,
-        metrics=metrics,
-        history=history,
-        checkpoint=last_ck,
-        steps_per_s=done / el if el > 0 else 0.0,
-        samples_per_s=done * recipe.batch_size / el if el > 0 else 0.0,
-        peak_memory_gb=peak,
-    )
+        self.t0 = time.perf_counter()
+
+    def record(self, cur: int, sums: Mapping[str, float]) -> None:
+        """Step ``cur - 1``'s metrics; the log line when ``cur`` is due."""
+        for k, v in sums.items():
+            self.window.setdefault(k, []).append(v)
+        self.done += 1
+        if cur % self.recipe.log_every == 0 or cur == self.recipe.steps:
+            self._log(cur)
+        if self.pbar is not None:
+            self.pbar.update(1)
+
+    def _log(self, cur: int) -> None:
+        metrics = {k: float(np.mean(v)) for k, v in self.window.items()}
+        self.window = {}
+        if "disc_loss" in metrics and metrics.get("disc_chance", 0) > 0:
+            # 1.0: the discriminator does no better than D = 0.5 (ln 2 per class); < 1: it wins
+            metrics["disc_loss_vs_chance"] = metrics["disc_loss"] / metrics["disc_chance"]
+        el = time.perf_counter() - self.t0
+        metrics["steps_per_s"] = self.done / el
+        metrics["samples_per_s"] = self.done * self.recipe.batch_size / el
+        self.metrics = metrics
+        self.history.append({"step": cur, **metrics})
+        self.logger.log(cur, metrics)
+        if self.pbar is not None:
+            post = {"loss": f"{metrics.get('loss', float('nan')):.4f}"}
+            if "disc_bal_acc" in metrics:  # only a model with a discriminator logs these
+                post["disc_bal_acc"] = f"{metrics['disc_bal_acc']:.2f}"
+                post["L_D/chance"] = f"{metrics.get('disc_loss_vs_chance', float('nan')):.2f}"
+            post["samples/s"] = f"{metrics['samples_per_s']:.1f}"
+            self.pbar.set_postfix(post, refresh=False)
+
+    def close(self) -> float:
+        """Close the bar and the logs; the steps since the last log line join ``metrics`` -> the
+        seconds since the first step."""
+        el = time.perf_counter() - self.t0
+        if self.pbar is not None:
+            self.pbar.close()
+        self.logger.close()
+        if self.window:
+            self.metrics = {**self.metrics, **{k: float(np.mean(v)) for k, v in self.window.items()}}
+        return el
 
 
 def _discriminator_steps(
