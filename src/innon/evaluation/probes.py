@@ -64,7 +64,7 @@ def trivial_features(
         mask = s[K.OBS_STATE_MASK].numpy()
         state.append(np.concatenate([np.where(mask, s[K.OBS_STATE].numpy(), 0.0), mask.astype(np.float32)]))
         labels.append(int(bool(s[K.IS_HUMAN])))
-        groups.append(f"{s['source']}/{s['episode_index']}")
+        groups.append(f"{s[K.SOURCE]}/{s[K.EPISODE_INDEX]}")
     _, gid = np.unique(np.asarray(groups), return_inverse=True)
     from innon.space.layout import DIM, HEAD
 
