@@ -4,6 +4,7 @@
   another (at the top of a module or inside a function, absolute or relative) is one the table
   allows; `innon.cli` is imported for its `command`/`arg` decorators only.
 - One export style: a stage's `__init__` exports through `innon._lazy.lazy_exports` only.
+- The batch's keys are spelled once (`innon.space.keys`): its producers and consumers use no literal.
 """
 
 from __future__ import annotations
@@ -164,3 +165,71 @@ def test_stage_inits_export_lazily():
         if any(isinstance(n, ast.ImportFrom) for n in tree.body) and "lazy_exports(" not in f.read_text():
             bad.append(f"{rel}: exports without lazy_exports")
     assert not bad, "\n".join(bad)
+
+
+# the modules on either side of the batch boundary: they name a sample's or a batch's keys only
+# through innon.space.keys (other dicts, e.g. the server's wire reply or a stats file, are not batches)
+BATCH_MODULES = (
+    "model",
+    "train",
+    "analysis",
+    "datasets/loader.py",
+    "datasets/viewer.py",
+    "serve/checkpoint.py",
+)
+NOT_BATCH_KEYS = {("datasets/loader.py", "state")}  # the statistics file's "state" entry
+
+
+def literal_keys(source: str, watch: set[str]) -> list[tuple[int, str]]:
+    """(line, key) of every literal in ``watch`` used as a dict key: ``d["k"]``, ``d.get("k")``,
+    ``"k" in d``, ``{"k": ...}``."""
+    out = []
+    for node in ast.walk(ast.parse(source)):
+        lits: list = []
+        if isinstance(node, ast.Subscript) and isinstance(node.slice, ast.Constant):
+            lits = [node.slice]
+        elif (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Attribute)
+            and node.func.attr in ("get", "pop")
+        ):
+            lits = node.args[:1]
+        elif isinstance(node, ast.Compare) and isinstance(node.ops[0], ast.In | ast.NotIn):
+            lits = [node.left]
+        elif isinstance(node, ast.Dict):
+            lits = [k for k in node.keys if k is not None]
+        out += [(n.lineno, n.value) for n in lits if isinstance(n, ast.Constant) and n.value in watch]
+    return out
+
+
+def test_batch_keys_are_spelled_once():
+    from innon.space import keys
+
+    # the features and the batch's own keys (labels such as "embodiment" or "source" are also
+    # the names of episode columns, which are not samples)
+    generic = {
+        keys.TASK,
+        keys.EMBODIMENT,
+        keys.INDEX,
+        keys.SOURCE,
+        keys.SOURCE_ID,
+        keys.EPISODE_INDEX,
+        keys.FRAME_INDEX,
+    }
+    watch = {v for k, v in vars(keys).items() if k.isupper() and isinstance(v, str)} - generic
+    assert {"observation.state", "images", "actions", "is_human"} <= watch
+    files = [
+        f
+        for m in BATCH_MODULES
+        for f in ([PACKAGE / m] if m.endswith(".py") else sorted((PACKAGE / m).rglob("*.py")))
+    ]
+    bad = [
+        f"{f.relative_to(PACKAGE)}:{line}: {key!r} (use innon.space.keys)"
+        for f in files
+        for line, key in literal_keys(f.read_text(), watch)
+        if (f.relative_to(PACKAGE).as_posix(), key) not in NOT_BATCH_KEYS
+    ]
+    assert not bad, "\n".join(bad)
+    # the checker itself
+    src = 'b["state"]; b.get("actions"); "images" in b; {"is_human": 1}; b["other"]; b[keys.STATE]'
+    assert [k for _, k in literal_keys(src, watch)] == ["state", "actions", "images", "is_human"]
