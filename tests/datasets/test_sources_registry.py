@@ -35,8 +35,14 @@ def test_a_source_module_is_found_without_importing_it(tmp_path):
         '    """Convert other\n\n    recordings."""\n\n    name = "other"\n\n    @property\n'
         "    def x(self):\n        return 1\n"
     )
+    # a class statement over several lines, a method first: the whole module is parsed
+    (tmp_path / "wide.py").write_text(
+        'class WideSource(\n    object,\n):\n    """Convert wide."""\n\n    name = "wide"\n'
+        "\n\nclass First:\n    def f(self):\n        pass\n"
+    )
     found = scan(tmp_path, "pkg")
-    assert list(found) == ["mine", "other"]
+    assert list(found) == ["mine", "other", "wide"]
+    assert found["wide"].help == "Convert wide."
     assert (found["mine"].module, found["mine"].cls, found["mine"].help) == (
         "pkg.mine",
         "MineSource",

@@ -46,13 +46,27 @@ def _declared_name(node: ast.ClassDef) -> str | None:
     return None
 
 
+def _class_heads(path: Path) -> list[ast.stmt]:
+    """The top-level classes of a module, each parsed up to its first method (the whole module
+    when a head does not stand on its own: a class statement over several lines, say)."""
+    text = path.read_text()
+    heads = list(_CLASS_HEAD.finditer(text))
+    if len(heads) == len(re.findall(r"^class\b", text, re.M)):
+        try:
+            # "pass" closes a head that has no statement before its first method
+            return [ast.parse(m.group(0) + "    pass\n", str(path)).body[0] for m in heads]
+        except SyntaxError:
+            pass
+    return [n for n in ast.parse(text, str(path)).body if isinstance(n, ast.ClassDef)]
+
+
 def scan(folder: Path, package: str) -> dict[str, SourceEntry]:
     """{name: entry} of every source module in ``folder`` (the modules of ``package``), sorted by name."""
     found: dict[str, SourceEntry] = {}
     for path in sorted(Path(folder).glob("*.py")):
         if path.name.startswith("_"):
             continue
-        heads = [ast.parse(m.group(0), str(path)).body[0] for m in _CLASS_HEAD.finditer(path.read_text())]
+        heads = _class_heads(path)
         classes = [
             (node, n) for node in heads if isinstance(node, ast.ClassDef) and (n := _declared_name(node))
         ]
