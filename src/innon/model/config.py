@@ -11,6 +11,7 @@ import json
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from innon import typed
 from innon.errors import check_keys
 from innon.space import layout
 
@@ -115,35 +116,17 @@ class Human0Config:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], where: str = "config") -> Human0Config:
-        """The inverse of :meth:`to_dict`. Unknown keys are errors with a suggestion (a typo must not
-        silently become a default); a missing field raises ValueError naming it."""
-        check_keys(d, [f.name for f in dataclasses.fields(cls)], where, ValueError)
-        d = dict(d)
-        for key, spec in (
-            ("vision", VisionSpec),
-            ("backbone", GemmaSpec),
-            ("expert", GemmaSpec),
-            ("discriminator", DiscriminatorConfig),
-        ):
-            if key not in d:
-                raise ValueError(f"{where}: missing field {key!r}")
-            if not isinstance(d[key], dict):
-                raise ValueError(f"{where}: field {key!r}: expected a mapping, got {d[key]!r}")
-            check_keys(d[key], [f.name for f in dataclasses.fields(spec)], f"{where}.{key}", ValueError)
-            d[key] = spec(**d[key])
-        if "vocabulary" in d:  # JSON gives a list
-            d["vocabulary"] = tuple(d["vocabulary"])
-        missing = [f.name for f in dataclasses.fields(cls) if f.name not in d and _required(f)]
-        if missing:
-            raise ValueError(f"{where}: missing field {missing[0]!r}")
-        return cls(**d)
+        """The inverse of :meth:`to_dict` (``innon.typed.build``): typed, nested. Unknown keys are
+        errors with a suggestion (a typo must not silently become a default); a missing field
+        raises ValueError naming it. ``discriminator`` is required although it has a default: a
+        checkpoint's config without one must not silently get the default (enabled) one."""
+        if isinstance(d, dict) and "discriminator" not in d:
+            check_keys(d, [f.name for f in dataclasses.fields(cls)], where, ValueError)
+            raise ValueError(f"{where}: missing field 'discriminator'")
+        return typed.build(cls, d, where, error=ValueError)
 
     def replace(self, **overrides: Any) -> Human0Config:
         return dataclasses.replace(self, **overrides)
-
-
-def _required(f: dataclasses.Field) -> bool:
-    return f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
 
 
 _SIGLIP_SO400M = VisionSpec()

@@ -14,9 +14,10 @@ import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, get_args, get_origin
+from typing import Any, Literal
 
-from innon.errors import UserError, check_keys, suggest
+from innon import typed
+from innon.errors import UserError
 from innon.space.layout import DIM
 
 
@@ -140,16 +141,9 @@ class TrainRecipe:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], where: str = "recipe") -> TrainRecipe:
-        """The inverse of :meth:`to_dict`; unknown keys are errors with a suggestion."""
-        check_keys(d, [f.name for f in dataclasses.fields(cls)], where, RecipeError)
-        d = dict(d)
-        for key, spec in (("model", ModelSpec), ("data", DataSpec), ("optim", OptimSpec)):
-            sub = d.get(key, {})
-            if not isinstance(sub, dict):
-                raise RecipeError(f"{where}: {key}: expected a mapping, got {sub!r}")
-            check_keys(sub, [f.name for f in dataclasses.fields(spec)], f"{where}: {key}", RecipeError)
-            d[key] = spec(**sub)
-        return cls(**d)
+        """The inverse of :meth:`to_dict` (``innon.typed.build``): typed, nested to any depth;
+        unknown keys are errors with a suggestion."""
+        return typed.build(cls, d, where, error=RecipeError, sep=": ")
 
     @property
     def label(self) -> str:
@@ -442,39 +436,11 @@ def format_recipes() -> str:
 
 
 def override_keys(cls: type = TrainRecipe, prefix: str = "") -> dict[str, Any]:
-    """Every overridable dotted key with its type (nested dataclasses flattened)."""
-    out: dict[str, Any] = {}
-    hints = typing.get_type_hints(cls)
-    for f in dataclasses.fields(cls):
-        tp = hints[f.name]
-        if dataclasses.is_dataclass(tp):
-            out.update(override_keys(tp, prefix + f.name + "."))
-        elif f.name not in ("name",):
-            out[prefix + f.name] = tp
-    return out
+    """Every overridable dotted key with its type (nested dataclasses flattened, any depth)."""
+    return typed.leaf_fields(cls, prefix, exclude=_NOT_OVERRIDABLE)
 
 
-def _convert(key: str, tp: Any, text: str) -> Any:
-    origin = get_origin(tp)
-    if origin is Literal:
-        choices = get_args(tp)
-        if text not in choices:
-            raise RecipeError(f"override {key}={text!r}: expected one of {choices}")
-        return text
-    if tp is bool:
-        low = text.lower()
-        if low in ("1", "true", "yes", "on"):
-            return True
-        if low in ("0", "false", "no", "off"):
-            return False
-        raise RecipeError(f"override {key}={text!r}: expected a boolean (true/false)")
-    try:
-        value = tp(text)
-    except (TypeError, ValueError) as e:
-        raise RecipeError(f"override {key}={text!r}: expected {getattr(tp, '__name__', tp)}") from e
-    if isinstance(value, float) and not math.isfinite(value):  # float() takes "nan" and "inf"
-        raise RecipeError(f"override {key}={text!r}: expected a finite number")
-    return value
+_NOT_OVERRIDABLE = ("name",)
 
 
 def parse_overrides(tokens: typing.Sequence[str]) -> dict[str, str]:
@@ -516,24 +482,20 @@ def parse_overrides(tokens: typing.Sequence[str]) -> dict[str, str]:
 
 
 def apply_overrides(recipe: TrainRecipe, overrides: typing.Mapping[str, Any]) -> TrainRecipe:
-    """Replace dotted keys; values may be strings (converted by the field's type) or typed values."""
-    keys = override_keys()
-    groups: dict[str, dict[str, Any]] = {}
-    top: dict[str, Any] = {}
-    for k, v in overrides.items():
-        if k not in keys:
-            close = [c for c in keys if c.split(".")[-1] == k.split(".")[-1]]
-            hint = f" (did you mean {', '.join(close)}?)" if close else suggest(k, keys)
-            raise RecipeError(f"unknown override key {k!r}{hint}; see `innon train --list --keys`")
-        val = _convert(k, keys[k], v) if isinstance(v, str) else v
-        if "." in k:
-            g, sub = k.split(".", 1)
-            groups.setdefault(g, {})[sub] = val
-        else:
-            top[k] = val
-    for g, kv in groups.items():
-        top[g] = dataclasses.replace(getattr(recipe, g), **kv)
-    return dataclasses.replace(recipe, **top)
+    """Replace dotted keys (any depth); values may be strings (parsed by the field's type) or typed
+    values (checked against it), both through ``innon.typed.override``."""
+    values = {
+        k: typed.override(
+            TrainRecipe,
+            k,
+            v,
+            error=RecipeError,
+            exclude=_NOT_OVERRIDABLE,
+            help="see `innon train --list --keys`",
+        )
+        for k, v in overrides.items()
+    }
+    return typed.replace(recipe, values)
 
 
 def resolve(name: str, tokens: typing.Sequence[str] = ()) -> TrainRecipe:
