@@ -3,6 +3,7 @@ import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import pytest
 
@@ -21,7 +22,8 @@ def test_parse_builds_frozen_command():
         cmd.json = False
 
 
-def test_field_types(tmp_path):
+def test_field_types(tmp_path, capsys):
+    # the values are read by innon.typed (the parser of YAML values and recipe overrides too)
     @cli.command("zz-test cmd")
     @dataclass(frozen=True)
     class Cmd:
@@ -31,6 +33,8 @@ def test_field_types(tmp_path):
         n: int = cli.arg(3, help="count")
         names: tuple[str, ...] = cli.arg((), help="names")
         flag: bool = cli.arg(False)
+        mode: Literal["fast", "slow"] = cli.arg("fast")
+        rates: tuple[float, ...] = cli.arg((), help="rates")
 
         def run(self):
             return 0
@@ -38,8 +42,17 @@ def test_field_types(tmp_path):
     try:
         c = cli.parse(["zz-test", "cmd", str(tmp_path), "--n", "5", "--names", "a", "b", "--flag"])
         assert c == Cmd(src=tmp_path, n=5, names=("a", "b"), flag=True)
-        with pytest.raises(SystemExit):
-            cli.parse(["zz-test", "cmd", str(tmp_path), "--n", "x"])
+        c = cli.parse(["zz-test", "cmd", str(tmp_path), "--mode", "slow", "--rates", "1", "2.5"])
+        assert (c.mode, c.rates, type(c.rates[0])) == ("slow", (1.0, 2.5), float)
+        for bad, message in (
+            (["--n", "x"], "argument --n: invalid int value: 'x'"),
+            (["--n", "1.5"], "argument --n: invalid int value: '1.5'"),
+            (["--rates", "1", "z"], "argument --rates: invalid float value: 'z'"),
+            (["--mode", "medium"], "argument --mode: invalid choice: 'medium'"),
+        ):
+            with pytest.raises(SystemExit):
+                cli.parse(["zz-test", "cmd", str(tmp_path), *bad])
+            assert message in capsys.readouterr().err
     finally:
         cli._COMMANDS.pop(("zz-test", "cmd"))
 

@@ -156,3 +156,11 @@ def test_replace_rebuilds_the_path_and_keeps_the_rest():
     assert r.model.discriminator == Inner(lr=0.5, steps=5)
     assert (r.model.mode, r.sizes, r.name) == ("b", (1,), "x")
     assert o.model.discriminator.lr == 0.1  # the original is untouched
+
+
+def test_convert_parses_one_value_and_can_let_non_finite_floats_through():
+    assert typed.convert(tuple[int, ...], "3,4", "--sizes") == (3, 4)
+    assert typed.convert(int | None, "none", "--n") is None
+    assert typed.convert(float, "inf", "--rate", finite=False) == float("inf")
+    with pytest.raises(ValueError, match=r"^--rate='inf': expected a finite number$"):
+        typed.convert(float, "inf", "--rate", error=ValueError)

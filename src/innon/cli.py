@@ -20,6 +20,7 @@ import typing
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
+from innon import typed
 from innon.errors import UserError
 
 _COMMANDS: dict[tuple[str, ...], type] = {}
@@ -96,6 +97,19 @@ def _unwrap_optional(tp):
     return tp, False
 
 
+def _text(tp: Any, flag: str):
+    """argparse's ``type=`` for ``tp``: the one text parser of :mod:`innon.typed` (the one that
+    reads YAML values and recipe overrides too). It raises ValueError under ``tp``'s name, so that
+    argparse's own message stays ``invalid int value: 'x'``; non-finite floats pass here and are
+    refused by :func:`_check_value`, naming the flag."""
+
+    def parse(text: str) -> Any:
+        return typed.convert(tp, text, flag, error=ValueError, finite=False)
+
+    parse.__name__ = getattr(tp, "__name__", str(tp))
+    return parse
+
+
 def _add_field(parser: argparse.ArgumentParser, f: dataclasses.Field, hints: dict[str, Any]) -> None:
     tp, optional = _unwrap_optional(hints[f.name])
     meta = f.metadata
@@ -104,13 +118,13 @@ def _add_field(parser: argparse.ArgumentParser, f: dataclasses.Field, hints: dic
     name = f.name.replace("_", "-")
     if get_origin(tp) is Literal:
         kwargs["choices"] = list(get_args(tp))
-        kwargs["type"] = type(get_args(tp)[0])
+        kwargs["type"] = _text(type(get_args(tp)[0]), _flag(f))
     elif get_origin(tp) is tuple:
         inner = get_args(tp)[0]
         kwargs["nargs"] = "*" if has_default else "+"
         if meta.get("remainder"):  # everything after the positionals, flags included (overrides)
             kwargs["nargs"] = argparse.REMAINDER
-        kwargs["type"] = inner
+        kwargs["type"] = _text(inner, _flag(f))
     elif tp is bool:
         if meta.get("positional"):
             raise TypeError(f"boolean field {f.name} cannot be positional")
@@ -119,7 +133,7 @@ def _add_field(parser: argparse.ArgumentParser, f: dataclasses.Field, hints: dic
         )
         return
     elif tp in (int, float, str, Path):
-        kwargs["type"] = tp
+        kwargs["type"] = _text(tp, _flag(f))
     else:
         raise TypeError(f"unsupported CLI field type for {f.name}: {tp}")
     if has_default:

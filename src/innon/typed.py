@@ -42,10 +42,13 @@ def build(
     return _value(cls, data, where, error, sep, text=False)
 
 
-def convert(tp: Any, value: Any, where: str, *, error: type[Exception] = UserError) -> Any:
+def convert(
+    tp: Any, value: Any, where: str, *, error: type[Exception] = UserError, finite: bool = True
+) -> Any:
     """One value of type ``tp``: text (``"1e-4"``, ``"true"``, ``"a,b"``) is parsed, anything else
-    checked as :func:`build` checks it. Errors read ``{where}={value!r}: expected ...``."""
-    return _value(tp, value, where, error, ".", text=isinstance(value, str))
+    checked as :func:`build` checks it. Errors read ``{where}={value!r}: expected ...``.
+    ``finite=False`` lets ``nan``/``inf`` through (the CLI refuses them later, naming the flag)."""
+    return _value(tp, value, where, error, ".", text=isinstance(value, str), finite=finite)
 
 
 def leaf_fields(cls: type, prefix: str = "", exclude: Iterable[str] = ()) -> dict[str, Any]:
@@ -115,7 +118,9 @@ def _required(f: dataclasses.Field) -> bool:
     return f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
 
 
-def _value(tp: Any, v: Any, path: str, error: type[Exception], sep: str, text: bool) -> Any:
+def _value(
+    tp: Any, v: Any, path: str, error: type[Exception], sep: str, text: bool, finite: bool = True
+) -> Any:
     if tp is Any:
         return v
     origin, args = get_origin(tp), get_args(tp)
@@ -142,7 +147,7 @@ def _value(tp: Any, v: Any, path: str, error: type[Exception], sep: str, text: b
         options = [a for a in args if a is not type(None)]
         for i, a in enumerate(options):
             try:
-                return _value(a, v, path, error, sep, text)
+                return _value(a, v, path, error, sep, text, finite)
             except error:
                 if i == len(options) - 1:
                     raise
@@ -165,7 +170,9 @@ def _value(tp: Any, v: Any, path: str, error: type[Exception], sep: str, text: b
             items = list(args)
             if len(v) != len(items):
                 raise error(f"{path}={v!r}: expected {len(items)} values")
-        return tuple(_value(a, x, f"{path}[{i}]", error, sep, text) for i, (a, x) in enumerate(zip(items, v)))
+        return tuple(
+            _value(a, x, f"{path}[{i}]", error, sep, text, finite) for i, (a, x) in enumerate(zip(items, v))
+        )
     if origin in (dict, Mapping):
         if not isinstance(v, Mapping):
             raise error(f"{path}: expected a mapping, got {v!r}")
@@ -208,7 +215,7 @@ def _value(tp: Any, v: Any, path: str, error: type[Exception], sep: str, text: b
             x = float(v)
         else:
             raise error(f"{path}={v!r}: expected float")
-        if not math.isfinite(x):  # float() takes "nan" and "inf"
+        if finite and not math.isfinite(x):  # float() takes "nan" and "inf"
             raise error(f"{path}={v!r}: expected a finite number")
         return x
     if tp is str:
