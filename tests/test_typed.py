@@ -164,3 +164,27 @@ def test_convert_parses_one_value_and_can_let_non_finite_floats_through():
     assert typed.convert(float, "inf", "--rate", finite=False) == float("inf")
     with pytest.raises(ValueError, match=r"^--rate='inf': expected a finite number$"):
         typed.convert(float, "inf", "--rate", error=ValueError)
+
+
+def test_every_recipe_and_model_config_round_trips_through_json_and_override_text():
+    import json
+
+    from innon.model import Human0Config, get_config, list_configs
+    from innon.train.recipes import TrainRecipe, apply_overrides, get_recipe, list_recipes, override_keys
+
+    for name in list_configs():
+        cfg = get_config(name)
+        assert Human0Config.from_dict(json.loads(cfg.to_json())) == cfg, name
+    keys = override_keys()
+    assert "model.disc_weight" in keys and "name" not in keys
+    for name in list_recipes():
+        r = get_recipe(name)
+        assert TrainRecipe.from_dict(json.loads(r.to_json())) == r, name
+        # every key's value written as command-line text reads back as the same value
+        text = {}
+        for k in keys:
+            v = r
+            for part in k.split("."):
+                v = getattr(v, part)
+            text[k] = repr(v) if isinstance(v, float) else str(v)
+        assert apply_overrides(r, text) == r, name
