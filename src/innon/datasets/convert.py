@@ -443,7 +443,7 @@ def _convert_shard(source_name, src, out, items, workers, shard, opts, progress,
         )
         summary = dict(shard_report)
         summary["finalized"], summary["not_finalized_because"] = _maybe_finalize(
-            out, n, source_name, len(items), opts
+            out, n, source_name, len(items), opts, workers, progress
         )
     except OSError as e:
         raise ConversionStopped(
@@ -455,7 +455,13 @@ def _convert_shard(source_name, src, out, items, workers, shard, opts, progress,
 
 
 def _maybe_finalize(
-    out: Path, n: int, source_name: str, total: int, opts: ConvertOptions
+    out: Path,
+    n: int,
+    source_name: str,
+    total: int,
+    opts: ConvertOptions,
+    workers: int = 1,
+    progress: bool = False,
 ) -> tuple[bool, str]:
     """Assemble the dataset if every shard has reported. Returns (assembled, why not)."""
     reports = sorted(_shard_dir(out).glob(f"shard-*-of-{n:05d}.json"))
@@ -474,7 +480,7 @@ def _maybe_finalize(
             skipped += r["skipped"]
             dropped += r["dropped_frames"]
         skipped.sort(key=lambda r: r["slot"])
-        info = finalize(out, robot_type=None, spec=opts.video, lock=False)
+        info = finalize(out, robot_type=None, spec=opts.video, lock=False, workers=workers, progress=progress)
         # Per-episode notes (dropped frames) are kept in the parts; the summary is deterministic.
         _write_json(
             out / SUMMARY_FILE,

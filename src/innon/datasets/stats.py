@@ -9,12 +9,21 @@ concatenated data, and quantiles read from it are within one bin width (0.5 % of
 by default) of the exact quantiles of the concatenated data. Quantiles are never averaged.
 
 Masked slots (mask False) are excluded per dimension; counts are per dimension.
-See docs/PIPELINE.md.
+
+`sparse_stats(x, mask)` gives the same statistics of one chunk (an episode) with the histogram
+kept sparse (the occupied bins only): what a conversion worker stores per episode and the
+assembler adds into the dense per-embodiment histogram, so that assembling 300k episodes never
+holds more than one dense histogram per embodiment and feature. Serialised histograms are
+compact (`to_dict`: sorted occupied bins delta-coded, zlib, base64; the former JSON lists are
+still read). `exact_summary` gives exact per-episode LeRobot entries (numpy's quantiles).
+See docs/PIPELINE.md and docs/DATASETS.md ("Assembly at scale").
 """
 
 from __future__ import annotations
 
+import base64
 import math
+import zlib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -22,8 +31,11 @@ from typing import Any
 import numpy as np
 
 STATS_FORMAT = "innon.running_stats/1"
+HIST_ENCODING = "zlib-delta/1"  # sorted flat bins delta-coded (<u4), counts (<u8), zlib, base64
 # Quantiles LeRobot (v3, 0.6) writes into meta/stats.json.
 LEROBOT_QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
+# The keys of one LeRobot stats entry, in the order LeRobot writes them.
+ENTRY_KEYS = ("min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99")
 
 
 class StatsError(ValueError):
@@ -115,43 +127,33 @@ class RunningStats:
         Non-finite values in valid slots are an error unless ``ignore_nan`` (then they count as
         masked: e.g. 2D keypoints that are NaN where not visible). ``where`` names the source in errors.
         """
-        x = _as_numpy(x).astype(np.float64, copy=False)
-        label = where or self.name or "stats"
-        if x.ndim == 1:
-            x = x[None]
-        if x.ndim != 2 or x.shape[1] != self.dim:
-            raise StatsError(f"{label}: expected shape (N, {self.dim}), got {tuple(x.shape)}")
-        if mask is None:
-            valid = np.ones(x.shape, bool)
-        else:
-            m = _as_numpy(mask).astype(bool)
-            if m.ndim == 1:
-                m = m[None]
-            if m.shape not in (x.shape, (1, self.dim)):
-                raise StatsError(f"{label}: mask shape {np.shape(mask)} does not match values {x.shape}")
-            valid = np.broadcast_to(m, x.shape)
-        finite = np.isfinite(x)
-        if not ignore_nan and not finite[valid].all():
-            rows, cols = np.nonzero(valid & ~finite)
-            raise StatsError(
-                f"{label}: non-finite value in a valid slot at row {rows[0]}, dim {cols[0]} "
-                f"({len(rows)} in all); mask it or pass ignore_nan=True"
-            )
-        valid = valid & finite
+        x, valid = _prepare(x, mask, self.dim, ignore_nan, where or self.name or "stats")
         self.frames += x.shape[0]
-        n_b = valid.sum(0)
+        n_b, mean_b, m2_b, mn, mx = _moments(x, valid)
         if not n_b.any():
             return self
-        xz = np.where(valid, x, 0.0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mean_b = np.where(n_b > 0, xz.sum(0) / np.maximum(n_b, 1), 0.0)
-        m2_b = (np.where(valid, x - mean_b, 0.0) ** 2).sum(0)
         self._merge_moments(n_b, mean_b, m2_b)
-        self.min = np.minimum(self.min, np.where(valid, x, np.inf).min(0))
-        self.max = np.maximum(self.max, np.where(valid, x, -np.inf).max(0))
-        rows, cols = np.nonzero(valid)
-        flat = cols * self.grid.n_bins + self.grid.bin_index(x[rows, cols])
+        self.min = np.minimum(self.min, mn)
+        self.max = np.maximum(self.max, mx)
+        flat = _flat_bins(x, valid, self.grid)
         self.hist += np.bincount(flat, minlength=self.dim * self.grid.n_bins).reshape(self.hist.shape)
+        return self
+
+    def add(self, part: SparseStats) -> RunningStats:
+        """Merge a :class:`SparseStats` into ``self`` (in place): the same as ``merge`` of its dense
+        form, without building it. Returns self."""
+        if part.dim != self.dim:
+            raise StatsError(f"cannot merge stats of dim {part.dim} into dim {self.dim} ({self.name})")
+        if part.grid != self.grid:
+            raise StatsError(f"cannot merge stats on different histogram grids ({part.grid} vs {self.grid})")
+        self.frames += part.frames
+        if not part.count.any():
+            return self
+        self._merge_moments(part.count, part.mean, part.m2)
+        self.min = np.minimum(self.min, part.min)
+        self.max = np.maximum(self.max, part.max)
+        # Occupied bins are unique within one SparseStats: a fancy-index add is exact.
+        self.hist.reshape(-1)[part.bins] += part.counts
         return self
 
     def _merge_moments(self, n_b: np.ndarray, mean_b: np.ndarray, m2_b: np.ndarray) -> None:
@@ -239,21 +241,9 @@ class RunningStats:
 
     # ------------------------------------------------------------------ serialisation
     def to_dict(self) -> dict[str, Any]:
-        """JSON-serialisable state, sufficient to merge later (histograms stored sparsely)."""
-        nz_d, nz_b = np.nonzero(self.hist)
-        return {
-            "format": STATS_FORMAT,
-            "name": self.name,
-            "dim": self.dim,
-            "grid": self.grid.to_dict(),
-            "frames": int(self.frames),
-            "count": self.count.tolist(),
-            "mean": self.mean.tolist(),
-            "m2": self.m2.tolist(),
-            "min": [float(v) if np.isfinite(v) else None for v in self.min],
-            "max": [float(v) if np.isfinite(v) else None for v in self.max],
-            "hist": {"dim": nz_d.tolist(), "bin": nz_b.tolist(), "count": self.hist[nz_d, nz_b].tolist()},
-        }
+        """JSON-serialisable state, sufficient to merge later (histogram compact: `encode_hist`)."""
+        flat = np.flatnonzero(self.hist)
+        return _state_dict(self, flat, self.hist.reshape(-1)[flat])
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], where: str = "") -> RunningStats:
@@ -270,21 +260,293 @@ class RunningStats:
             out.m2 = np.asarray(d["m2"], np.float64)
             out.min = np.array([np.inf if v is None else v for v in d["min"]], np.float64)
             out.max = np.array([-np.inf if v is None else v for v in d["max"]], np.float64)
-            h = d["hist"]
-            np.add.at(out.hist, (np.asarray(h["dim"], np.int64), np.asarray(h["bin"], np.int64)), h["count"])
-        except (KeyError, TypeError, ValueError, IndexError) as e:
+            bins, counts = _read_hist(d["hist"], out.dim, out.grid)
+            np.add.at(out.hist.reshape(-1), bins, counts)
+        except (KeyError, TypeError, ValueError, IndexError, zlib.error) as e:
             raise StatsError(f"{label}: malformed RunningStats dict: {e!r}") from e
-        for key in ("count", "mean", "m2", "min", "max"):
-            if getattr(out, key).shape != (out.dim,):
-                raise StatsError(
-                    f"{label}: field '{key}' has shape {getattr(out, key).shape}, want ({out.dim},)"
-                )
-        if int(out.hist.sum()) != int(out.count.sum()):
-            raise StatsError(f"{label}: histogram total {out.hist.sum()} != valid count {out.count.sum()}")
+        _check_state(out, int(out.hist.sum()), label)
         return out
 
     def __repr__(self) -> str:
         return f"RunningStats(dim={self.dim}, frames={self.frames}, name={self.name!r})"
+
+
+@dataclass
+class SparseStats:
+    """One chunk's statistics (an episode's) with a sparse histogram; see :func:`sparse_stats`.
+
+    ``bins`` are the sorted, unique occupied flat bins (``dim * grid.n_bins + bin``), ``counts``
+    their counts. ``RunningStats.add`` merges it; ``to_dict`` is a RunningStats dict.
+    """
+
+    dim: int
+    grid: Grid
+    name: str
+    frames: int
+    count: np.ndarray
+    mean: np.ndarray
+    m2: np.ndarray
+    min: np.ndarray
+    max: np.ndarray
+    bins: np.ndarray
+    counts: np.ndarray
+
+    @property
+    def std(self) -> np.ndarray:
+        return np.sqrt(np.maximum(self.m2, 0.0) / np.maximum(self.count, 1))
+
+    def to_dict(self) -> dict[str, Any]:
+        return _state_dict(self, self.bins, self.counts)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], where: str = "") -> SparseStats:
+        """A RunningStats dict (either histogram encoding) read without the dense histogram."""
+        label = where or str(d.get("name", "stats"))
+        if d.get("format") != STATS_FORMAT:
+            raise StatsError(
+                f"{label}: not a RunningStats dict (format {d.get('format')!r}, want {STATS_FORMAT})"
+            )
+        try:
+            dim, grid = int(d["dim"]), Grid(**d["grid"])
+            bins, counts = _read_hist(d["hist"], dim, grid)
+            if len(bins) > 1 and not (np.diff(bins) > 0).all():  # the former lists: sort and merge
+                bins, inv = np.unique(bins, return_inverse=True)
+                counts = np.bincount(inv, weights=counts, minlength=len(bins)).astype(np.int64)
+            out = cls(
+                dim,
+                grid,
+                str(d.get("name", "")),
+                int(d["frames"]),
+                np.asarray(d["count"], np.int64),
+                np.asarray(d["mean"], np.float64),
+                np.asarray(d["m2"], np.float64),
+                np.array([np.inf if v is None else v for v in d["min"]], np.float64),
+                np.array([-np.inf if v is None else v for v in d["max"]], np.float64),
+                bins,
+                counts,
+            )
+        except (KeyError, TypeError, ValueError, IndexError, zlib.error) as e:
+            raise StatsError(f"{label}: malformed RunningStats dict: {e!r}") from e
+        _check_state(out, int(counts.sum()), label)
+        return out
+
+
+def sparse_stats(
+    x: Any,
+    mask: Any = None,
+    *,
+    ignore_nan: bool = False,
+    where: str = "",
+    grid: Grid = DEFAULT_GRID,
+    name: str = "",
+) -> SparseStats:
+    """Statistics of rows ``x`` (N, D) as `RunningStats.update` computes them (same moments, same
+    bins, bit for bit), with the histogram kept sparse: ``RunningStats(D).add(sparse_stats(x))``
+    equals ``RunningStats(D).update(x)``."""
+    x = _as_numpy(x)
+    dim = x.shape[-1] if x.ndim else 0
+    if dim <= 0:
+        raise StatsError(f"{where or name or 'stats'}: expected shape (N, D), got {tuple(x.shape)}")
+    x, valid = _prepare(x, mask, dim, ignore_nan, where or name or "stats")
+    n_b, mean_b, m2_b, mn, mx = _moments(x, valid)
+    bins, counts = np.unique(_flat_bins(x, valid, grid), return_counts=True)
+    return SparseStats(
+        dim,
+        grid,
+        name,
+        int(x.shape[0]),
+        n_b.astype(np.int64),
+        mean_b,
+        m2_b,
+        mn,
+        mx,
+        bins,
+        counts.astype(np.int64),
+    )
+
+
+def exact_summary(
+    x: Any, valid: Any = None, quantiles: Iterable[float] = LEROBOT_QUANTILES
+) -> dict[str, np.ndarray]:
+    """Exact per-dimension min, max, mean, std (ddof 0) and quantiles (numpy's 'linear') of the
+    valid values of ``x`` (N, D); dimensions without valid values give 0, count (D,) per dimension.
+
+    Mean and std are computed as in `RunningStats` (the same float64 operations), the quantiles
+    with one column sort (numpy's ``nanquantile`` loops over columns)."""
+    x = _as_numpy(x).astype(np.float64, copy=False)
+    if x.ndim == 1:
+        x = x[:, None]
+    valid = (
+        np.ones(x.shape, bool) if valid is None else np.broadcast_to(_as_numpy(valid).astype(bool), x.shape)
+    )
+    n, mean, m2, mn, mx = _moments(x, valid)
+    has = n > 0
+    out = {
+        "min": np.where(has, mn, 0.0),
+        "max": np.where(has, mx, 0.0),
+        "mean": np.where(has, mean, 0.0),
+        "std": np.where(has, np.sqrt(np.maximum(m2, 0.0) / np.maximum(n, 1)), 0.0),
+        "count": n,
+    }
+    srt = np.sort(np.where(valid, x, np.inf), axis=0)
+    last = np.maximum(n - 1, 0)
+    for q in quantiles:
+        r = q * last
+        lo = np.floor(r).astype(np.int64)
+        hi = np.minimum(lo + 1, last)
+        a = np.take_along_axis(srt, lo[None], 0)[0]
+        b = np.take_along_axis(srt, hi[None], 0)[0]
+        out[quantile_key(q)] = np.where(has, _lerp(np.where(has, a, 0.0), np.where(has, b, 0.0), r - lo), 0.0)
+    return out
+
+
+def discrete_summary(
+    counts: np.ndarray, values: np.ndarray, quantiles: Iterable[float] = LEROBOT_QUANTILES
+) -> dict[str, np.ndarray]:
+    """:func:`exact_summary` of data given as counts (D, V) of the sorted ``values`` (V,), e.g. the
+    256 levels of 8-bit pixels: exact, from a bincount instead of a sort."""
+    counts = np.asarray(counts, np.int64)
+    values = np.asarray(values, np.float64)
+    n = counts.sum(1)
+    has = n > 0
+    safe = np.maximum(n, 1)
+    mean = (counts * values).sum(1) / safe
+    var = (counts * (values[None] - mean[:, None]) ** 2).sum(1) / safe
+    occupied = counts > 0
+    first = np.argmax(occupied, 1)
+    last_v = counts.shape[1] - 1 - np.argmax(occupied[:, ::-1], 1)
+    out = {
+        "min": np.where(has, values[first], 0.0),
+        "max": np.where(has, values[last_v], 0.0),
+        "mean": np.where(has, mean, 0.0),
+        "std": np.where(has, np.sqrt(var), 0.0),
+        "count": n,
+    }
+    cum = np.cumsum(counts, 1)
+    last = np.maximum(n - 1, 0)
+    for q in quantiles:
+        r = q * last
+        lo = np.floor(r).astype(np.int64)
+        hi = np.minimum(lo + 1, last)
+        a = values[
+            np.minimum([np.searchsorted(c, k, side="right") for c, k in zip(cum, lo)], len(values) - 1)
+        ]
+        b = values[
+            np.minimum([np.searchsorted(c, k, side="right") for c, k in zip(cum, hi)], len(values) - 1)
+        ]
+        out[quantile_key(q)] = np.where(has, _lerp(a, b, r - lo), 0.0)
+    return out
+
+
+def _lerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
+    # numpy's own formula for method="linear" (so that values equal np.quantile's bit for bit)
+    diff = b - a
+    out = np.asarray(a + diff * t, np.float64)
+    return np.where(np.asarray(t) >= 0.5, b - diff * (1 - t), out)
+
+
+def encode_hist(bins: np.ndarray, counts: np.ndarray) -> dict[str, Any]:
+    """Sparse histogram (sorted unique flat bins, counts) -> compact JSON value."""
+    bins = np.asarray(bins, np.int64)
+    if len(bins) and (bins.max() >= 2**32 or bins.min() < 0):
+        raise StatsError("histogram bins beyond 2^32 cannot be encoded")
+    delta = np.diff(bins, prepend=0).astype("<u4")
+    raw = delta.tobytes() + np.asarray(counts, "<u8").tobytes()
+    return {
+        "encoding": HIST_ENCODING,
+        "nonzero": int(len(bins)),
+        "data": base64.b64encode(zlib.compress(raw, 6)).decode("ascii"),
+    }
+
+
+def decode_hist(h: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of :func:`encode_hist`: (bins int64, counts int64)."""
+    if h.get("encoding") != HIST_ENCODING:
+        raise StatsError(f"unknown histogram encoding {h.get('encoding')!r} (want {HIST_ENCODING})")
+    n = int(h["nonzero"])
+    raw = zlib.decompress(base64.b64decode(h["data"]))
+    if len(raw) != 12 * n:
+        raise StatsError(f"histogram data has {len(raw)} bytes, {n} bins need {12 * n}")
+    bins = np.cumsum(np.frombuffer(raw, "<u4", n).astype(np.int64))
+    return bins, np.frombuffer(raw, "<u8", n, offset=4 * n).astype(np.int64)
+
+
+def _read_hist(h: Any, dim: int, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
+    if isinstance(h, Mapping) and "encoding" in h:
+        bins, counts = decode_hist(h)
+    else:  # the former format: JSON lists of (dim, bin, count)
+        bins = np.asarray(h["dim"], np.int64) * grid.n_bins + np.asarray(h["bin"], np.int64)
+        counts = np.asarray(h["count"], np.int64)
+    if len(bins) and (bins.min() < 0 or bins.max() >= dim * grid.n_bins or len(counts) != len(bins)):
+        raise ValueError(f"histogram bins outside {dim} x {grid.n_bins}")
+    return bins, counts
+
+
+def _state_dict(s: Any, bins: np.ndarray, counts: np.ndarray) -> dict[str, Any]:
+    return {
+        "format": STATS_FORMAT,
+        "name": s.name,
+        "dim": s.dim,
+        "grid": s.grid.to_dict(),
+        "frames": int(s.frames),
+        "count": s.count.tolist(),
+        "mean": s.mean.tolist(),
+        "m2": s.m2.tolist(),
+        "min": [float(v) if np.isfinite(v) else None for v in s.min],
+        "max": [float(v) if np.isfinite(v) else None for v in s.max],
+        "hist": encode_hist(bins, counts),
+    }
+
+
+def _check_state(s: Any, hist_total: int, label: str) -> None:
+    for key in ("count", "mean", "m2", "min", "max"):
+        if getattr(s, key).shape != (s.dim,):
+            raise StatsError(f"{label}: field '{key}' has shape {getattr(s, key).shape}, want ({s.dim},)")
+    if hist_total != int(s.count.sum()):
+        raise StatsError(f"{label}: histogram total {hist_total} != valid count {s.count.sum()}")
+
+
+def _prepare(x: Any, mask: Any, dim: int, ignore_nan: bool, label: str) -> tuple[np.ndarray, np.ndarray]:
+    """(x float64 (N, D), valid (N, D)): shapes checked, non-finite valid values refused or masked."""
+    x = _as_numpy(x).astype(np.float64, copy=False)
+    if x.ndim == 1:
+        x = x[None]
+    if x.ndim != 2 or x.shape[1] != dim:
+        raise StatsError(f"{label}: expected shape (N, {dim}), got {tuple(x.shape)}")
+    if mask is None:
+        valid = np.ones(x.shape, bool)
+    else:
+        m = _as_numpy(mask).astype(bool)
+        if m.ndim == 1:
+            m = m[None]
+        if m.shape not in (x.shape, (1, dim)):
+            raise StatsError(f"{label}: mask shape {np.shape(mask)} does not match values {x.shape}")
+        valid = np.broadcast_to(m, x.shape)
+    finite = np.isfinite(x)
+    if not ignore_nan and not finite[valid].all():
+        rows, cols = np.nonzero(valid & ~finite)
+        raise StatsError(
+            f"{label}: non-finite value in a valid slot at row {rows[0]}, dim {cols[0]} "
+            f"({len(rows)} in all); mask it or pass ignore_nan=True"
+        )
+    return x, valid & finite
+
+
+def _moments(x: np.ndarray, valid: np.ndarray):
+    """Per-dimension (count, mean, M2, min, max) of the valid values (inf/-inf extrema if none)."""
+    n_b = valid.sum(0)
+    xz = np.where(valid, x, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_b = np.where(n_b > 0, xz.sum(0) / np.maximum(n_b, 1), 0.0)
+    m2_b = (np.where(valid, x - mean_b, 0.0) ** 2).sum(0)
+    mn = np.where(valid, x, np.inf).min(0) if len(x) else np.full(x.shape[1], np.inf)
+    mx = np.where(valid, x, -np.inf).max(0) if len(x) else np.full(x.shape[1], -np.inf)
+    return n_b, mean_b, m2_b, mn, mx
+
+
+def _flat_bins(x: np.ndarray, valid: np.ndarray, grid: Grid) -> np.ndarray:
+    rows, cols = np.nonzero(valid)
+    return cols * grid.n_bins + grid.bin_index(x[rows, cols])
 
 
 def quantile_key(q: float) -> str:
