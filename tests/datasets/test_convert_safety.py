@@ -31,7 +31,7 @@ from innon.datasets.convert import (
     convert_dataset,
 )
 from innon.datasets.lerobot import DatasetError, LeRobotWriter, list_parts, part_dir
-from innon.datasets.locks import LockHeld, OwnerLock, current_owner, tmp_pid
+from innon.datasets.locks import HEARTBEAT_S, STALE_AFTER_S, LockHeld, OwnerLock, current_owner, tmp_pid
 from tests.datasets.convert_fixtures import write_egodex
 from tests.datasets.test_convert_faults import dataset_hashes, tree_hashes
 from tests.datasets.test_lerobot_format import episode
@@ -410,6 +410,48 @@ def test_lock_owners_checked(tmp_path):
         assert json.loads(path.read_text()) == lk.owner
         with pytest.raises(LockHeld):  # held by a live owner (this process)
             OwnerLock(path).acquire()
+    assert not path.exists()
+
+
+def test_a_killed_assembler_on_another_host_does_not_block(src4, reference, tmp_path, capsys):
+    """A job on another node (shared storage) took the finalize lock and was killed: its pid cannot
+    be checked from here, but its heartbeat stops, and the next run breaks the lock after
+    STALE_AFTER_S (measured on the file system's clock)."""
+    out = tmp_path / "out"
+    shutil.copytree(reference, out)
+    lock = out / ".innon" / "finalize.lock"
+    lock.write_text(json.dumps({**current_owner(HEARTBEAT_S), "host": "node-17.invalid"}))
+    assert main(["convert", "egodex", str(src4), str(out), "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "being assembled now by pid" in text and "on node-17.invalid" in text and "last heartbeat" in text
+    assert lock.is_file()
+    old = time.time() - STALE_AFTER_S - 5  # the job died that long ago
+    os.utime(lock, (old, old))
+    assert main(["convert", "egodex", str(src4), str(out), "--no-progress"]) == 0
+    assert "dataset assembled" in capsys.readouterr().out
+    assert not lock.exists() and leftovers(out) == []
+    assert dataset_hashes(out) == dataset_hashes(reference)
+
+
+def test_a_lock_holder_heartbeats(tmp_path):
+    path = tmp_path / "x.lock"
+    with OwnerLock(path, heartbeat_s=0.05) as lk:
+        assert lk.owner["heartbeat_s"] == 0.05 and json.loads(path.read_text()) == lk.owner
+        old = time.time() - 1000
+        os.utime(path, (old, old))
+        deadline = time.time() + 10
+        while time.time() - path.stat().st_mtime > 100 and time.time() < deadline:
+            time.sleep(0.02)
+        assert time.time() - path.stat().st_mtime < 100  # touched again by the holder's thread
+        # Seen from another host the lock is alive; once the holder stops touching it, it is not.
+        remote = {**lk.owner, "host": "elsewhere.invalid"}
+        path.write_text(json.dumps(remote))
+        with pytest.raises(LockHeld, match=r"elsewhere.invalid.*last heartbeat \d+ s ago"):
+            OwnerLock(path).acquire()
+    path.write_text(json.dumps(remote))
+    os.utime(path, (old, old))
+    with OwnerLock(path) as other:
+        assert json.loads(path.read_text()) == other.owner
     assert not path.exists()
 
 

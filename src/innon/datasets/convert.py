@@ -43,7 +43,7 @@ from .lerobot import (
     part_temporaries,
     write_part,
 )
-from .locks import LockHeld, OwnerLock, describe_owner, remove_temporaries, tmp_pid
+from .locks import STALE_AFTER_S, LockHeld, OwnerLock, describe_owner, remove_temporaries, tmp_pid
 from .video import DEFAULT_SPEC, VideoSpec
 
 SUMMARY_FILE = "conversion_summary.json"
@@ -354,8 +354,9 @@ def convert_dataset(
         lock = OwnerLock(out / ".innon" / "locks" / f"shard-{i:05d}-of-{n:05d}.lock").acquire()
     except LockHeld as e:
         raise ConversionBusy(
-            f"{out}: shard {i}/{n} is being converted by {describe_owner(e.owner)}; if that job is "
-            f"dead (on another machine), remove {e.path}"
+            f"{out}: shard {i}/{n} is being converted by {describe_owner(e.owner, e.idle_s)}; a dead "
+            f"job's lock is broken by the next run (on another machine once it has had no heartbeat "
+            f"for {STALE_AFTER_S:.0f} s; a lock of an older innon without heartbeats: remove {e.path})"
         ) from None
     try:
         return _convert_shard(source_name, src, out, items, workers, (i, n), opts, progress, limit)
@@ -471,7 +472,7 @@ def _maybe_finalize(
         lock = finalize_lock(out).acquire()
     except LockHeld as e:
         # Its owner started after every shard had reported: it assembles everything there is.
-        return False, f"being assembled now by {describe_owner(e.owner)}"
+        return False, f"being assembled now by {describe_owner(e.owner, e.idle_s)}"
     try:
         remove_temporaries(out.glob(f".{SUMMARY_FILE}.tmp-*"))
         skipped, dropped = [], 0

@@ -467,31 +467,26 @@ class LeRobotDataset:
             return r.read(idx + first)
 
 
-# The part writer and the assembler live in assembly.py (imported last: it uses the names above).
-from .assembly import (  # noqa: E402
-    assembly_temporaries,
-    finalize,
-    finalize_lock,
-    list_parts,
-    part_dir,
-    part_exists,
-    part_temporaries,
-    settle_videos,
-    write_part,
+# The part writer and the assembler live in assembly.py, which imports this module: its names are
+# re-exported lazily (PEP 562), so that either module may be imported first.
+_ASSEMBLY_NAMES = frozenset(
+    {
+        "assembly_temporaries",
+        "finalize",
+        "finalize_lock",
+        "list_parts",
+        "part_dir",
+        "part_exists",
+        "part_temporaries",
+        "settle_videos",
+        "write_part",
+    }
 )
 
-__all__ = [
-    "DatasetError",
-    "EpisodeData",
-    "LeRobotDataset",
-    "LeRobotWriter",
-    "assembly_temporaries",
-    "finalize",
-    "finalize_lock",
-    "list_parts",
-    "part_dir",
-    "part_exists",
-    "part_temporaries",
-    "settle_videos",
-    "write_part",
-]
+
+def __getattr__(name: str) -> Any:
+    if name in _ASSEMBLY_NAMES:
+        from . import assembly
+
+        return getattr(assembly, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,10 +1,15 @@
 """Lock files that name their owner, and the leftovers of killed writers.
 
-A lock is a small JSON file `{"pid", "host", "started", "proc_start"}` created atomically (written
-under a temporary name, then hard-linked into place, which fails if the lock exists). A lock whose
-owner is gone is broken: same host and the process no longer exists, is a zombie, or its pid was
-reused by a process that started later. An owner on another host cannot be checked from here: the
-lock is then reported as held, naming the owner, so whoever knows that job is dead can remove it.
+A lock is a small JSON file `{"pid", "host", "started", "proc_start", "heartbeat_s"}` created
+atomically (written under a temporary name, then hard-linked into place, which fails if the lock
+exists). While held, a thread of the owner touches the file every `heartbeat_s` seconds. A lock
+whose owner is gone is broken: on the same host when the process no longer exists, is a zombie,
+or its pid was reused by a process that started later; from another host (a job array on shared
+storage, whose pids cannot be checked from here) when the file was not touched for
+`STALE_AFTER_S`, measured on the file system's own clock (the mtime of a probe file written next
+to the lock), so that clock skew between hosts does not matter. A killed owner therefore never
+blocks the next run for longer than that. Locks of former versions without a heartbeat are
+reported as held, naming the owner.
 
 Temporary files of the writers are named `<name>.tmp-<pid>`; `remove_temporaries` deletes those
 left by processes that were killed (see the callers for who may remove what, and when).
@@ -17,6 +22,7 @@ import json
 import os
 import shutil
 import socket
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -24,22 +30,29 @@ from typing import Any
 # A lock file that cannot be read is being created (a few microseconds) or was left by a crash:
 # after this long it counts as stale.
 UNREADABLE_GRACE_S = 60.0
+HEARTBEAT_S = 30.0  # how often a holder touches its lock
+STALE_AFTER_S = 300.0  # a lock of another host untouched this long belongs to a dead job
 
 
 class LockHeld(RuntimeError):
-    """The lock is held by another live process (or one on another host that cannot be checked)."""
+    """The lock is held by another live process (or one on another host that still heartbeats)."""
 
-    def __init__(self, path: Path, owner: dict | None):
-        self.path, self.owner = Path(path), owner
-        super().__init__(f"{path} is held by {describe_owner(owner)}")
+    def __init__(self, path: Path, owner: dict | None, idle_s: float | None = None):
+        self.path, self.owner, self.idle_s = Path(path), owner, idle_s
+        super().__init__(f"{path} is held by {describe_owner(owner, idle_s)}")
 
 
-def describe_owner(owner: dict | None) -> str:
+def describe_owner(owner: dict | None, idle_s: float | None = None) -> str:
     if not owner:
         return "an unknown owner (no owner recorded)"
     started = owner.get("started")
     when = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(started)) if started else "?"
-    return f"pid {owner.get('pid')} on {owner.get('host')} (since {when})"
+    text = f"pid {owner.get('pid')} on {owner.get('host')} (since {when})"
+    if idle_s is not None:
+        text += (
+            f", last heartbeat {idle_s:.0f} s ago (a lock without one for {STALE_AFTER_S:.0f} s is broken)"
+        )
+    return text
 
 
 def _proc_stat(pid: int) -> tuple[str, int] | None:
@@ -53,14 +66,31 @@ def _proc_stat(pid: int) -> tuple[str, int] | None:
     return fields[0], int(fields[19])
 
 
-def current_owner() -> dict[str, Any]:
+def current_owner(heartbeat_s: float | None = None) -> dict[str, Any]:
     stat = _proc_stat(os.getpid())
-    return {
+    out = {
         "pid": os.getpid(),
         "host": socket.gethostname(),
         "started": time.time(),
         "proc_start": stat[1] if stat else None,
     }
+    if heartbeat_s:
+        out["heartbeat_s"] = float(heartbeat_s)
+    return out
+
+
+def idle_seconds(path: Path) -> float | None:
+    """Seconds since `path` was last touched, on the clock of its file system (None if it is gone)."""
+    path = Path(path)
+    probe = path.with_name(f".{path.name}.probe-{os.getpid()}-{threading.get_ident()}")
+    try:
+        probe.write_bytes(b"")
+        now = probe.stat().st_mtime
+        return max(0.0, now - path.stat().st_mtime)
+    except FileNotFoundError:
+        return None
+    finally:
+        probe.unlink(missing_ok=True)
 
 
 def owner_alive(owner: dict) -> bool | None:
@@ -93,9 +123,12 @@ class OwnerLock:
     ...     ...   # raises LockHeld if a live process holds it
     """
 
-    def __init__(self, path):
+    def __init__(self, path, heartbeat_s: float | None = HEARTBEAT_S, stale_after_s: float = STALE_AFTER_S):
         self.path = Path(path)
+        self.heartbeat_s = heartbeat_s
+        self.stale_after_s = float(stale_after_s)
         self.owner: dict | None = None
+        self._stop: threading.Event | None = None
 
     def read_owner(self) -> dict | None:
         try:
@@ -104,7 +137,7 @@ class OwnerLock:
             return None
 
     def _create(self) -> bool:
-        owner = current_owner()
+        owner = current_owner(self.heartbeat_s)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
         tmp.write_text(json.dumps(owner))
@@ -127,19 +160,24 @@ class OwnerLock:
         self.owner = owner
         return True
 
-    def _stale(self) -> tuple[bool, dict | None]:
-        """(is the existing lock stale, its owner)."""
+    def _stale(self) -> tuple[bool, dict | None, float | None]:
+        """(is the existing lock stale, its owner, seconds since its last heartbeat if remote)."""
         if self.path.is_dir():
             # innon before owner records locked with an empty directory: no owner to check.
-            return not any(self.path.iterdir()), None
+            return not any(self.path.iterdir()), None, None
         owner = self.read_owner()
         if owner is None:
             try:
                 age = time.time() - self.path.stat().st_mtime
             except FileNotFoundError:
-                return True, None
-            return age > UNREADABLE_GRACE_S, None
-        return owner_alive(owner) is False, owner
+                return True, None, None
+            return age > UNREADABLE_GRACE_S, None, None
+        alive = owner_alive(owner)
+        if alive is not None or not owner.get("heartbeat_s"):
+            return alive is False, owner, None
+        # Another host: alive while it heartbeats.
+        idle = idle_seconds(self.path)
+        return idle is None or idle > self.stale_after_s, owner, idle
 
     def _break(self, owner: dict | None) -> None:
         """Remove a stale lock; rename first so that two breakers cannot remove a fresh lock."""
@@ -165,14 +203,33 @@ class OwnerLock:
     def acquire(self) -> OwnerLock:
         for _ in range(5):
             if self._create():
+                self._start_heartbeat()
                 return self
-            stale, owner = self._stale()
+            stale, owner, idle = self._stale()
             if not stale:
-                raise LockHeld(self.path, owner)
+                raise LockHeld(self.path, owner, idle)
             self._break(owner)
         raise LockHeld(self.path, self.read_owner())
 
+    def _start_heartbeat(self) -> None:
+        if not self.heartbeat_s:
+            return
+        stop = self._stop = threading.Event()
+        path, period = self.path, float(self.heartbeat_s)
+
+        def beat() -> None:
+            while not stop.wait(period):
+                try:
+                    os.utime(path)
+                except OSError:
+                    return  # removed (released, or broken by someone who judged us dead)
+
+        threading.Thread(target=beat, name=f"heartbeat {path.name}", daemon=True).start()
+
     def release(self) -> None:
+        if self._stop is not None:
+            self._stop.set()
+            self._stop = None
         if self.owner is not None and self.read_owner() == self.owner:
             self.path.unlink(missing_ok=True)
         self.owner = None
