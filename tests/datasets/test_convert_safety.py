@@ -285,14 +285,14 @@ def test_environment_error_stops_the_run_resumably(code, src4, reference, tmp_pa
 @pytest.mark.timeout(240)
 def test_a_full_disk_in_the_workers_stops_the_command(src4, reference, tmp_path):
     """A real kernel error in real workers: files over RLIMIT_FSIZE fail with EFBIG (a part's
-    part.json is ~18 KB; everything the main process writes before assembling is smaller than the
+    part.json is ~8 KB; everything the main process writes before assembling is smaller than the
     limit)."""
     import resource
 
     out = tmp_path / "out"
 
     def limit():
-        resource.setrlimit(resource.RLIMIT_FSIZE, (12_000, 12_000))
+        resource.setrlimit(resource.RLIMIT_FSIZE, (7_000, 7_000))
 
     r = cli(["convert", "egodex", src4, out, "--workers", "2", "--no-progress"], preexec_fn=limit)
     assert r.returncode == 2, (r.stdout, r.stderr)

@@ -9,15 +9,22 @@ import pytest
 
 from innon.datasets.stats import (
     DEFAULT_GRID,
+    LEROBOT_QUANTILES,
     Grid,
     RunningStats,
+    SparseStats,
     StatsError,
+    decode_hist,
+    discrete_summary,
+    encode_hist,
+    exact_summary,
     lerobot_entry,
     lerobot_stats,
     load_stats_state,
     merge_all,
     merge_groups,
     quantile_key,
+    sparse_stats,
     stats_state,
 )
 
@@ -185,3 +192,107 @@ def test_torch_input_accepted():
     x = torch.randn(20, 3)
     s = RunningStats(3).update(x, torch.ones(20, 3, dtype=torch.bool))
     np.testing.assert_allclose(s.mean, x.numpy().astype(np.float64).mean(0), rtol=1e-6)
+
+
+def test_sparse_stats_merge_bit_for_bit_like_update():
+    rng = np.random.default_rng(6)
+    x = _data(rng, 400, 5, loc=0.5, scale=0.2)
+    mask = rng.random(x.shape) > 0.25
+    x[~mask] = np.nan  # masked NaN is fine
+    dense = RunningStats(5).update(x[:150], mask[:150]).update(x[150:], mask[150:])
+    sparse = RunningStats(5).add(sparse_stats(x[:150], mask[:150])).add(sparse_stats(x[150:], mask[150:]))
+    for key in ("hist", "count", "mean", "m2", "min", "max"):
+        np.testing.assert_array_equal(getattr(sparse, key), getattr(dense, key), err_msg=key)
+    assert sparse.frames == dense.frames == 400
+    # Batched: the histogram identical, moments combined as groups (equal to rounding).
+    batched = RunningStats(5).add_all(
+        [sparse_stats(x[i : i + 50], mask[i : i + 50]) for i in range(0, 400, 50)]
+    )
+    np.testing.assert_array_equal(batched.hist, dense.hist)
+    np.testing.assert_allclose(batched.mean, dense.mean, rtol=1e-13)
+    np.testing.assert_allclose(batched.m2, dense.m2, rtol=1e-10)
+    # Packed and dict forms round-trip exactly.
+    s = sparse_stats(x, mask, name="action")
+    raw, head = s.pack()
+    for back in (SparseStats.unpack(raw, json.loads(json.dumps(head))), SparseStats.from_dict(s.to_dict())):
+        for key in ("bins", "counts", "count", "mean", "m2", "min", "max"):
+            np.testing.assert_array_equal(getattr(back, key), getattr(s, key), err_msg=key)
+    with pytest.raises(StatsError, match="malformed"):
+        SparseStats.unpack(raw[:-3], head)
+
+
+def test_quantiles_of_merged_episode_partials_within_one_bin_of_the_concatenation():
+    """The property assembly relies on: per-episode sparse statistics, serialised, merged over
+    hundreds of episodes in any grouping, give the concatenation's quantiles within one bin."""
+    rng = np.random.default_rng(7)
+    eps = [
+        rng.normal(rng.uniform(-1, 1), rng.uniform(0.01, 0.3), (rng.integers(20, 90), 4)) for _ in range(300)
+    ]
+    masks = [rng.random(e.shape) > 0.1 for e in eps]
+    parts = [
+        SparseStats.from_dict(json.loads(json.dumps(sparse_stats(e, m).to_dict())))
+        for e, m in zip(eps, masks)
+    ]
+    merged = RunningStats(4)
+    for i in range(0, len(parts), 64):
+        merged.add_all(parts[i : i + 64])
+    cat, cmask = np.concatenate(eps), np.concatenate(masks)
+    np.testing.assert_array_equal(merged.hist, RunningStats(4).update(cat, cmask).hist)
+    for d in range(4):
+        v = cat[cmask[:, d], d]
+        for q in (0.01, 0.1, 0.5, 0.9, 0.99):
+            exact = np.quantile(v, q)
+            assert abs(merged.quantile(q)[d] - exact) <= _bin_width_at(exact) + 1e-12, (d, q)
+
+
+def test_exact_summaries_equal_numpy():
+    rng = np.random.default_rng(8)
+    x = rng.normal(size=(97, 6))
+    valid = rng.random(x.shape) > 0.3
+    valid[:, 4] = False  # never valid: zeros
+    valid[:, 5] = False
+    valid[3, 5] = True  # one value
+    s = exact_summary(x, valid)
+    for d in range(6):
+        v = x[valid[:, d], d]
+        if not len(v):
+            assert s["count"][d] == 0 and s["mean"][d] == 0 and s["q50"][d] == 0
+            continue
+        for q in LEROBOT_QUANTILES:
+            assert s[quantile_key(q)][d] == np.quantile(v, q), (d, q)
+        assert s["min"][d] == v.min() and s["max"][d] == v.max()
+        np.testing.assert_allclose([s["mean"][d], s["std"][d]], [v.mean(), v.std()], rtol=1e-12, atol=1e-15)
+    pix = rng.integers(0, 256, (5000, 3)).astype(np.uint8)
+    disc = discrete_summary(
+        np.stack([np.bincount(pix[:, c], minlength=256) for c in range(3)]), np.arange(256) / 255
+    )
+    ref = exact_summary(pix / 255.0)
+    for k in ("min", "max", "q01", "q10", "q50", "q90", "q99"):
+        np.testing.assert_array_equal(disc[k], ref[k], err_msg=k)
+    np.testing.assert_allclose(disc["mean"], ref["mean"], rtol=1e-12)
+    np.testing.assert_allclose(disc["std"], ref["std"], rtol=1e-10)
+
+
+def test_histogram_encoding_is_compact_and_reads_the_former_lists():
+    rng = np.random.default_rng(9)
+    for n in (0, 1, 300, 20000):
+        bins = np.unique(rng.integers(0, 2**32 - 1, n))
+        for counts in (
+            rng.integers(0, 4, len(bins)),
+            rng.integers(0, 2**40, len(bins)),
+            1000 + 7 * np.arange(len(bins)),
+        ):
+            b, c = decode_hist(json.loads(json.dumps(encode_hist(bins, counts))))
+            np.testing.assert_array_equal(b, bins)
+            np.testing.assert_array_equal(c, counts)
+    # A large smooth histogram (20M normal values): ~1.4 bytes per occupied bin, base64 included.
+    s = RunningStats(1).update(rng.normal(0.1, 0.3, (2_000_000, 1)))
+    d = s.to_dict()
+    assert len(d["hist"]["data"]) < 1.6 * d["hist"]["nonzero"]
+    # The former format (JSON lists of dim, bin, count) is still read, densely and sparsely.
+    nz_d, nz_b = np.nonzero(s.hist)
+    old = {**d, "hist": {"dim": nz_d.tolist(), "bin": nz_b.tolist(), "count": s.hist[nz_d, nz_b].tolist()}}
+    np.testing.assert_array_equal(RunningStats.from_dict(old).hist, s.hist)
+    np.testing.assert_array_equal(RunningStats(1).add(SparseStats.from_dict(old)).hist, s.hist)
+    with pytest.raises(StatsError, match="encoding"):
+        decode_hist({**d["hist"], "encoding": "zlib-delta/9"})

@@ -124,23 +124,22 @@ def episode_record(ep: EpisodeData, image_keys: Sequence[str]) -> dict[str, Any]
     for key in image_keys:
         feats.append((key, [3, 1, 1], _image_summary(np.asarray(ep.images[key]))))
     layout = [[name, shape, int(np.size(s["mean"]))] for name, shape, s in feats]
-    block = np.concatenate([_entry_block(s, T) for _, _, s in feats])
-    stats = {
-        STATE: sparse_stats(ep.state, ep.state_mask, name=STATE),
-        ACTION: sparse_stats(ep.action, ep.action_mask, name=ACTION),
-    }
-    return {
-        "entries": {"layout": layout, "data": _pack(block)},
-        "stats": {f: s.to_dict() for f, s in stats.items()},
-    }
+    block = np.concatenate([_entry_block(s, T) for _, _, s in feats]).astype("<f8").tobytes()
+    sections: list[list] = [["entries", len(block)]]
+    blobs = [block]
+    for f, mask in ((STATE, ep.state_mask), (ACTION, ep.action_mask)):
+        raw, head = sparse_stats(getattr(ep, "state" if f == STATE else "action"), mask, name=f).pack()
+        sections.append([f, len(raw), head])
+        blobs.append(raw)
+    # One zstd frame per part (pyarrow's codec: 3x faster to decompress than zlib, smaller): the
+    # assembler decompresses once per episode.
+    raw = b"".join(blobs)
+    packed = base64.b64encode(_zstd().compress(raw, asbytes=True)).decode("ascii")
+    return {"entries": layout, "sections": sections, "codec": "zstd", "size": len(raw), "packed": packed}
 
 
-def _pack(x: np.ndarray) -> str:
-    return base64.b64encode(zlib.compress(np.asarray(x, "<f8").tobytes(), 6)).decode("ascii")
-
-
-def _unpack(s: str) -> np.ndarray:
-    return np.frombuffer(zlib.decompress(base64.b64decode(s)), "<f8")
+def _zstd() -> pa.Codec:
+    return pa.Codec("zstd", compression_level=3)
 
 
 def write_part(
@@ -176,17 +175,7 @@ def write_part(
     try:
         for key in image_keys:
             encode_video(tmp / _pending_video(key), ep.images[key], fps=fps, spec=spec)
-        T = len(ep)
-        cols = {
-            STATE: _fixed_list(np.asarray(ep.state, np.float32), pa.float32()),
-            STATE_MASK: _fixed_list(np.asarray(ep.state_mask, bool), pa.bool_()),
-            ACTION: _fixed_list(np.asarray(ep.action, np.float32), pa.float32()),
-            ACTION_MASK: _fixed_list(np.asarray(ep.action_mask, bool), pa.bool_()),
-            KEYPOINTS: _fixed_list(np.asarray(ep.keypoints_2d, np.float32), pa.float32()),
-            "timestamp": pa.array((np.arange(T) / fps).astype(np.float32)),
-            "frame_index": pa.array(np.arange(T, dtype=np.int64)),
-        }
-        pq.write_table(pa.table(cols), tmp / "frames.parquet", compression="snappy")
+        pq.write_table(frames_table(ep, fps), tmp / "frames.parquet", compression="snappy")
         meta = part_meta(ep, slot, fps, image_keys, extra)
         (tmp / "part.json").write_text(json.dumps(meta, allow_nan=False))
         if final.exists():
@@ -197,6 +186,22 @@ def write_part(
         raise
     settle_videos(root, slot, image_keys, chunks_size)
     return final
+
+
+def frames_table(ep: EpisodeData, fps: float = 30.0) -> pa.Table:
+    """A part's `frames.parquet`: the per-frame columns that do not depend on the assembly."""
+    T = len(ep)
+    return pa.table(
+        {
+            STATE: _fixed_list(np.asarray(ep.state, np.float32), pa.float32()),
+            STATE_MASK: _fixed_list(np.asarray(ep.state_mask, bool), pa.bool_()),
+            ACTION: _fixed_list(np.asarray(ep.action, np.float32), pa.float32()),
+            ACTION_MASK: _fixed_list(np.asarray(ep.action_mask, bool), pa.bool_()),
+            KEYPOINTS: _fixed_list(np.asarray(ep.keypoints_2d, np.float32), pa.float32()),
+            "timestamp": pa.array((np.arange(T) / fps).astype(np.float32)),
+            "frame_index": pa.array(np.arange(T, dtype=np.int64)),
+        }
+    )
 
 
 def part_meta(
@@ -286,9 +291,21 @@ def read_part(root: Path, slot: int) -> _Part:
     fmt = meta.get("format") if isinstance(meta, dict) else None
     try:
         if fmt == PART_FORMAT:
-            layout = tuple((f, tuple(s) if s else None, int(d)) for f, s, d in meta["entries"]["layout"])
-            entries = _unpack(meta["entries"]["data"])
-            stats = {f: SparseStats.from_dict(d, where=f"{where}: {f}") for f, d in meta["stats"].items()}
+            layout = tuple((f, tuple(s) if s else None, int(d)) for f, s, d in meta["entries"])
+            if meta["codec"] != "zstd":
+                raise ValueError(f"unknown codec {meta['codec']!r}")
+            size = int(meta["size"])
+            raw = memoryview(_zstd().decompress(base64.b64decode(meta["packed"]), size, asbytes=True))
+            pos, stats = 0, {}
+            for sec in meta["sections"]:
+                chunk = raw[pos : pos + sec[1]]
+                if sec[0] == "entries":
+                    entries = np.frombuffer(chunk, "<f8")
+                else:
+                    stats[sec[0]] = SparseStats.unpack(chunk, sec[2], where=f"{where}: {sec[0]}")
+                pos += sec[1]
+            if pos != len(raw):
+                raise ValueError(f"packed data has {len(raw)} bytes, the sections {pos}")
         elif fmt == PART_FORMAT_V1:
             layout, entries = _v1_entries(meta["lerobot_stats"])
             groups = meta["stats"]["groups"]["episode"]
@@ -310,7 +327,7 @@ def read_part(root: Path, slot: int) -> _Part:
         )
     except DatasetError:
         raise
-    except (KeyError, TypeError, ValueError, zlib.error, StatsError) as e:
+    except (KeyError, TypeError, ValueError, zlib.error, StatsError, pa.ArrowException) as e:
         raise DatasetError(where, "part.json", f"malformed ({type(e).__name__}: {e})") from e
     if len(entries) != sum(9 * d + 1 for _, _, d in layout):
         raise DatasetError(where, "part.json", f"entries hold {len(entries)} values, the layout needs more")
@@ -638,6 +655,17 @@ def finalize(
     offset = 0
     bar = _progress(len(slots), "assemble", progress)
 
+    pending: dict[tuple[str, str], list[SparseStats]] = {}
+
+    def merge_pending() -> None:
+        # Batched: one bincount and one exact group merge per embodiment and feature.
+        for (e, f), parts in pending.items():
+            dst = emb_stats.setdefault(e, {})
+            if f not in dst:
+                dst[f] = RunningStats(parts[0].dim, parts[0].grid, name=f)
+            dst[f].add_all(parts)
+        pending.clear()
+
     def flush() -> None:
         table, feats = block.table(chunks_size)
         start = int(table.column("episode_index")[0].as_py())
@@ -667,11 +695,10 @@ def finalize(
                 jobs.append((slot, p.length, assigned))
             else:
                 write_data_file(root, slot, p.length, assigned, chunks_size)
-        dst = emb_stats.setdefault(p.embodiment, {})
         for f, s in p.stats.items():
-            if f not in dst:
-                dst[f] = RunningStats(s.dim, s.grid, name=f)
-            dst[f].add(s)
+            pending.setdefault((p.embodiment, f), []).append(s)
+        if ep_idx % 256 == 255:
+            merge_pending()
         embodiments.add(p.embodiment)
         block.add(p, ep_idx, offset, task_index[p.task], chunks_size)
         offset += p.length
@@ -680,6 +707,7 @@ def finalize(
             block = _EpisodeBlock(image_keys, fps, layout)
         bar.update(1)
     bar.close()
+    merge_pending()
     if len(block):
         flush()
     if jobs:

@@ -24,14 +24,14 @@ from __future__ import annotations
 import base64
 import math
 import zlib
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 STATS_FORMAT = "innon.running_stats/1"
-HIST_ENCODING = "zlib-delta/1"  # sorted flat bins delta-coded (<u4), counts (<u8), zlib, base64
+HIST_ENCODING = "zlib-delta/1"  # see encode_hist
 # Quantiles LeRobot (v3, 0.6) writes into meta/stats.json.
 LEROBOT_QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
 # The keys of one LeRobot stats entry, in the order LeRobot writes them.
@@ -156,6 +156,38 @@ class RunningStats:
         self.hist.reshape(-1)[part.bins] += part.counts
         return self
 
+    def add_all(self, parts: Sequence[SparseStats]) -> RunningStats:
+        """Merge many :class:`SparseStats` at once (in place; returns self): the histogram counts
+        added with one bincount, the moments combined exactly as groups (total mean, then M2 =
+        sum of M2 + sum of n (mean - total mean)^2) and merged into self with one Chan step."""
+        if not parts:
+            return self
+        for p in parts:
+            if p.dim != self.dim or p.grid != self.grid:
+                raise StatsError(
+                    f"cannot merge stats of dim {p.dim} / grid {p.grid} into {self.dim} / {self.grid}"
+                )
+        self.frames += sum(p.frames for p in parts)
+        n = np.stack([p.count for p in parts])
+        if not n.any():
+            return self
+        mean = np.stack([p.mean for p in parts])
+        n_b = n.sum(0)
+        safe = np.maximum(n_b, 1)
+        mean_b = np.where(n_b > 0, (n * mean).sum(0) / safe, 0.0)
+        m2_b = np.stack([p.m2 for p in parts]).sum(0) + (n * np.where(n > 0, mean - mean_b, 0.0) ** 2).sum(0)
+        self._merge_moments(n_b, mean_b, m2_b)
+        self.min = np.minimum(self.min, np.stack([p.min for p in parts]).min(0))
+        self.max = np.maximum(self.max, np.stack([p.max for p in parts]).max(0))
+        bins = np.concatenate([p.bins for p in parts])
+        counts = np.concatenate([p.counts for p in parts])
+        self.hist += (
+            np.bincount(bins, weights=counts, minlength=self.hist.size)
+            .astype(np.int64)
+            .reshape(self.hist.shape)
+        )
+        return self
+
     def _merge_moments(self, n_b: np.ndarray, mean_b: np.ndarray, m2_b: np.ndarray) -> None:
         # Chan et al.'s pairwise update: stable for any split of the data.
         n_a = self.count
@@ -243,7 +275,7 @@ class RunningStats:
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable state, sufficient to merge later (histogram compact: `encode_hist`)."""
         flat = np.flatnonzero(self.hist)
-        return _state_dict(self, flat, self.hist.reshape(-1)[flat])
+        return _state_dict(self, flat, self.hist.reshape(-1)[flat], level=9)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], where: str = "") -> RunningStats:
@@ -297,6 +329,42 @@ class SparseStats:
 
     def to_dict(self) -> dict[str, Any]:
         return _state_dict(self, self.bins, self.counts)
+
+    def pack(self) -> tuple[bytes, dict[str, Any]]:
+        """(raw bytes, header): the moments as float64 and the histogram as :func:`hist_bytes`,
+        for a caller that compresses many of them at once (an episode part)."""
+        moments = np.stack([self.count.astype(np.float64), self.mean, self.m2, self.min, self.max])
+        raw, layout = hist_bytes(self.bins, self.counts)
+        head = {"name": self.name, "dim": self.dim, "grid": self.grid.to_dict(), "frames": int(self.frames)}
+        return moments.astype("<f8").tobytes() + raw, {**head, "hist": layout}
+
+    @classmethod
+    def unpack(cls, raw: bytes | memoryview, head: Mapping[str, Any], where: str = "") -> SparseStats:
+        """Inverse of :meth:`pack`."""
+        label = where or str(head.get("name", "stats"))
+        try:
+            dim, grid = int(head["dim"]), Grid(**head["grid"])
+            m = np.frombuffer(raw, "<f8", 5 * dim).reshape(5, dim)
+            bins, counts = hist_from_bytes(memoryview(raw)[40 * dim :], head["hist"])
+            if len(bins) and bins[-1] >= dim * grid.n_bins:
+                raise ValueError(f"histogram bins outside {dim} x {grid.n_bins}")
+            out = cls(
+                dim,
+                grid,
+                str(head["name"]),
+                int(head["frames"]),
+                m[0].astype(np.int64),
+                m[1].copy(),
+                m[2].copy(),
+                m[3].copy(),
+                m[4].copy(),
+                bins,
+                counts,
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise StatsError(f"{label}: malformed packed statistics: {e!r}") from e
+        _check_state(out, int(counts.sum()), label)
+        return out
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], where: str = "") -> SparseStats:
@@ -390,13 +458,14 @@ def exact_summary(
     }
     srt = np.sort(np.where(valid, x, np.inf), axis=0)
     last = np.maximum(n - 1, 0)
+    cols = np.arange(x.shape[1])
     for q in quantiles:
         r = q * last
         lo = np.floor(r).astype(np.int64)
         hi = np.minimum(lo + 1, last)
-        a = np.take_along_axis(srt, lo[None], 0)[0]
-        b = np.take_along_axis(srt, hi[None], 0)[0]
-        out[quantile_key(q)] = np.where(has, _lerp(np.where(has, a, 0.0), np.where(has, b, 0.0), r - lo), 0.0)
+        a = np.where(has, srt[lo, cols] if len(srt) else 0.0, 0.0)
+        b = np.where(has, srt[hi, cols] if len(srt) else 0.0, 0.0)
+        out[quantile_key(q)] = np.where(has, _lerp(a, b, r - lo), 0.0)
     return out
 
 
@@ -445,17 +514,68 @@ def _lerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.where(np.asarray(t) >= 0.5, b - diff * (1 - t), out)
 
 
-def encode_hist(bins: np.ndarray, counts: np.ndarray) -> dict[str, Any]:
-    """Sparse histogram (sorted unique flat bins, counts) -> compact JSON value."""
+def hist_bytes(bins: np.ndarray, counts: np.ndarray) -> tuple[bytes, dict[str, int]]:
+    """A sparse histogram (sorted unique flat bins, counts) as raw bytes and their layout.
+
+    Bin deltas one byte each (255: the delta follows in a second stream of uint32: jumps between
+    dimensions and across gaps). Counts in the smallest width, as they are (an episode's: mostly
+    1-3) or, when that is narrower, as zigzag deltas of the previous count (a merged histogram's:
+    neighbouring bins of a smooth density hold similar counts), split into byte planes. After
+    compression about 1 byte per occupied bin for an episode, 1.4 for a merged dataset's."""
     bins = np.asarray(bins, np.int64)
-    if len(bins) and (bins.max() >= 2**32 or bins.min() < 0):
-        raise StatsError("histogram bins beyond 2^32 cannot be encoded")
-    delta = np.diff(bins, prepend=0).astype("<u4")
-    raw = delta.tobytes() + np.asarray(counts, "<u8").tobytes()
+    counts = np.asarray(counts, np.int64)
+    delta = np.diff(bins, prepend=0)
+    if len(bins) and (bins[0] < 0 or (delta[1:] <= 0).any() or counts.min() < 0 or bins[-1] >= 2**32):
+        raise StatsError("a histogram to encode needs sorted unique bins below 2^32 and counts >= 0")
+    small = np.minimum(delta, 255).astype("<u1")
+    big = delta[delta >= 255].astype("<u4")
+    d = np.diff(counts, prepend=0)
+    zig = ((d << 1) ^ (d >> 63)).astype(np.uint64)
+    width_raw, width_zig = _width(counts), _width(zig)
+    coded = width_zig < width_raw
+    values, width = (zig, width_zig) if coded else (counts.astype(np.uint64), width_raw)
+    planes = np.ascontiguousarray(values.astype(f"<u{width}").view(np.uint8).reshape(-1, width).T)
+    raw = small.tobytes() + big.tobytes() + planes.tobytes()
+    return raw, {"nonzero": int(len(bins)), "width": width, "escaped": int(len(big)), "delta": bool(coded)}
+
+
+def _width(x: np.ndarray) -> int:
+    top = int(x.max()) if len(x) else 0
+    return next(w for w in (1, 2, 4, 8) if top < 2 ** (8 * w))
+
+
+def hist_from_bytes(raw: bytes | memoryview, layout: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of :func:`hist_bytes`: (bins int64, counts int64)."""
+    n, width, n_big = int(layout["nonzero"]), int(layout["width"]), int(layout["escaped"])
+    if width not in (1, 2, 4, 8):
+        raise StatsError(f"histogram count width {width} is not 1, 2, 4 or 8 bytes")
+    if len(raw) != n + 4 * n_big + n * width:
+        raise StatsError(f"histogram data has {len(raw)} bytes, not what {n} bins need")
+    small = np.frombuffer(raw, np.uint8, n)
+    delta = small.astype(np.int64)
+    escaped = small == 255
+    if np.count_nonzero(escaped) != n_big:
+        raise StatsError(f"histogram data has {np.count_nonzero(escaped)} escaped deltas, its layout says {n_big}")
+    if n_big:
+        delta[escaped] = np.frombuffer(raw, "<u4", n_big, offset=n)
+    off = n + 4 * n_big
+    if width == 1:
+        values = np.frombuffer(raw, np.uint8, n, offset=off).astype(np.int64)
+    else:
+        planes = np.frombuffer(raw, np.uint8, n * width, offset=off).reshape(width, n)
+        values = np.ascontiguousarray(planes.T).view(f"<u{width}").reshape(n).astype(np.int64)
+    if layout.get("delta", True):
+        values = np.cumsum((values >> 1) ^ -(values & 1))
+    return np.cumsum(delta, out=delta), values
+
+
+def encode_hist(bins: np.ndarray, counts: np.ndarray, level: int = 1) -> dict[str, Any]:
+    """Sparse histogram -> compact JSON value (:func:`hist_bytes`, zlib, base64)."""
+    raw, layout = hist_bytes(bins, counts)
     return {
         "encoding": HIST_ENCODING,
-        "nonzero": int(len(bins)),
-        "data": base64.b64encode(zlib.compress(raw, 6)).decode("ascii"),
+        **layout,
+        "data": base64.b64encode(zlib.compress(raw, level)).decode("ascii"),
     }
 
 
@@ -463,12 +583,7 @@ def decode_hist(h: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     """Inverse of :func:`encode_hist`: (bins int64, counts int64)."""
     if h.get("encoding") != HIST_ENCODING:
         raise StatsError(f"unknown histogram encoding {h.get('encoding')!r} (want {HIST_ENCODING})")
-    n = int(h["nonzero"])
-    raw = zlib.decompress(base64.b64decode(h["data"]))
-    if len(raw) != 12 * n:
-        raise StatsError(f"histogram data has {len(raw)} bytes, {n} bins need {12 * n}")
-    bins = np.cumsum(np.frombuffer(raw, "<u4", n).astype(np.int64))
-    return bins, np.frombuffer(raw, "<u8", n, offset=4 * n).astype(np.int64)
+    return hist_from_bytes(zlib.decompress(base64.b64decode(h["data"])), h)
 
 
 def _read_hist(h: Any, dim: int, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
@@ -482,7 +597,7 @@ def _read_hist(h: Any, dim: int, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
     return bins, counts
 
 
-def _state_dict(s: Any, bins: np.ndarray, counts: np.ndarray) -> dict[str, Any]:
+def _state_dict(s: Any, bins: np.ndarray, counts: np.ndarray, level: int = 1) -> dict[str, Any]:
     return {
         "format": STATS_FORMAT,
         "name": s.name,
@@ -494,7 +609,7 @@ def _state_dict(s: Any, bins: np.ndarray, counts: np.ndarray) -> dict[str, Any]:
         "m2": s.m2.tolist(),
         "min": [float(v) if np.isfinite(v) else None for v in s.min],
         "max": [float(v) if np.isfinite(v) else None for v in s.max],
-        "hist": encode_hist(bins, counts),
+        "hist": encode_hist(bins, counts, level),
     }
 
 
