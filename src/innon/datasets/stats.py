@@ -555,7 +555,9 @@ def hist_from_bytes(raw: bytes | memoryview, layout: Mapping[str, Any]) -> tuple
     delta = small.astype(np.int64)
     escaped = small == 255
     if np.count_nonzero(escaped) != n_big:
-        raise StatsError(f"histogram data has {np.count_nonzero(escaped)} escaped deltas, its layout says {n_big}")
+        raise StatsError(
+            f"histogram data has {np.count_nonzero(escaped)} escaped deltas, its layout says {n_big}"
+        )
     if n_big:
         delta[escaped] = np.frombuffer(raw, "<u4", n_big, offset=n)
     off = n + 4 * n_big
