@@ -322,10 +322,10 @@ def _read_json(path: Path) -> dict:
     return d
 
 
-def _read_parquet(path: Path) -> pa.Table:
+def _read_parquet(path: Path, columns: Sequence[str] | None = None) -> pa.Table:
     """A parquet table; a missing, truncated or corrupt file is a DatasetError naming it."""
     try:
-        return pq.read_table(path)
+        return pq.read_table(path, columns=list(columns) if columns is not None else None)
     except FileNotFoundError:
         raise DatasetError(str(path), "file", "missing") from None
     except (pa.ArrowException, OSError) as e:
@@ -366,17 +366,11 @@ class LeRobotDataset:
         self.image_keys = [
             k for k, v in self.features.items() if isinstance(v, dict) and v.get("dtype") == "video"
         ]
-        files = sorted((self.root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
-        if files:
-            tables = [_read_parquet(f) for f in files]
-            try:
-                self._episodes = pa.concat_tables(tables, promote_options="default")
-            except pa.ArrowInvalid as e:
-                raise DatasetError(
-                    str(self.root / "meta" / "episodes"), "schema", f"files disagree: {e}"
-                ) from None
-        else:
-            self._episodes = None
+        self._episode_files = sorted((self.root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+        # The per-episode statistics columns (most of the table: ~10 KB per episode) are read only
+        # when asked for: a 300k-episode dataset opens without them in a fraction of a second.
+        self._episodes = self._read_episodes(stats=False)
+        self._episodes_full: pa.Table | None = None
         tasks_path = self.root / "meta" / "tasks.parquet"
         t = _read_parquet(tasks_path)
         for col in ("task_index", "task"):
@@ -396,11 +390,57 @@ class LeRobotDataset:
             raise DatasetError(
                 str(self.root), "meta/episodes", f"{n} episodes, info.json says {self.info['total_episodes']}"
             )
-        self._frames_cache: dict[int, pa.Table] = {}
+        self._frames_cache: dict[tuple, pa.Table] = {}
+        self._file_cache: tuple[tuple, pa.Table] | None = None
+
+    def _read_episodes(self, stats: bool) -> pa.Table | None:
+        if not self._episode_files:
+            return None
+        tables = []
+        for f in self._episode_files:
+            try:
+                names = pq.read_schema(f).names
+            except (pa.ArrowException, OSError) as e:
+                raise DatasetError(str(f), "parquet", f"unreadable, truncated or corrupt ({e})") from None
+            cols = names if stats else [c for c in names if not c.startswith("stats/")]
+            tables.append(_read_parquet(f, cols))
+        try:
+            return pa.concat_tables(tables, promote_options="default")
+        except pa.ArrowInvalid as e:
+            raise DatasetError(
+                str(self.root / "meta" / "episodes"), "schema", f"files disagree: {e}"
+            ) from None
 
     @property
     def num_episodes(self) -> int:
         return 0 if self._episodes is None else self._episodes.num_rows
+
+    def _table_with(self, columns: Sequence[str]) -> pa.Table:
+        if any(c.startswith("stats/") for c in columns):
+            if self._episodes_full is None:
+                self._episodes_full = self._read_episodes(stats=True)
+            return self._episodes_full
+        return self._episodes
+
+    def episode_columns(self, columns: Sequence[str]) -> dict[str, np.ndarray]:
+        """Columns of the episode table as arrays (numbers as numpy, strings and LeRobot's one-task
+        lists as object arrays of str): what a loader over 300k episodes needs, without a dict per
+        episode. A column the table lacks is a DatasetError naming it."""
+        if self._episodes is None:
+            return {c: np.array([]) for c in columns}
+        table = self._table_with(columns)
+        out = {}
+        for c in columns:
+            if c not in table.column_names:
+                raise DatasetError(str(self.root / "meta" / "episodes"), c, "column missing")
+            col = table.column(c)
+            if pa.types.is_string(col.type) or pa.types.is_large_string(col.type):
+                out[c] = np.array(col.to_pylist(), dtype=object)
+            elif pa.types.is_list(col.type):
+                out[c] = np.array([v[0] if v else "" for v in col.to_pylist()], dtype=object)
+            else:
+                out[c] = col.to_numpy(zero_copy_only=False)
+        return out
 
     @property
     def num_frames(self) -> int:
@@ -410,8 +450,8 @@ class LeRobotDataset:
         """The episode table as a list of dicts (stats columns left out unless asked for)."""
         if self._episodes is None:
             return []
-        cols = columns or [c for c in self._episodes.column_names if not c.startswith("stats/")]
-        return self._episodes.select(list(cols)).to_pylist()
+        cols = list(columns or [c for c in self._episodes.column_names if not c.startswith("stats/")])
+        return self._table_with(cols).select(cols).to_pylist()
 
     def episode(self, k: int) -> dict:
         if not 0 <= k < self.num_episodes:
@@ -420,11 +460,25 @@ class LeRobotDataset:
             )
         return self.episodes()[k] if self.num_episodes < 64 else self._episodes.slice(k, 1).to_pylist()[0]
 
-    def _episode_table(self, k: int) -> pa.Table:
-        if k not in self._frames_cache:
+    def _episode_table(self, k: int, columns: Sequence[str] | None = None) -> pa.Table:
+        key = (k, tuple(columns) if columns is not None else None)
+        if key not in self._frames_cache:
             ep = self.episode(k)
             path = self.root / data_path(ep["data/chunk_index"], ep["data/file_index"])
-            t = _read_parquet(path)
+            cols = None if columns is None else list(dict.fromkeys([*columns, "episode_index"]))
+            # LeRobot's own datasets hold many episodes per file: read each file once.
+            if self._file_cache is not None and self._file_cache[0] == (path, key[1]):
+                t = self._file_cache[1]
+            else:
+                try:
+                    t = _read_parquet(path, cols)
+                except DatasetError:  # a column is missing (or the file is bad): find out which
+                    t = _read_parquet(path)
+                    if cols is not None:
+                        t = t.select([c for c in cols if c in t.column_names])
+                if "episode_index" not in t.column_names:
+                    raise DatasetError(str(path), "episode_index", "column missing")
+                self._file_cache = ((path, key[1]), t)
             ep_col = np.asarray(t.column("episode_index"))
             if not (ep_col == k).all():
                 t = t.filter(pa.compute.equal(t.column("episode_index"), k))
@@ -432,14 +486,17 @@ class LeRobotDataset:
                 raise DatasetError(
                     str(path), "length", f"{t.num_rows} rows for episode {k}, table says {ep['length']}"
                 )
-            self._frames_cache = {k: t}
-        return self._frames_cache[k]
+            self._frames_cache = {key: t}
+        return self._frames_cache[key]
 
-    def frames(self, k: int) -> dict[str, np.ndarray]:
-        """Per-frame columns of episode k as numpy arrays ((T, D) for vectors)."""
-        t = self._episode_table(k)
+    def frames(self, k: int, columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+        """Per-frame columns of episode k as numpy arrays ((T, D) for vectors); `columns` picks
+        some (absent ones are left out; the caller names what it misses)."""
+        t = self._episode_table(k, columns)
         out = {}
         for name in t.column_names:
+            if columns is not None and name not in columns:
+                continue
             col = t.column(name).combine_chunks()
             if pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type):
                 n = col.type.list_size if pa.types.is_fixed_size_list(col.type) else None

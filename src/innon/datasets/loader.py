@@ -29,6 +29,7 @@ lengths, absent or incomplete statistics; each error names the file (and episode
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,8 +41,9 @@ import torch
 from innon.space.images import fit_size
 
 from .decoding import FrameDecoder, index_video
+from .framestore import FrameStore, frame_store
 from .lerobot import ACTION, ACTION_MASK, STATE, STATE_MASK, DatasetError, LeRobotDataset
-from .mixture import MixtureRecipe, MixtureSampler, MixtureSource, episode_task, get_recipe, select_episodes
+from .mixture import MixtureRecipe, MixtureSampler, MixtureSource, get_recipe, select_episodes
 from .normalize import Normalizer
 from .stats import RunningStats, load_stats_state, merge_groups
 from .transforms import AugmentConfig, ImageTransform, is_wrist_camera
@@ -71,31 +73,78 @@ class LoaderConfig:
     verify_videos: bool = True  # index every video at open (checks frame counts; needed for speed too)
     seed: int = 0  # augmentation seed (with the epoch and the sample index)
     max_video_indices: int = 100_000  # LRU bound for lazily indexed videos (verify_videos=False)
+    # where each dataset's state/action frame cache goes ("": <dataset>/.innon/cache, or the user
+    # cache when that is not innon's or not writable; see innon.datasets.framestore)
+    frame_cache: str = ""
+    progress: bool = False  # a progress bar while a frame cache is built (first open of a dataset)
+
+
+class _Names(Sequence):
+    """A per-episode string column as codes into its distinct values (300k episodes: 300k small
+    ints instead of 300k Python strings copied into every worker)."""
+
+    def __init__(self, values: Sequence[str]):
+        self.names, codes = np.unique(np.asarray(values, dtype=object).astype(str), return_inverse=True)
+        self.names = self.names.tolist()
+        self.codes = codes.astype(np.int32)
+
+    def __len__(self) -> int:
+        return len(self.codes)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self.names[c] for c in self.codes[i]]
+        return self.names[self.codes[i]]
+
+
+class _VideoPaths(Sequence):
+    """The video file of each kept episode for one camera, formatted on demand from its indices."""
+
+    def __init__(self, root: Path, template: str, key: str, chunk: np.ndarray, file: np.ndarray):
+        self.root, self.template, self.key = str(root), template, key
+        self.chunk, self.file = np.asarray(chunk, np.int64), np.asarray(file, np.int64)
+
+    def __len__(self) -> int:
+        return len(self.chunk)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        rel = self.template.format(
+            video_key=self.key, chunk_index=int(self.chunk[i]), file_index=int(self.file[i])
+        )
+        return os.path.join(self.root, rel)
 
 
 @dataclass
 class _Source:
-    """One opened dataset, its kept episodes and their per-frame arrays (concatenated)."""
+    """One opened dataset: its kept episodes (arrays) and its frame store (state/action records)."""
 
     id: str
     root: Path
     episodes: np.ndarray  # kept episode indices
     starts: np.ndarray  # first local sample of each kept episode
     lengths: np.ndarray
-    rows: np.ndarray  # first row of each kept episode in the arrays below
-    state: np.ndarray
-    state_mask: np.ndarray
-    action: np.ndarray
-    action_mask: np.ndarray
-    embodiment: list[str]
-    task: list[str]
-    videos: dict[str, list[str]]  # key -> path per kept episode
+    rows: np.ndarray  # first row of each kept episode in the frame store (its dataset_from_index)
+    frames: FrameStore
+    embodiment: _Names
+    task: _Names
+    videos: dict[str, _VideoPaths]  # key -> path per kept episode
     video_first: dict[str, np.ndarray]  # key -> first frame of the episode in its file
     stats: dict[str, dict[str, RunningStats]] | None
 
     @property
     def size(self) -> int:
         return int(self.lengths.sum())
+
+
+def _episode_filter(cols: Mapping[str, np.ndarray], src: MixtureSource) -> np.ndarray:
+    keep = np.ones(len(cols["episode_index"]), bool)
+    if src.embodiments:
+        keep &= np.isin(cols["embodiment"].astype(str), list(src.embodiments))
+    if src.tasks:
+        keep &= np.isin(cols["instruction"].astype(str), list(src.tasks))
+    return keep
 
 
 def kept_episodes(ds: LeRobotDataset, src: MixtureSource) -> list[dict]:
@@ -121,42 +170,73 @@ def open_dataset(src: MixtureSource, root: Path) -> LeRobotDataset:
         raise LoaderError(f"source {src.id!r} ({root}): missing {e.filename}") from e
 
 
+def _columns(ds: LeRobotDataset, keys: Sequence[str]) -> dict[str, np.ndarray]:
+    """The episode columns the loader needs; innon's own (embodiment, instruction) default as
+    `episode_task` and `select_episodes` do for datasets other tools wrote."""
+    have = set(ds._episodes.column_names) if ds._episodes is not None else set()  # noqa: SLF001
+    want = ["episode_index", "length", "dataset_from_index", "dataset_to_index"]
+    for k in keys:
+        want += [f"videos/{k}/chunk_index", f"videos/{k}/file_index", f"videos/{k}/from_timestamp"]
+    want += [c for c in ("embodiment", "instruction", "tasks") if c in have]
+    try:
+        cols = ds.episode_columns(want)
+    except DatasetError as e:
+        raise LoaderError(f"{ds.root}: {e}") from e
+    n = len(cols["episode_index"])
+    if "instruction" in cols:
+        instr = cols["instruction"].astype(str)
+        if "tasks" in cols:  # an empty instruction falls back to LeRobot's first task
+            instr = np.where(instr == "", cols["tasks"].astype(str), instr)
+        cols["instruction"] = instr
+    else:
+        cols["instruction"] = cols["tasks"].astype(str) if "tasks" in cols else np.full(n, "")
+    if "embodiment" not in cols:
+        cols["embodiment"] = np.full(n, "")
+    return cols
+
+
 def _open_source(src: MixtureSource, root: Path, cfg: LoaderConfig, decoder: FrameDecoder) -> _Source:
     ds = open_dataset(src, root)
-    kept = kept_episodes(ds, src)
     keys = list(cfg.image_keys) or list(ds.image_keys)
     for k in keys:
         if k not in ds.image_keys:
             raise LoaderError(f"{root}/meta/info.json: no camera {k!r} (has {ds.image_keys})")
-    cols = {STATE: [], STATE_MASK: [], ACTION: [], ACTION_MASK: []}
-    videos: dict[str, list[str]] = {k: [] for k in keys}
-    first: dict[str, list[int]] = {k: [] for k in keys}
-    for e in kept:
-        k_ep = int(e["episode_index"])
-        where = f"{root}: episode {k_ep}"
-        try:
-            fr = ds.frames(k_ep)
-        except DatasetError as err:
-            raise LoaderError(f"{where}: {err}") from err
-        for name in cols:
-            if name not in fr:
-                raise LoaderError(f"{where}: data file lacks column {name!r}")
-            if len(fr[name]) != e["length"]:
-                raise LoaderError(f"{where}: {name} has {len(fr[name])} rows, episode length {e['length']}")
-            cols[name].append(fr[name])
-        for k in keys:
-            path = ds.video_path(k_ep, k)
-            if not path.is_file():
+    if ds.num_episodes == 0:
+        raise LoaderError(f"{ds.root}: dataset has no episodes")
+    cols = _columns(ds, keys)
+    keep = _episode_filter(cols, src)
+    if not keep.any():
+        raise LoaderError(
+            f"{ds.root}: no episode left after the filters embodiments={list(src.embodiments)} "
+            f"tasks={list(src.tasks)} (dataset has {sorted(set(cols['embodiment'].astype(str).tolist()))})"
+        )
+    cols = {c: v[keep] for c, v in cols.items()}
+    try:
+        frames = frame_store(ds, cfg.frame_cache or None, progress=cfg.progress)
+    except DatasetError as e:
+        raise LoaderError(str(e)) from e
+    lengths = cols["length"].astype(np.int64)
+    template = str(
+        ds.info.get("video_path") or "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+    )
+    videos: dict[str, _VideoPaths] = {}
+    first: dict[str, np.ndarray] = {}
+    for k in keys:
+        videos[k] = _VideoPaths(
+            root, template, k, cols[f"videos/{k}/chunk_index"], cols[f"videos/{k}/file_index"]
+        )
+        first[k] = np.round(cols[f"videos/{k}/from_timestamp"].astype(np.float64) * ds.fps).astype(np.int64)
+        for e in range(len(lengths)):
+            path = videos[k][e]
+            where = f"{root}: episode {int(cols['episode_index'][e])}"
+            if not os.path.isfile(path):
                 raise LoaderError(f"{where}: video {k} missing: {path}")
-            start = int(round(float(e[f"videos/{k}/from_timestamp"]) * ds.fps))
             if cfg.verify_videos:
-                idx = decoder.index(path)
-                if len(idx) < start + e["length"]:
+                n = len(decoder.index(path))
+                if n < first[k][e] + lengths[e]:
                     raise LoaderError(
-                        f"{where}: video {path} has {len(idx)} frames, episode needs {start}+{e['length']}"
+                        f"{where}: video {path} has {n} frames, episode needs {first[k][e]}+{lengths[e]}"
                     )
-            videos[k].append(str(path))
-            first[k].append(start)
     stats = None
     stats_path = root / "meta" / "embodiment_stats.json"
     if cfg.normalization != "none":
@@ -166,27 +246,23 @@ def _open_source(src: MixtureSource, root: Path, cfg: LoaderConfig, decoder: Fra
             stats = load_stats_state(ds.embodiment_stats["state"], where=str(stats_path))
         except (KeyError, ValueError) as err:
             raise LoaderError(f"{stats_path}: unreadable statistics: {err}") from err
-        for emb in {e.get("embodiment") for e in kept}:
+        for emb in sorted(set(cols["embodiment"].astype(str).tolist())):
             for feat in (STATE, ACTION):
                 if feat not in stats.get(emb, {}):
                     raise LoaderError(f"{stats_path}: no {feat} statistics for embodiment {emb!r}")
-    lengths = np.array([e["length"] for e in kept], np.int64)
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
     return _Source(
         id=src.id,
         root=root,
-        episodes=np.array([e["episode_index"] for e in kept], np.int64),
+        episodes=cols["episode_index"].astype(np.int64),
         starts=starts,
         lengths=lengths,
-        rows=starts.copy(),
-        state=np.concatenate(cols[STATE]).astype(np.float32),
-        state_mask=np.concatenate(cols[STATE_MASK]).astype(bool),
-        action=np.concatenate(cols[ACTION]).astype(np.float32),
-        action_mask=np.concatenate(cols[ACTION_MASK]).astype(bool),
-        embodiment=[str(e.get("embodiment", "")) for e in kept],
-        task=[episode_task(e) for e in kept],
+        rows=cols["dataset_from_index"].astype(np.int64),
+        frames=frames,
+        embodiment=_Names(cols["embodiment"]),
+        task=_Names(cols["instruction"]),
         videos=videos,
-        video_first={k: np.asarray(v, np.int64) for k, v in first.items()},
+        video_first=first,
         stats=stats,
     )
 
@@ -332,14 +408,16 @@ class MixtureDataset(torch.utils.data.Dataset):
         H = self.config.action_horizon
         T = int(src.lengths[e])
         row0 = int(src.rows[e])
-        steps = f + np.arange(H)
-        valid = steps < T
-        rows = row0 + np.minimum(steps, T - 1)  # pad past the end with the last action, masked
+        valid = f + np.arange(H) < T
+        # This frame and the next ones of the chunk, one read; steps past the episode's end repeat
+        # the last action, masked.
+        rec = src.frames.read(row0 + f, row0 + min(f + H, T))
+        steps = np.minimum(np.arange(H), len(rec) - 1)
         emb = src.embodiment[e]
-        state = src.state[row0 + f]
-        state_mask = src.state_mask[row0 + f]
-        action = src.action[rows]
-        action_mask = src.action_mask[rows] & valid[:, None]
+        state = rec["state"][0]
+        state_mask = rec["state_mask"][0]
+        action = rec["action"][steps]
+        action_mask = rec["action_mask"][steps] & valid[:, None]
         if self.normalizer is not None:
             state = self.normalizer.normalize(state, emb, STATE, mask=state_mask)
             action = self.normalizer.normalize(action, emb, ACTION, mask=action_mask)
@@ -362,7 +440,7 @@ class MixtureDataset(torch.utils.data.Dataset):
         out.update(
             {
                 STATE: torch.from_numpy(np.ascontiguousarray(state, np.float32)),
-                STATE_MASK: torch.from_numpy(state_mask.copy()),
+                STATE_MASK: torch.from_numpy(np.ascontiguousarray(state_mask)),
                 ACTION: torch.from_numpy(np.ascontiguousarray(action, np.float32)),
                 ACTION_MASK: torch.from_numpy(action_mask),
                 "action_is_pad": torch.from_numpy(~valid),
@@ -399,7 +477,8 @@ class MixtureDataset(torch.utils.data.Dataset):
         """Sizes per source and embodiment (frames), for logs and `innon dataset mix`."""
         per_emb: dict[str, int] = {}
         for s in self.sources:
-            for emb, n in zip(s.embodiment, s.lengths):
+            frames = np.bincount(s.embodiment.codes, weights=s.lengths, minlength=len(s.embodiment.names))
+            for emb, n in zip(s.embodiment.names, frames):
                 per_emb[emb] = per_emb.get(emb, 0) + int(n)
         return {
             "sources": {s.id: int(s.size) for s in self.sources},
