@@ -72,6 +72,8 @@ def image_to_model(img, out_h: int, out_w: int):
         raise ValueError(f"expected (H, W, 3) or (N, H, W, 3) images, got {tuple(t.shape)}")
     if t.dtype != torch.uint8:
         raise ValueError(f"expected uint8 images, got {t.dtype}")
-    # contiguous (N, 3, H, W): the same memory layout as every other caller's, hence the same kernel
-    x = t.movedim(-1, -3).contiguous().to(torch.float32).mul_(2.0 / 255.0).sub_(1.0)
+    # contiguous (N, 3, H, W): the same memory layout as every other caller's, hence the same kernel.
+    # Scaled in the frame's (H, W, 3) layout and moved after: the same values as moving the uint8
+    # frame first (elementwise), but a float32 transpose costs a third of torch's uint8 one.
+    x = t.to(torch.float32).mul_(2.0 / 255.0).sub_(1.0).movedim(-1, -3).contiguous()
     return resize_with_pad(x, out_h, out_w)
