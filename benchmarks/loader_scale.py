@@ -154,7 +154,8 @@ def sparse_cache(root: Path) -> Path:
 
 
 CHILD = r"""
-import json, os, resource, sys, time
+import json, os, resource, sys, time, warnings
+warnings.filterwarnings("ignore", message="This DataLoader will create")  # 8 workers on 2 cores: on purpose
 import torch
 torch.set_num_threads(1)
 from innon.datasets.loader import LoaderConfig, MixtureDataset
@@ -236,12 +237,8 @@ def main(argv: list[str] | None = None) -> dict:
         )
         out["build"] = r = measure(root, 0)
         cache = next((root / ".innon" / "cache").glob("frames-*.npy"))
-        print(
-            f"first open (builds the frame cache, {cache.stat().st_size / 1e6:.0f} MB, "
-            f"{total / r['open_s']:.0f} frames/s):",
-            end=" ",
-        )
-        report("", r)
+        size = cache.stat().st_size / 1e6
+        report(f"first open (builds the {size:.0f} MB frame cache, {total / r['open_s']:.0f} frames/s)", r)
         out["open"] = r = measure(root, 0)
         report("open again, first batch in the process", r)
         out["workers"] = r = measure(root, a.workers)
