@@ -43,7 +43,7 @@ from .lerobot import (
     part_temporaries,
     write_part,
 )
-from .locks import LockHeld, OwnerLock, describe_owner, remove_temporaries, tmp_pid
+from .locks import STALE_AFTER_S, LockHeld, OwnerLock, describe_owner, remove_temporaries, tmp_pid
 from .video import DEFAULT_SPEC, VideoSpec
 
 SUMMARY_FILE = "conversion_summary.json"
@@ -382,8 +382,9 @@ def convert_dataset(
         lock = OwnerLock(out / ".innon" / "locks" / f"shard-{i:05d}-of-{n:05d}.lock").acquire()
     except LockHeld as e:
         raise ConversionBusy(
-            f"{out}: shard {i}/{n} is being converted by {describe_owner(e.owner)}; if that job is "
-            f"dead (on another machine), remove {e.path}"
+            f"{out}: shard {i}/{n} is being converted by {describe_owner(e.owner, e.idle_s)}; a dead "
+            f"job's lock is broken by the next run (on another machine once it has had no heartbeat "
+            f"for {STALE_AFTER_S:.0f} s; a lock of an older innon without heartbeats: remove {e.path})"
         ) from None
     try:
         return _convert_shard(source_name, src, out, items, workers, (i, n), opts, progress, limit, engine)
@@ -470,7 +471,7 @@ def _convert_shard(source_name, src, out, items, workers, shard, opts, progress,
         )
         summary = dict(shard_report)
         summary["finalized"], summary["not_finalized_because"] = _maybe_finalize(
-            out, n, source_name, len(items), opts
+            out, n, source_name, len(items), opts, workers, progress
         )
     except OSError as e:
         raise ConversionStopped(
@@ -482,7 +483,13 @@ def _convert_shard(source_name, src, out, items, workers, shard, opts, progress,
 
 
 def _maybe_finalize(
-    out: Path, n: int, source_name: str, total: int, opts: ConvertOptions
+    out: Path,
+    n: int,
+    source_name: str,
+    total: int,
+    opts: ConvertOptions,
+    workers: int = 1,
+    progress: bool = False,
 ) -> tuple[bool, str]:
     """Assemble the dataset if every shard has reported. Returns (assembled, why not)."""
     reports = sorted(_shard_dir(out).glob(f"shard-*-of-{n:05d}.json"))
@@ -492,7 +499,7 @@ def _maybe_finalize(
         lock = finalize_lock(out).acquire()
     except LockHeld as e:
         # Its owner started after every shard had reported: it assembles everything there is.
-        return False, f"being assembled now by {describe_owner(e.owner)}"
+        return False, f"being assembled now by {describe_owner(e.owner, e.idle_s)}"
     try:
         remove_temporaries(out.glob(f".{SUMMARY_FILE}.tmp-*"))
         skipped, dropped = [], 0
@@ -501,7 +508,7 @@ def _maybe_finalize(
             skipped += r["skipped"]
             dropped += r["dropped_frames"]
         skipped.sort(key=lambda r: r["slot"])
-        info = finalize(out, robot_type=None, spec=opts.video, lock=False)
+        info = finalize(out, robot_type=None, spec=opts.video, lock=False, workers=workers, progress=progress)
         # Per-episode notes (dropped frames) are kept in the parts; the summary is deterministic.
         _write_json(
             out / SUMMARY_FILE,
