@@ -133,7 +133,8 @@ def test_a_dead_jobs_lock_on_another_host_is_broken_by_job_id(tmp_path):
     path = tmp_path / "shard-00000-of-00002.lock"
     foreign = {"pid": 4242, "host": socket.gethostname() + "-node17", "started": 0, "job": "123_0"}
     path.write_text(json.dumps(foreign))
-    assert OwnerLock(path)._stale() == (False, foreign)  # another host: cannot be checked from here
+    # another host, no heartbeat recorded: cannot be checked from here
+    assert OwnerLock(path)._stale() == (False, foreign, None)
     assert not break_lock_of_job(path, "123_1") and path.exists()  # another job's lock is kept
     assert break_lock_of_job(path, "123_0") and not path.exists()
     OwnerLock(path).acquire().release()

@@ -41,7 +41,8 @@ RECORD = np.dtype(
     ]
 )
 CACHE_VERSION = 1
-_COLUMNS = {OBS_STATE: "state", ACTION: "action", OBS_STATE_MASK: "state_mask", ACTION_MASK: "action_mask"}
+# feature name -> field of the record array `read` returns
+FIELD_OF = {OBS_STATE: "state", ACTION: "action", OBS_STATE_MASK: "state_mask", ACTION_MASK: "action_mask"}
 
 
 class FrameStore:
@@ -181,11 +182,11 @@ def _build(ds: LeRobotDataset, path: Path, progress: bool) -> None:
                         where, "dataset_from_index", f"rows {lo}:{hi} for {T} frames of {total}"
                     )
                 try:
-                    fr = ds.frames(k, columns=list(_COLUMNS))
+                    fr = ds.frames(k, columns=list(FIELD_OF))
                 except DatasetError as err:
                     raise DatasetError(where, err.field, str(err)) from err
                 rec = np.empty(T, RECORD)
-                for name, field in _COLUMNS.items():
+                for name, field in FIELD_OF.items():
                     if name not in fr:
                         raise DatasetError(where, name, "data file lacks this column")
                     if len(fr[name]) != T:

@@ -43,7 +43,7 @@ from innon.space.images import fit_size
 from innon.space.keys import ACTION, ACTION_MASK, OBS_STATE, OBS_STATE_MASK
 
 from .decoding import FrameDecoder, index_video
-from .framestore import FrameStore, frame_store
+from .framestore import FIELD_OF, FrameStore, frame_store
 from .lerobot import DatasetError, LeRobotDataset
 from .mixture import MixtureRecipe, MixtureSampler, MixtureSource, get_recipe, select_episodes
 from .normalize import Normalizer
@@ -416,10 +416,10 @@ class MixtureDataset(torch.utils.data.Dataset):
         rec = src.frames.read(row0 + f, row0 + min(f + H, T))
         steps = np.minimum(np.arange(H), len(rec) - 1)
         emb = src.embodiment[e]
-        state = rec["state"][0]
-        state_mask = rec["state_mask"][0]
-        action = rec["action"][steps]
-        action_mask = rec["action_mask"][steps] & valid[:, None]
+        state = rec[FIELD_OF[OBS_STATE]][0]
+        state_mask = rec[FIELD_OF[OBS_STATE_MASK]][0]
+        action = rec[FIELD_OF[ACTION]][steps]
+        action_mask = rec[FIELD_OF[ACTION_MASK]][steps] & valid[:, None]
         if self.normalizer is not None:
             state = self.normalizer.normalize(state, emb, OBS_STATE, mask=state_mask)
             action = self.normalizer.normalize(action, emb, ACTION, mask=action_mask)
