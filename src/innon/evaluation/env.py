@@ -43,6 +43,11 @@ class TaskEnvConfig:
     release_tol: float = 0.01  # m: no hand link this close to a placed object (pick_place)
     tilt_deg: float = 60.0  # bimanual: the vessel's axis this far from vertical ...
     over_tol: float = 0.1  # m: ... with its centre this close (horizontally) to the receiver's, above it
+    # contact friction as MuJoCo recommends for grasping: elliptic cones with friction "harder"
+    # than the normal force (impratio > 1; not recommended with pyramidal cones). With MuJoCo's
+    # defaults (pyramidal, 1) a held object creeps out of a grasp under friction alone
+    friction_cone: str = "elliptic"
+    impratio: float = 10.0
 
 
 def object_distance(points: np.ndarray, pos: np.ndarray, R: np.ndarray, primitive: str, size) -> np.ndarray:
@@ -79,7 +84,7 @@ def home_q(robot: Any, cfg: PlannerConfig = DEFAULT_PLANNER) -> np.ndarray:
 
         head = robot_head_A(robot)[None]
         wr = np.stack([rest_pose(s, cfg) for s in SIDES])[None]
-        tips = np.stack([robot_tips(robot, np.array([cfg.curl_rest]), s)[0] for s in SIDES])[None]
+        tips = np.stack([robot_tips(robot, np.array([cfg.curl_rest]), s, cfg)[0] for s in SIDES])[None]
         grip = np.linalg.norm(tips[:, :, 0] - tips[:, :, 1], axis=-1)
         ones = np.ones(1, bool)
         mask = mask_from_parts(ones, np.ones((1, 2), bool), np.ones((1, 2, 5), bool), np.ones((1, 2), bool))
@@ -132,6 +137,13 @@ class TaskEnv(MujocoRobot):
         super().__init__(robot, replace(cfg.sim, tabletop=instance.tabletop()), q0=q_start)
         self._q_start = q_start
         m = self.model
+        cones = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+        if cfg.friction_cone not in cones:
+            raise ValueError(
+                f"TaskEnvConfig.friction_cone must be one of {tuple(cones)}, got {cfg.friction_cone!r}"
+            )
+        m.opt.cone = cones[cfg.friction_cone]
+        m.opt.impratio = float(cfg.impratio)
         prefix = f"{self.name}/"
         links = hand_links_of(robot, self.source.description_path)
         if not links:

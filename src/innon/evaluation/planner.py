@@ -17,7 +17,7 @@ adds a small sway, a glance towards the object and a standing yaw.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -52,19 +52,19 @@ class PlannerConfig:
     speed: tuple[float, float] = (0.85, 1.2)  # multiplier of the nominal timing
     hover: tuple[float, float] = (0.10, 0.14)  # m above the grasp height before descending
     lift: tuple[float, float] = (0.08, 0.12)  # m
-    # The grasp (tuned on training seeds, open loop on innon_humanoid, docs/EVALUATION.md). Its
-    # fingers curl towards the palm and the thumb closes from the side, so a compact object is
-    # scooped from above: fingers steeply down (65-75 deg) behind it, pressing it up into the
-    # palm (a 35-50 deg grasp pinched cubes and cylinders at their top edge and lifted 1/3).
-    approach_pitch_deg: tuple[float, float] = (65.0, 75.0)
-    # a tall object (half height > tall_ratio x its half width: cylinder, egg) would topple under
-    # a palm coming from above: it is grasped round its middle from the side, fingers nearly level
-    tall_ratio: float = 1.2
-    tall_pitch_deg: tuple[float, float] = (15.0, 25.0)
-    # far from the shoulder the arm cannot reach down that steeply: the pitch is capped by
-    # (distance m, max pitch deg) points, interpolated (innon_humanoid reaches 50 deg at 0.59 m)
-    reach_pitch_cap: tuple[tuple[float, float], ...] = ((0.52, 75.0), (0.59, 50.0))
-    grasp_height: float = 0.025  # m: a compact object's grasp point at most this far above the table
+    # The grasp (tuned on training seeds, open loop on innon_humanoid, docs/EVALUATION.md): the
+    # thumb opposes the fingers along the fingers' direction, the object between the thumb (behind
+    # it) and the fingertips (in front), under the fingers' roots. Compact and tall objects alike
+    # are taken from above ("top"); the bimanual vessel from the side ("side", thumb up), so
+    # that turning it is a forearm rotation.
+    top_pitch_deg: tuple[float, float] = (25.0, 35.0)  # fingers this far down from level
+    yaw_range_deg: float = 45.0  # the fingers turned up to this far from the shoulder's bearing ...
+    clearance: float = 0.045  # m: ... to keep the pre-shaped hand this far from other objects
+    top_point: tuple[float, float, float] = (0.08, 0.02, 0.025)  # the object's top centre, wrist frame
+    side_pitch_deg: tuple[float, float] = (-5.0, 5.0)
+    side_roll_deg: tuple[float, float] = (85.0, 95.0)  # palm turned to face the vessel, thumb up
+    side_point: tuple[float, float, float] = (0.125, -0.01, 0.05)  # the vessel's axis, wrist frame
+    side_height: float = 0.5  # of the vessel's height, where its axis is at side_point
     roll_deg: tuple[float, float] = (-15.0, 0.0)  # wrist roll about the fingers (mirrored per side)
     rest: tuple[float, float, float] = (
         0.2,
@@ -72,14 +72,18 @@ class PlannerConfig:
         -0.3,
     )  # wrist rest in A (y mirrored per side), clear of objects
     rest_jitter: float = 0.02  # m
-    # the object in the wrist frame at the grasp: under the fingers' roots, 2.5 cm towards the
-    # thumb (y mirrored for the right hand), so fingers and thumb close round it
-    grasp_point: tuple[float, float, float] = (0.085, 0.025, 0.055)
-    curl_open: float = 0.35  # pre-shaped over the object: fingers half bent, so they do not overshoot it
+    # the robot hand's synergy (`robot_hand_q`): its thumb opposes first (fully at oppose_at),
+    # then fingers and thumb flex together from flex_from to 1
+    opposition_joints: tuple[str, ...] = ("thumb_yaw",)
+    oppose_at: float = 0.35
+    flex_from: float = 0.35
+    curl_open: float = 0.35  # pre-shaped over the object: thumb opposed, fingers open
     curl_rest: float = 0.2
+    curl_release: float = 0.1  # pick and place: the hand opens wide, thumb too, to let go
     curl_human_grasp: float = 0.65  # where a human's fingers stop on the object (rendered)
     curl_robot_grasp: float = 1.0  # the robot squeezes: its fingers stop on the object by contact
     tail_s: float = 0.3  # hold after the lift
+    place_tail_s: float = 0.6  # pick and place: after the retract, while the object settles in the box
     durations: dict[str, float] = field(
         default_factory=lambda: {
             "start": 0.15,
@@ -105,8 +109,11 @@ class PlannerConfig:
     vessel_offset: tuple[float, float, float] = (0.0, -0.08, 0.08)
     tilt_deg: tuple[float, float] = (80.0, 95.0)
     tilt_axis: tuple[float, float, float] = (-1.0, 0.0, 0.0)  # in A: the vessel's top turns towards +y
-    vessel_roll_deg: tuple[float, float] | None = None  # the right hand's grasp roll (None: roll_deg)
     bimanual_tail_s: float = 0.6
+    # m, wrist frame (y towards the thumb): how far a grasped object settles from where the grasp
+    # took it (the fingers draw it towards the palm; measured on training seeds, docs/EVALUATION.md),
+    # so the carry puts it over the box
+    settle: tuple[float, float, float] = (-0.03, 0.005, 0.01)
     release_drop: float = 0.015  # m: the object's bottom above the box floor when released
     rim_clearance: float = 0.03  # m: the carried object's bottom above the box rim
 
@@ -204,29 +211,42 @@ def human_tips(curl: np.ndarray, side: str) -> np.ndarray:
     return hand_landmarks(curl, side)[:, 4:9]
 
 
-_HAND_TABLES: dict[tuple[str, str], dict[str, tuple[np.ndarray, np.ndarray]]] = {}
+_HAND_TABLES: dict[tuple, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
 
 
-def _robot_hand_table(robot: Any) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Fingertips (21, 5, 3) per side at curls 0, 0.05, ..., 1 (cached per robot)."""
-    key = (robot.name, str(robot.description_path))
+def robot_hand_q(robot: Any, curl: np.ndarray, side: str, cfg: PlannerConfig = DEFAULT_PLANNER) -> np.ndarray:
+    """(N,) curl -> (N, nq) the robot's nominal posture with the ``side`` hand's independent joints
+    at the hand synergy: fingers (and the thumb's flexion) at ``lower + s * (upper - lower)`` with
+    ``s = (curl - cfg.flex_from) / (1 - cfg.flex_from)``; the thumb's opposition joints
+    (``cfg.opposition_joints``) lead, fully opposed at ``cfg.oppose_at``."""
+    c = np.clip(np.asarray(curl, dtype=np.float64), 0.0, 1.0)[:, None]
+    q = np.tile(robot.nominal_q, (len(c), 1))
+    idx = np.asarray(robot.hands[side].independent)
+    lo, hi = robot.lower[idx], robot.upper[idx]
+    oppose = np.array([any(k in robot.joint_names[i] for k in cfg.opposition_joints) for i in idx])
+    flex = np.clip((c - cfg.flex_from) / (1.0 - cfg.flex_from), 0.0, 1.0)
+    s = np.where(oppose[None], np.clip(c / cfg.oppose_at, 0.0, 1.0), flex)
+    q[:, idx] = lo + s * (hi - lo)
+    return robot.apply_mimic(q)
+
+
+def _robot_hand_table(robot: Any, cfg: PlannerConfig) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Fingertips (41, 5, 3) per side at curls 0, 0.025, ..., 1 (cached per robot and synergy)."""
+    key = (robot.name, str(robot.description_path), cfg.opposition_joints, cfg.oppose_at, cfg.flex_from)
     if key not in _HAND_TABLES:
-        curls = np.linspace(0.0, 1.0, 21)
+        curls = np.linspace(0.0, 1.0, 41)
         out = {}
         for side in SIDES:
-            q = np.tile(robot.nominal_q, (len(curls), 1))
-            idx = robot.hands[side].independent
-            lo, hi = robot.lower[idx], robot.upper[idx]
-            q[:, idx] = lo + curls[:, None] * (hi - lo)
-            out[side] = (curls, robot.forward_state(robot.apply_mimic(q)).fingertips[:, SIDES.index(side)])
+            q = robot_hand_q(robot, curls, side, cfg)
+            out[side] = (curls, robot.forward_state(q).fingertips[:, SIDES.index(side)])
         _HAND_TABLES[key] = out
     return _HAND_TABLES[key]
 
 
-def robot_tips(robot: Any, curl: np.ndarray, side: str) -> np.ndarray:
+def robot_tips(robot: Any, curl: np.ndarray, side: str, cfg: PlannerConfig | None = None) -> np.ndarray:
     """(N,) curl -> (N, 5, 3) the robot's fingertips in its canonical wrist frame (its FK with
-    the hand's independent joints at ``lower + curl * (upper - lower)``)."""
-    curls, tips = _robot_hand_table(robot)[side]
+    the hand at the synergy of `robot_hand_q`)."""
+    curls, tips = _robot_hand_table(robot, DEFAULT_PLANNER if cfg is None else cfg)[side]
     c = np.clip(np.asarray(curl, dtype=np.float64), 0, 1)
     k = np.clip(np.searchsorted(curls, c) - 1, 0, len(curls) - 2)
     a = ((c - curls[k]) / (curls[k + 1] - curls[k]))[:, None, None]
@@ -286,7 +306,45 @@ class _Grasp:
     grasp: np.ndarray  # (4, 4) wrist at the grasp
     above: np.ndarray  # (4, 4) hovering above it
     lifted: np.ndarray  # (4, 4) after the lift
-    centre: np.ndarray  # (3,) the object's grasp point in A
+    centre: np.ndarray  # (3,) the object's centre in A
+
+
+# points of a pre-shaped hand in the wrist frame (fingers' roots, middle and tips; thumb), y
+# mirrored for the right hand: what `_clear_yaw` keeps away from the other objects
+_HAND_PROXY = np.array(
+    [
+        [0.095, 0.0, 0.0],
+        [0.14, 0.0, 0.0],
+        [0.18, 0.0, 0.0],
+        [0.18, -0.04, 0.0],
+        [0.18, 0.03, 0.0],
+        [0.075, 0.05, 0.1],
+    ]
+)
+
+
+def _clear_yaw(instance: TaskInstance, k: int, side: str, yaw0: float, pose_at, cfg: PlannerConfig) -> float:
+    """The yaw nearest ``yaw0`` (within ``cfg.yaw_range_deg``) at which the grasping hand keeps
+    ``cfg.clearance`` from every other object's surface (else the clearest one), so the fingers
+    that reach past the object do not touch a neighbour first. ``pose_at(yaw)`` -> wrist pose."""
+    others = [j for j in range(len(instance.objects)) if j not in (k, instance.container)]
+    if not others:
+        return yaw0
+    cs = np.stack([_object_centre_A(instance, j, cfg) for j in others])
+    rad = np.array([max(instance.objects[j].size[:2]) for j in others])
+    proxy = _HAND_PROXY * [1.0, 1.0 if side == "left" else -1.0, 1.0]
+    offs = np.deg2rad(np.arange(0.0, cfg.yaw_range_deg + 1e-9, 5.0))
+    offs = np.concatenate([[0.0], np.stack([offs[1:], -offs[1:]], -1).ravel()])  # 0, +5, -5, +10, ...
+    best, best_clear = yaw0, -np.inf
+    for off in offs:
+        T = pose_at(yaw0 + off)
+        pts = transform_points(T, proxy)
+        clear = float((np.linalg.norm(pts[:, None] - cs[None], axis=-1) - rad[None]).min())
+        if clear >= cfg.clearance:
+            return float(yaw0 + off)
+        if clear > best_clear:
+            best, best_clear = float(yaw0 + off), clear
+    return best
 
 
 def _grasp_poses(
@@ -295,40 +353,47 @@ def _grasp_poses(
     side: str,
     rng: np.random.Generator,
     cfg: PlannerConfig,
-    also_reach: np.ndarray | None = None,
+    style: str = "top",
 ) -> _Grasp:
-    """Wrist poses in A to grasp object ``k`` with the ``side`` hand: fingers towards it from the
-    shoulder's side, pitched down (compact objects scooped steeply, tall ones from the side, the
-    pitch capped by the reach to the object or to ``also_reach``)."""
+    """Wrist poses in A to grasp object ``k`` with the ``side`` hand, the thumb opposing the
+    fingers along the fingers' direction (a pinch round the object, the fingers' roots over it).
+
+    ``"top"``: palm down, fingers forward (yaw from the shoulder to the object, turned where the
+    fingers would touch another object) and pitched down so that the opposed thumb hangs
+    upright behind the object, the object's top centre at ``cfg.top_point`` in the wrist frame.
+    ``"side"`` (a tall vessel, to be turned by forearm rotation later): fingers level, palm turned
+    to face the object, thumb up, its axis at ``cfg.side_point`` at ``cfg.side_height`` of its
+    height."""
     sgn = 1.0 if side == "left" else -1.0
     c = _object_centre_A(instance, k, cfg)
     shoulder = shoulder_A(side)
     yaw = np.arctan2(c[1] - shoulder[1], c[0] - shoulder[0]) + rng.uniform(-0.1, 0.1)
-    reach = float(np.linalg.norm(c[:2] - shoulder[:2]))
-    if also_reach is not None:
-        reach = max(reach, float(np.linalg.norm(also_reach[:2] - shoulder[:2])))
     o = instance.objects[k]
-    across = max(o.size[:2]) if o.primitive in ("box", "ellipsoid") else o.size[0]
-    tall = o.table_object().half_height() > cfg.tall_ratio * across
-    c_grasp = c.copy()
-    if not tall:  # a compact object is scooped low, the fingers' roots behind its lower half
-        c_grasp[2] = min(c[2], -instance.scene.table_below_head + cfg.grasp_height)
-    if tall:
-        pitch_deg = rng.uniform(*cfg.tall_pitch_deg)
+    hh = o.table_object().half_height()
+    top = c + [0.0, 0.0, hh]
+    if style == "top":
+        pitch = np.deg2rad(rng.uniform(*cfg.top_pitch_deg))
+        roll = sgn * np.deg2rad(rng.uniform(*cfg.roll_deg))
+        point, at = np.asarray(cfg.top_point) * [1.0, sgn, 1.0], top
+
+        def pose_at(y: float) -> np.ndarray:
+            R = grasp_rotation(pitch, y, roll)
+            return make_pose(R, at - R @ point)
+
+        R_g = pose_at(_clear_yaw(instance, k, side, yaw, pose_at, cfg))[:3, :3]
+    elif style == "side":
+        roll = -sgn * np.deg2rad(rng.uniform(*cfg.side_roll_deg))
+        R_g = grasp_rotation(np.deg2rad(rng.uniform(*cfg.side_pitch_deg)), yaw, roll)
+        point = np.asarray(cfg.side_point) * [1.0, sgn, 1.0]
+        at = c + [0.0, 0.0, (2 * cfg.side_height - 1.0) * hh]
     else:
-        cap = np.interp(reach, *zip(*cfg.reach_pitch_cap))
-        pitch_deg = min(rng.uniform(*cfg.approach_pitch_deg), cap)
-    pitch = np.deg2rad(pitch_deg)
-    roll = sgn * np.deg2rad(rng.uniform(*cfg.roll_deg))
-    R_g = grasp_rotation(pitch, yaw, roll)
-    # the grasp point's y is towards the thumb: mirrored for the right hand (thumb at -y)
-    gp = np.asarray(cfg.grasp_point) * [1.0, sgn, 1.0]
-    grasp = make_pose(R_g, c_grasp - R_g @ gp)
+        raise ValueError(f"unknown grasp style {style!r}")
+    grasp = make_pose(R_g, at - R_g @ point)
     above = grasp.copy()
-    above[:3, 3] += [rng.uniform(-0.02, 0.0), rng.uniform(-0.015, 0.015), rng.uniform(*cfg.hover)]
+    above[:3, 3] += [rng.uniform(-0.01, 0.0), rng.uniform(-0.01, 0.01), rng.uniform(*cfg.hover)]
     lifted = grasp.copy()
     lifted[:3, 3] += [0.0, 0.0, rng.uniform(*cfg.lift)]
-    return _Grasp(grasp, above, lifted, c_grasp)
+    return _Grasp(grasp, above, lifted, c)
 
 
 def _plan_reach_lift(
@@ -353,13 +418,15 @@ def _plan_reach_lift(
     t_lower = t_carry + frames["lower"]
     t_open = t_lower + frames["release"]
     t_end = t_open + frames["retract"] if place else t_hold
-    n = t_end + int(round(cfg.tail_s * fps)) + 1  # T + 1 frames
+    n = t_end + int(round((cfg.place_tail_s if place else cfg.tail_s) * fps)) + 1  # T + 1 frames
     box_c = _object_centre_A(instance, instance.container, cfg) if place else None
     # the grasp's pitch must also reach down into the box
-    g = _grasp_poses(instance, instance.target, side, rng, cfg, also_reach=box_c)
+    g = _grasp_poses(instance, instance.target, side, rng, cfg)
     grasp, above, lifted, c_grasp, o = g.grasp, g.above, g.lifted, g.centre, instance.target_object
     if place:
         from innon.sim.tabletop import BIN_WALL
+
+        sgn = 1.0 if side == "left" else -1.0
 
         # the object's centre over the box (a little jitter), released just above its floor,
         # carried with its bottom clear of the rim; the wrist keeps the grasp's rotation
@@ -370,9 +437,16 @@ def _plan_reach_lift(
             [*(box_c[:2] + rng.uniform(-0.015, 0.015, 2)), top + BIN_WALL + hh + cfg.release_drop]
         )
         carry_c = drop + [0.0, 0.0, 2 * box_hz + cfg.rim_clearance - cfg.release_drop - BIN_WALL]
-        lowered, carried = grasp.copy(), grasp.copy()
-        lowered[:3, 3] += drop - c_grasp
-        carried[:3, 3] += carry_c - c_grasp
+        # the hand turns (about the vertical) from the shoulder's bearing to the object to its
+        # bearing to the box, the object's place in the hand unchanged
+        sh = shoulder_A(side)
+        turn = yaw_rotation(
+            np.array(np.arctan2(box_c[1] - sh[1], box_c[0] - sh[0]) - np.arctan2(c[1] - sh[1], c[0] - sh[0]))
+        )
+        # where the object sits in the hand once the grasp has closed (it settles towards the palm)
+        in_hand = grasp[:3, :3].T @ (c_grasp - grasp[:3, 3]) + np.asarray(cfg.settle) * [1.0, sgn, 1.0]
+        lowered = make_pose(turn @ grasp[:3, :3], drop - turn @ grasp[:3, :3] @ in_hand)
+        carried = make_pose(lowered[:3, :3], carry_c - lowered[:3, :3] @ in_hand)
         carried[2, 3] = max(carried[2, 3], lifted[2, 3])
         retracted = lowered.copy()
         retracted[:3, 3] += [-0.03, 0.0, rng.uniform(*cfg.lift)]
@@ -407,7 +481,7 @@ def _plan_reach_lift(
             (t_descend, cfg.curl_open),
             (t_close, cfg.curl_open),
             (t_lift, grasp_curl),
-            *([(t_lower, grasp_curl), (t_open, cfg.curl_open)] if place else []),
+            *([(t_lower, grasp_curl), (t_open, cfg.curl_release)] if place else []),
         ],
         n,
     )
@@ -466,7 +540,8 @@ def _plan_bimanual(
             instance.target,
             "right",
             rng,
-            cfg if cfg.vessel_roll_deg is None else replace(cfg, roll_deg=cfg.vessel_roll_deg),
+            cfg,
+            style="side",
         ),
         "left": _grasp_poses(instance, instance.receiver, "left", rng, cfg),
     }
@@ -580,7 +655,7 @@ def _robot_plan(instance, robot, side, cfg, wrists, curl, events) -> Plan:
     n = wrists.shape[0]
     head_A = np.broadcast_to(robot_head_A(robot), (n, 4, 4)).copy()
     wrists_H = se3_inverse(head_A)[:, None] @ wrists
-    tips = np.stack([robot_tips(robot, curl[:, k], s) for k, s in enumerate(SIDES)], 1)
+    tips = np.stack([robot_tips(robot, curl[:, k], s, cfg) for k, s in enumerate(SIDES)], 1)
     grip = np.linalg.norm(tips[:, :, 0] - tips[:, :, 1], axis=-1)
     ones = np.ones(n, dtype=bool)
     mask = mask_from_parts(ones, np.ones((n, 2), bool), np.ones((n, 2, 5), bool), np.ones((n, 2), bool))
