@@ -60,7 +60,7 @@ class PlannerConfig:
     top_pitch_deg: tuple[float, float] = (25.0, 35.0)  # fingers this far down from level
     yaw_range_deg: float = 45.0  # the fingers turned up to this far from the shoulder's bearing ...
     clearance: float = 0.045  # m: ... to keep the pre-shaped hand this far from other objects
-    top_point: tuple[float, float, float] = (0.08, 0.02, 0.025)  # the object's top centre, wrist frame
+    top_point: tuple[float, float, float] = (0.085, 0.02, 0.025)  # the object's top centre, wrist frame
     side_pitch_deg: tuple[float, float] = (-5.0, 5.0)
     side_roll_deg: tuple[float, float] = (85.0, 95.0)  # palm turned to face the vessel, thumb up
     side_point: tuple[float, float, float] = (0.125, -0.01, 0.05)  # the vessel's axis, wrist frame
@@ -106,9 +106,11 @@ class PlannerConfig:
     meet_x: tuple[float, float] = (-0.12, -0.08)
     meet_y: tuple[float, float] = (0.0, 0.04)
     meet_height: tuple[float, float] = (0.12, 0.15)
-    vessel_offset: tuple[float, float, float] = (0.0, -0.08, 0.08)
-    tilt_deg: tuple[float, float] = (80.0, 95.0)
-    tilt_axis: tuple[float, float, float] = (-1.0, 0.0, 0.0)  # in A: the vessel's top turns towards +y
+    vessel_offset: tuple[float, float, float] = (0.0, -0.05, 0.09)
+    # the vessel, taken from above, leans in the hand as the hand is pitched (25-35 deg); it is
+    # tipped this much further, its top towards the receiver
+    tilt_deg: tuple[float, float] = (40.0, 50.0)
+    vessel_grasp: str = "top"  # the right hand's grasp style for the vessel
     bimanual_tail_s: float = 0.6
     # m, wrist frame (y towards the thumb): how far a grasped object settles from where the grasp
     # took it (the fingers draw it towards the palm; measured on training seeds, docs/EVALUATION.md),
@@ -541,7 +543,7 @@ def _plan_bimanual(
             "right",
             rng,
             cfg,
-            style="side",
+            style=cfg.vessel_grasp,
         ),
         "left": _grasp_poses(instance, instance.receiver, "left", rng, cfg),
     }
@@ -555,18 +557,23 @@ def _plan_bimanual(
         ]
     )
     vessel_at = meet + np.asarray(cfg.vessel_offset)
-    brought = {
-        "left": g["left"].lifted.copy(),
-        "right": g["right"].lifted.copy(),
-    }
-    brought["left"][:3, 3] += meet - g["left"].centre - (g["left"].lifted[:3, 3] - g["left"].grasp[:3, 3])
-    brought["right"][:3, 3] += (
-        vessel_at - g["right"].centre - (g["right"].lifted[:3, 3] - g["right"].grasp[:3, 3])
-    )
+    # each object where it has settled in its hand (`cfg.settle`), brought to its place; the right
+    # hand also turns about the vertical so that its fingers point at the receiver: the vessel,
+    # held from above, leans towards the fingers and is tipped further that way
+    toward = meet[:2] - vessel_at[:2]
+    bearing = float(np.arctan2(toward[1], toward[0]))
+    brought = {}
+    for s, at in (("left", meet), ("right", vessel_at)):
+        G = g[s].grasp
+        in_hand = G[:3, :3].T @ (g[s].centre - G[:3, 3])
+        in_hand = in_hand + np.asarray(cfg.settle) * [1.0, 1.0 if s == "left" else -1.0, 1.0]
+        R = G[:3, :3]
+        if s == "right":
+            R = yaw_rotation(np.array(bearing - np.arctan2(R[1, 0], R[0, 0]))) @ R
+        brought[s] = make_pose(R, at - R @ in_hand)
     theta = np.deg2rad(rng.uniform(*cfg.tilt_deg))
-    axis = np.asarray(cfg.tilt_axis, np.float64)
-    R_tilt = so3_exp(theta * axis / np.linalg.norm(axis))
-    tilted = _about_point(brought["right"], R_tilt, vessel_at)
+    axis = np.array([-np.sin(bearing), np.cos(bearing), 0.0])  # turns the vessel's top towards the receiver
+    tilted = _about_point(brought["right"], so3_exp(theta * axis), vessel_at)
     wrists = np.empty((n, 2, 4, 4))
     grasp_curl = cfg.curl_human_grasp if human else cfg.curl_robot_grasp
     curl = np.empty((n, 2))
