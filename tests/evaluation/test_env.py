@@ -176,13 +176,15 @@ def test_bimanual_stages_are_judged_by_physics_and_latch_in_order(robot):
         env.place_object(vessel, right_top, _quat_about_x(0))
         env.step()
         assert env.success() == {"right_grasp": True, "left_grasp": True, "tilt": False}, env.outcome()
-        # tilted 45 deg: not enough; 80 deg, still held above the receiver: tilt
+        # tilted 45 deg: not enough; 80 deg, still held above the receiver: tilt (resting on the
+        # hand's top, not inside it, so that one physics step does not push it round)
+        on_top = right_top + [0.0, 0.0, 0.035]
         env.place_object(receiver, left_low)
-        env.place_object(vessel, right_top, _quat_about_x(45))
+        env.place_object(vessel, on_top, _quat_about_x(45))
         env.step()
         assert not env.success()["tilt"]
         env.place_object(receiver, left_low)
-        env.place_object(vessel, right_top, _quat_about_x(80))
+        env.place_object(vessel, on_top, _quat_about_x(80))
         env.step()
         assert env.success() == dict.fromkeys(stages, True), env.outcome()
         assert env.outcome()["vessel_max_tilt_deg"] > env.env_cfg.tilt_deg
@@ -196,6 +198,6 @@ def test_bimanual_stages_are_judged_by_physics_and_latch_in_order(robot):
         env.place_object(vessel, right_top, _quat_about_x(0))
         env.step()
         env.place_object(receiver, left_low)
-        env.place_object(vessel, right_top, _quat_about_x(80))
+        env.place_object(vessel, right_top + [0.0, 0.0, 0.035], _quat_about_x(80))
         env.step()
         assert env.success() == {"right_grasp": True, "left_grasp": True, "tilt": False}, env.outcome()

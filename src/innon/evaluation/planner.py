@@ -58,7 +58,8 @@ class PlannerConfig:
     # are taken from above ("top"); the bimanual vessel from the side ("side", thumb up), so
     # that turning it is a forearm rotation.
     top_pitch_deg: tuple[float, float] = (25.0, 35.0)  # fingers this far down from level
-    yaw_range_deg: float = 45.0  # the fingers turned up to this far from the shoulder's bearing ...
+    # the fingers turned up to this far from the shoulder's bearing (inwards, outwards) ...
+    yaw_range_deg: tuple[float, float] = (45.0, 20.0)
     clearance: float = 0.045  # m: ... to keep the pre-shaped hand this far from other objects
     top_point: tuple[float, float, float] = (0.085, 0.02, 0.025)  # the object's top centre, wrist frame
     side_pitch_deg: tuple[float, float] = (-5.0, 5.0)
@@ -79,6 +80,7 @@ class PlannerConfig:
     flex_from: float = 0.35
     curl_open: float = 0.35  # pre-shaped over the object: thumb opposed, fingers open
     curl_rest: float = 0.2
+    curl_open_clutter: float = 0.45  # pre-shape where no yaw keeps the open fingers clear of others
     curl_release: float = 0.1  # pick and place: the hand opens wide, thumb too, to let go
     curl_human_grasp: float = 0.65  # where a human's fingers stop on the object (rendered)
     curl_robot_grasp: float = 1.0  # the robot squeezes: its fingers stop on the object by contact
@@ -309,6 +311,7 @@ class _Grasp:
     above: np.ndarray  # (4, 4) hovering above it
     lifted: np.ndarray  # (4, 4) after the lift
     centre: np.ndarray  # (3,) the object's centre in A
+    open_curl: float  # the hand's pre-shape over the object
 
 
 # points of a pre-shaped hand in the wrist frame (fingers' roots, middle and tips; thumb), y
@@ -325,28 +328,37 @@ _HAND_PROXY = np.array(
 )
 
 
-def _clear_yaw(instance: TaskInstance, k: int, side: str, yaw0: float, pose_at, cfg: PlannerConfig) -> float:
+def _clear_yaw(
+    instance: TaskInstance, k: int, side: str, yaw0: float, pose_at, cfg: PlannerConfig
+) -> tuple[float, bool]:
     """The yaw nearest ``yaw0`` (within ``cfg.yaw_range_deg``) at which the grasping hand keeps
     ``cfg.clearance`` from every other object's surface (else the clearest one), so the fingers
     that reach past the object do not touch a neighbour first. ``pose_at(yaw)`` -> wrist pose."""
     others = [j for j in range(len(instance.objects)) if j not in (k, instance.container)]
     if not others:
-        return yaw0
+        return yaw0, True
     cs = np.stack([_object_centre_A(instance, j, cfg) for j in others])
     rad = np.array([max(instance.objects[j].size[:2]) for j in others])
     proxy = _HAND_PROXY * [1.0, 1.0 if side == "left" else -1.0, 1.0]
-    offs = np.deg2rad(np.arange(0.0, cfg.yaw_range_deg + 1e-9, 5.0))
-    offs = np.concatenate([[0.0], np.stack([offs[1:], -offs[1:]], -1).ravel()])  # 0, +5, -5, +10, ...
+    # 0, +-5, +-10, ... deg, inwards (towards the body's midline) up to yaw_range_deg[0],
+    # outwards up to yaw_range_deg[1] (an arm turns its hand outwards less far)
+    inward = -1.0 if side == "left" else 1.0
+    offs = [0.0]
+    for d in np.arange(5.0, max(cfg.yaw_range_deg) + 1e-9, 5.0):
+        offs += [
+            s * d for s, lim in ((inward, cfg.yaw_range_deg[0]), (-inward, cfg.yaw_range_deg[1])) if d <= lim
+        ]
+    offs = np.deg2rad(np.array(offs))
     best, best_clear = yaw0, -np.inf
     for off in offs:
         T = pose_at(yaw0 + off)
         pts = transform_points(T, proxy)
         clear = float((np.linalg.norm(pts[:, None] - cs[None], axis=-1) - rad[None]).min())
         if clear >= cfg.clearance:
-            return float(yaw0 + off)
+            return float(yaw0 + off), True
         if clear > best_clear:
             best, best_clear = float(yaw0 + off), clear
-    return best
+    return best, False
 
 
 def _grasp_poses(
@@ -370,6 +382,7 @@ def _grasp_poses(
     c = _object_centre_A(instance, k, cfg)
     shoulder = shoulder_A(side)
     yaw = np.arctan2(c[1] - shoulder[1], c[0] - shoulder[0]) + rng.uniform(-0.1, 0.1)
+    open_curl = cfg.curl_open
     o = instance.objects[k]
     hh = o.table_object().half_height()
     top = c + [0.0, 0.0, hh]
@@ -382,7 +395,10 @@ def _grasp_poses(
             R = grasp_rotation(pitch, y, roll)
             return make_pose(R, at - R @ point)
 
-        R_g = pose_at(_clear_yaw(instance, k, side, yaw, pose_at, cfg))[:3, :3]
+        yaw, clear = _clear_yaw(instance, k, side, yaw, pose_at, cfg)
+        R_g = pose_at(yaw)[:3, :3]
+        if not clear:  # no way in with open fingers: they are pre-shaped half bent (shorter)
+            open_curl = cfg.curl_open_clutter
     elif style == "side":
         roll = -sgn * np.deg2rad(rng.uniform(*cfg.side_roll_deg))
         R_g = grasp_rotation(np.deg2rad(rng.uniform(*cfg.side_pitch_deg)), yaw, roll)
@@ -395,7 +411,7 @@ def _grasp_poses(
     above[:3, 3] += [rng.uniform(-0.01, 0.0), rng.uniform(-0.01, 0.01), rng.uniform(*cfg.hover)]
     lifted = grasp.copy()
     lifted[:3, 3] += [0.0, 0.0, rng.uniform(*cfg.lift)]
-    return _Grasp(grasp, above, lifted, c)
+    return _Grasp(grasp, above, lifted, c, open_curl)
 
 
 def _plan_reach_lift(
@@ -480,8 +496,8 @@ def _plan_reach_lift(
         [
             (0, r0[a]),
             (t_reach, r0[a]),
-            (t_descend, cfg.curl_open),
-            (t_close, cfg.curl_open),
+            (t_descend, g.open_curl),
+            (t_close, g.open_curl),
             (t_lift, grasp_curl),
             *([(t_lower, grasp_curl), (t_open, cfg.curl_release)] if place else []),
         ],
@@ -600,8 +616,8 @@ def _plan_bimanual(
             [
                 (0, r0[k]),
                 (ev[f"{s}_reach"], r0[k]),
-                (ev[f"{s}_descend"], cfg.curl_open),
-                (ev[f"{s}_close"], cfg.curl_open),
+                (ev[f"{s}_descend"], gs.open_curl),
+                (ev[f"{s}_close"], gs.open_curl),
                 (ev[f"{s}_lift"], grasp_curl),
             ],
             n,
