@@ -52,20 +52,17 @@ class PlannerConfig:
     speed: tuple[float, float] = (0.85, 1.2)  # multiplier of the nominal timing
     hover: tuple[float, float] = (0.10, 0.14)  # m above the grasp height before descending
     lift: tuple[float, float] = (0.08, 0.12)  # m
-    # The grasp (tuned on training seeds, open loop on innon_humanoid, docs/EVALUATION.md): the
-    # thumb opposes the fingers along the fingers' direction, the object between the thumb (behind
-    # it) and the fingertips (in front), under the fingers' roots. Compact and tall objects alike
-    # are taken from above ("top"); the bimanual vessel from the side ("side", thumb up), so
-    # that turning it is a forearm rotation.
+    # The grasp (tuned on training seeds, open loop on innon_humanoid, docs/EVALUATION.md): from
+    # above, the thumb opposed and hanging upright behind the object, the fingers' roots over its
+    # top and the fingers curling down its front: a pinch along the fingers' direction that holds
+    # against the carry's acceleration as well as gravity (the former scoop held only gravity).
+    # The hand is pitched so that the opposed thumb is upright; the object's top centre sits at
+    # top_point in the wrist frame (y mirrored for the right hand: towards the thumb).
     top_pitch_deg: tuple[float, float] = (25.0, 35.0)  # fingers this far down from level
+    top_point: tuple[float, float, float] = (0.085, 0.02, 0.025)
     # the fingers turned up to this far from the shoulder's bearing (inwards, outwards) ...
     yaw_range_deg: tuple[float, float] = (45.0, 20.0)
     clearance: float = 0.045  # m: ... to keep the pre-shaped hand this far from other objects
-    top_point: tuple[float, float, float] = (0.085, 0.02, 0.025)  # the object's top centre, wrist frame
-    side_pitch_deg: tuple[float, float] = (-5.0, 5.0)
-    side_roll_deg: tuple[float, float] = (85.0, 95.0)  # palm turned to face the vessel, thumb up
-    side_point: tuple[float, float, float] = (0.125, -0.01, 0.05)  # the vessel's axis, wrist frame
-    side_height: float = 0.5  # of the vessel's height, where its axis is at side_point
     roll_deg: tuple[float, float] = (-15.0, 0.0)  # wrist roll about the fingers (mirrored per side)
     rest: tuple[float, float, float] = (
         0.2,
@@ -112,7 +109,6 @@ class PlannerConfig:
     # the vessel, taken from above, leans in the hand as the hand is pitched (25-35 deg); it is
     # tipped this much further, its top towards the receiver
     tilt_deg: tuple[float, float] = (40.0, 50.0)
-    vessel_grasp: str = "top"  # the right hand's grasp style for the vessel
     bimanual_tail_s: float = 0.6
     # m, wrist frame (y towards the thumb): how far a grasped object settles from where the grasp
     # took it (the fingers draw it towards the palm; measured on training seeds, docs/EVALUATION.md),
@@ -222,14 +218,18 @@ def robot_hand_q(robot: Any, curl: np.ndarray, side: str, cfg: PlannerConfig = D
     """(N,) curl -> (N, nq) the robot's nominal posture with the ``side`` hand's independent joints
     at the hand synergy: fingers (and the thumb's flexion) at ``lower + s * (upper - lower)`` with
     ``s = (curl - cfg.flex_from) / (1 - cfg.flex_from)``; the thumb's opposition joints
-    (``cfg.opposition_joints``) lead, fully opposed at ``cfg.oppose_at``."""
+    (``cfg.opposition_joints``, matched in the joint names) lead, fully opposed at
+    ``cfg.oppose_at``. A hand without such a joint has every joint at ``s = curl``."""
     c = np.clip(np.asarray(curl, dtype=np.float64), 0.0, 1.0)[:, None]
     q = np.tile(robot.nominal_q, (len(c), 1))
     idx = np.asarray(robot.hands[side].independent)
     lo, hi = robot.lower[idx], robot.upper[idx]
     oppose = np.array([any(k in robot.joint_names[i] for k in cfg.opposition_joints) for i in idx])
-    flex = np.clip((c - cfg.flex_from) / (1.0 - cfg.flex_from), 0.0, 1.0)
-    s = np.where(oppose[None], np.clip(c / cfg.oppose_at, 0.0, 1.0), flex)
+    if oppose.any():
+        flex = np.clip((c - cfg.flex_from) / (1.0 - cfg.flex_from), 0.0, 1.0)
+        s = np.where(oppose[None], np.clip(c / cfg.oppose_at, 0.0, 1.0), flex)
+    else:  # no such joint (a gripper, another hand): every joint at the curl
+        s = np.broadcast_to(c, (len(c), len(idx)))
     q[:, idx] = lo + s * (hi - lo)
     return robot.apply_mimic(q)
 
@@ -367,17 +367,12 @@ def _grasp_poses(
     side: str,
     rng: np.random.Generator,
     cfg: PlannerConfig,
-    style: str = "top",
 ) -> _Grasp:
-    """Wrist poses in A to grasp object ``k`` with the ``side`` hand, the thumb opposing the
-    fingers along the fingers' direction (a pinch round the object, the fingers' roots over it).
-
-    ``"top"``: palm down, fingers forward (yaw from the shoulder to the object, turned where the
-    fingers would touch another object) and pitched down so that the opposed thumb hangs
-    upright behind the object, the object's top centre at ``cfg.top_point`` in the wrist frame.
-    ``"side"`` (a tall vessel, to be turned by forearm rotation later): fingers level, palm turned
-    to face the object, thumb up, its axis at ``cfg.side_point`` at ``cfg.side_height`` of its
-    height."""
+    """Wrist poses in A to grasp object ``k`` with the ``side`` hand from above: fingers forward
+    (yaw from the shoulder to the object, turned where the open fingers would come near another
+    object) and pitched down so that the opposed thumb hangs upright behind the object, the
+    object's top centre at ``cfg.top_point`` in the wrist frame; the thumb and the fingers
+    curling down the object's front pinch it along the fingers' direction."""
     sgn = 1.0 if side == "left" else -1.0
     c = _object_centre_A(instance, k, cfg)
     shoulder = shoulder_A(side)
@@ -386,26 +381,18 @@ def _grasp_poses(
     o = instance.objects[k]
     hh = o.table_object().half_height()
     top = c + [0.0, 0.0, hh]
-    if style == "top":
-        pitch = np.deg2rad(rng.uniform(*cfg.top_pitch_deg))
-        roll = sgn * np.deg2rad(rng.uniform(*cfg.roll_deg))
-        point, at = np.asarray(cfg.top_point) * [1.0, sgn, 1.0], top
+    pitch = np.deg2rad(rng.uniform(*cfg.top_pitch_deg))
+    roll = sgn * np.deg2rad(rng.uniform(*cfg.roll_deg))
+    point, at = np.asarray(cfg.top_point) * [1.0, sgn, 1.0], top
 
-        def pose_at(y: float) -> np.ndarray:
-            R = grasp_rotation(pitch, y, roll)
-            return make_pose(R, at - R @ point)
+    def pose_at(y: float) -> np.ndarray:
+        R = grasp_rotation(pitch, y, roll)
+        return make_pose(R, at - R @ point)
 
-        yaw, clear = _clear_yaw(instance, k, side, yaw, pose_at, cfg)
-        R_g = pose_at(yaw)[:3, :3]
-        if not clear:  # no way in with open fingers: they are pre-shaped half bent (shorter)
-            open_curl = cfg.curl_open_clutter
-    elif style == "side":
-        roll = -sgn * np.deg2rad(rng.uniform(*cfg.side_roll_deg))
-        R_g = grasp_rotation(np.deg2rad(rng.uniform(*cfg.side_pitch_deg)), yaw, roll)
-        point = np.asarray(cfg.side_point) * [1.0, sgn, 1.0]
-        at = c + [0.0, 0.0, (2 * cfg.side_height - 1.0) * hh]
-    else:
-        raise ValueError(f"unknown grasp style {style!r}")
+    yaw, clear = _clear_yaw(instance, k, side, yaw, pose_at, cfg)
+    R_g = pose_at(yaw)[:3, :3]
+    if not clear:  # no way in with open fingers: they are pre-shaped half bent (shorter)
+        open_curl = cfg.curl_open_clutter
     grasp = make_pose(R_g, at - R_g @ point)
     above = grasp.copy()
     above[:3, 3] += [rng.uniform(-0.01, 0.0), rng.uniform(-0.01, 0.01), rng.uniform(*cfg.hover)]
@@ -530,10 +517,12 @@ def _about_point(T: np.ndarray, R: np.ndarray, c: np.ndarray) -> np.ndarray:
 def _plan_bimanual(
     instance: TaskInstance, embodiment: Any, rng: np.random.Generator, cfg: PlannerConfig
 ) -> Plan:
-    """Right hand: grasp the vessel (target) from the side and lift it; then the left hand grasps
+    """Right hand: grasp the vessel (target) from above and lift it; then the left hand grasps
     the receiver and lifts it; both bring them together in front of the body (the vessel beside
-    and above the receiver), and the right hand turns the vessel about the forward axis, its top
-    towards the receiver, by ``cfg.tilt_deg``."""
+    and above the receiver, the right hand's fingers turned towards it), and the right hand
+    tips the vessel's top towards the receiver by ``cfg.tilt_deg`` more (it already leans in the
+    hand by the grasp's pitch): a wrist flexion this arm can make, where a roll about the
+    forward axis would pass its forearm rotation and wrist limits."""
     human = _check_embodiment(embodiment)
     fps = cfg.fps
     v = rng.uniform(*cfg.speed)
@@ -559,7 +548,6 @@ def _plan_bimanual(
             "right",
             rng,
             cfg,
-            style=cfg.vessel_grasp,
         ),
         "left": _grasp_poses(instance, instance.receiver, "left", rng, cfg),
     }

@@ -58,8 +58,8 @@ PLACE_OOD_TEMPLATES = ("drop the {obj} into the box", "move the {obj} to the box
 # right tips the vessel over it; both objects are named
 BIMANUAL_ID_TEMPLATES = ("pour the {a} over the {b}", "tip the {a} over the {b}")
 BIMANUAL_OOD_TEMPLATES = ("empty the {a} onto the {b}", "tilt the {a} above the {b}")
-# its vessels (right hand; tall: taken from the side) and the objects they are tipped over
-# (left hand; compact: scooped), each split's words disjoint
+# its vessels (right hand) and the objects they are tipped over (left hand), each split's words
+# disjoint
 VESSEL_ID_SHAPES = {"cup": ("cylinder", (0.028, 0.045))}
 VESSEL_OOD_SHAPES = {"bottle": ("cylinder", (0.024, 0.055))}
 BASE_ID_SHAPES = {"cube": ID_SHAPES["cube"]}
