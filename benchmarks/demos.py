@@ -44,7 +44,9 @@ def main() -> None:
 
     seeds = seed_range(a.seeds)
     if seeds.stop > EVAL_SEED_OFFSET:
-        raise SystemExit(f"--seeds {a.seeds}: evaluation seeds (>= {EVAL_SEED_OFFSET}) are not for planner checks")
+        raise SystemExit(
+            f"--seeds {a.seeds}: evaluation seeds (>= {EVAL_SEED_OFFSET}) are not for planner checks"
+        )
     robot = load_robot(a.robot)
     task = get_task(a.task)
     cfg = matched_planner(robot)  # what data.generate plans with
@@ -64,7 +66,9 @@ def main() -> None:
                 missed[s].append(seed)
     dt = (time.perf_counter() - t0) / len(seeds)
     n = len(seeds)
-    print(f"{a.task} {a.split} on {a.robot}, seeds {seeds.start}-{seeds.stop - 1} ({n}), {dt:.2f} s per episode")
+    print(
+        f"{a.task} {a.split} on {a.robot}, seeds {seeds.start}-{seeds.stop - 1} ({n}), {dt:.2f} s per episode"
+    )
     for s, k in counts.items():
         lo, hi = wilson_interval(k, n)
         print(f"  {s:<12} {k:4d}/{n:<4d} [{lo:.2f}, {hi:.2f}]   missed: {missed[s]}")

@@ -28,7 +28,7 @@ from innon.space.rotations import yaw_rotation
 from innon.space.se3 import inverse as se3_inverse
 from innon.space.se3 import make_pose, transform_points
 
-from .tasks import TABLE_DISTANCE, TaskInstance, shoulder_A
+from .tasks import TABLE_DISTANCE, TaskInstance, object_distance, shoulder_A
 
 HUMAN = "human"
 SIDES = ("left", "right")
@@ -60,6 +60,10 @@ class PlannerConfig:
     # top_point in the wrist frame (y mirrored for the right hand: towards the thumb).
     top_pitch_deg: tuple[float, float] = (25.0, 35.0)  # fingers this far down from level
     top_point: tuple[float, float, float] = (0.085, 0.02, 0.025)
+    # the built-in hand's opposed, open thumb: a capsule (ends in the left wrist frame, radius)
+    thumb_segment: tuple[tuple[float, float, float], ...] = ((0.044, 0.035, 0.043), (0.076, 0.048, 0.099))
+    thumb_radius: float = 0.01
+    thumb_clearance: float = 0.006  # m between it and the object's back at the grasp
     # the fingers turned up to this far from the shoulder's bearing (inwards, outwards) ...
     yaw_range_deg: tuple[float, float] = (45.0, 20.0)
     clearance: float = 0.045  # m: ... to keep the pre-shaped hand this far from other objects
@@ -106,9 +110,10 @@ class PlannerConfig:
     meet_y: tuple[float, float] = (0.0, 0.04)
     meet_height: tuple[float, float] = (0.12, 0.15)
     vessel_offset: tuple[float, float, float] = (0.0, -0.05, 0.09)
-    # the vessel, taken from above, leans in the hand as the hand is pitched (25-35 deg); it is
-    # tipped this much further, its top towards the receiver
-    tilt_deg: tuple[float, float] = (40.0, 50.0)
+    # the vessel, taken from above, leans in the hand by the grasp's pitch (25-35 deg) and settles
+    # further towards the palm; it is tipped this much more, its top towards the receiver (its
+    # axis ends 80-90 deg from vertical on training seeds 0-59)
+    tilt_deg: tuple[float, float] = (35.0, 45.0)
     bimanual_tail_s: float = 0.6
     # m, wrist frame (y towards the thumb): how far a grasped object settles from where the grasp
     # took it (the fingers draw it towards the palm; measured on training seeds, docs/EVALUATION.md),
@@ -385,15 +390,26 @@ def _grasp_poses(
     roll = sgn * np.deg2rad(rng.uniform(*cfg.roll_deg))
     point, at = np.asarray(cfg.top_point) * [1.0, sgn, 1.0], top
 
+    # the opposed thumb (a capsule in the wrist frame) kept cfg.thumb_clearance behind the object
+    # as the hand comes down: the hand steps back along the fingers where it would be closer
+    thumb = np.linspace(*np.asarray(cfg.thumb_segment), 8) * [1.0, sgn, 1.0]
+
     def pose_at(y: float) -> np.ndarray:
         R = grasp_rotation(pitch, y, roll)
-        return make_pose(R, at - R @ point)
+        T = make_pose(R, at - R @ point)
+        back = -np.array([np.cos(y), np.sin(y), 0.0])
+        for _ in range(3):
+            gap = object_distance(transform_points(T, thumb), c, np.eye(3), o.primitive, o.size).min()
+            step = cfg.thumb_clearance - (gap - cfg.thumb_radius)
+            if step <= 1e-4:
+                break
+            T[:3, 3] += step * back
+        return T
 
     yaw, clear = _clear_yaw(instance, k, side, yaw, pose_at, cfg)
-    R_g = pose_at(yaw)[:3, :3]
+    grasp = pose_at(yaw)
     if not clear:  # no way in with open fingers: they are pre-shaped half bent (shorter)
         open_curl = cfg.curl_open_clutter
-    grasp = make_pose(R_g, at - R_g @ point)
     above = grasp.copy()
     above[:3, 3] += [rng.uniform(-0.01, 0.0), rng.uniform(-0.01, 0.01), rng.uniform(*cfg.hover)]
     lifted = grasp.copy()

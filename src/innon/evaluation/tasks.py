@@ -100,6 +100,29 @@ def shoulder_A(side: str) -> np.ndarray:
     return np.array([SHOULDER_A[0], (1.0 if side == "left" else -1.0) * SHOULDER_A[1], SHOULDER_A[2]])
 
 
+def object_distance(points: np.ndarray, pos: np.ndarray, R: np.ndarray, primitive: str, size) -> np.ndarray:
+    """Signed distance (P,) of points (P, 3) to a MuJoCo primitive at pose (pos, R); < 0 inside."""
+    p = (np.asarray(points, np.float64) - pos) @ R  # into the object's frame
+    s = np.asarray(size, np.float64)
+    if primitive == "sphere":
+        return np.linalg.norm(p, axis=-1) - s[0]
+    if primitive == "box":
+        q = np.abs(p) - s[:3]
+        return np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(-1), 0)
+    if primitive == "cylinder":
+        q = np.stack([np.linalg.norm(p[:, :2], axis=-1) - s[0], np.abs(p[:, 2]) - s[1]], -1)
+        return np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(-1), 0)
+    if primitive == "capsule":
+        z = np.clip(p[:, 2], -s[1], s[1])
+        return np.linalg.norm(p - np.stack([0 * z, 0 * z, z], -1), axis=-1) - s[0]
+    if primitive == "bin":  # the container's outer box (reaching it, not into it)
+        return object_distance(points, pos, R, "box", size)
+    if primitive == "ellipsoid":
+        # scaled-sphere approximation: exact on the axes, within a few mm for our sizes
+        return (np.linalg.norm(p / s[:3], axis=-1) - 1.0) * s[:3].min()
+    raise ValueError(f"unknown primitive {primitive!r}")
+
+
 @dataclass(frozen=True)
 class SceneVariation:
     """The part of the scene that O.O.D. instances change (the paper's scene changes)."""
