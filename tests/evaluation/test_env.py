@@ -201,3 +201,15 @@ def test_bimanual_stages_are_judged_by_physics_and_latch_in_order(robot):
         env.place_object(vessel, right_top + [0.0, 0.0, 0.035], _quat_about_x(80))
         env.step()
         assert env.success() == {"right_grasp": True, "left_grasp": True, "tilt": False}, env.outcome()
+
+
+def test_task_env_friction_is_elliptic_and_checked(robot):
+    import mujoco
+
+    from innon.evaluation.env import TaskEnvConfig
+
+    inst = get_task("language").sample(0, "id")
+    with TaskEnv(robot, inst) as env:
+        assert env.model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC and env.model.opt.impratio == 10.0
+    with pytest.raises(ValueError, match="friction_cone"):
+        TaskEnv(robot, inst, TaskEnvConfig(friction_cone="round"))

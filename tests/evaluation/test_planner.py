@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from innon.evaluation.env import TaskEnv, object_distance
-from innon.evaluation.planner import PlannerConfig, plan
+from innon.evaluation.planner import DEFAULT_PLANNER, PlannerConfig, plan, robot_hand_q
 from innon.evaluation.tasks import get_task
 from innon.space import HumanCentricState, state_from_landmarks
 
@@ -16,29 +16,34 @@ def robot():
     return load_robot("innon_humanoid")
 
 
-def test_robot_demos_succeed_open_loop_in_the_task_env(robot):
-    """Planner demos through the robot's exact inverse, replayed open loop with physics (no
-    rendering): the named object is reached first in >= 95 % of 20 seeds and lifted in >= 90 %."""
-    task = get_task("language")
-    ok, lifted, fails = 0, 0, []
-    for seed in range(20):
+def _replay_demos(robot, task_name: str, seeds) -> tuple[dict[str, int], dict[str, list[int]]]:
+    """Planner demos through the robot's exact inverse, each plan in the robot's reach (every
+    frame within 1 cm / 5 deg), replayed open loop with physics, no rendering: successes per
+    stage and the seeds that missed each."""
+    task = get_task(task_name)
+    ok = dict.fromkeys(task.stages, 0)
+    missed: dict[str, list[int]] = {s: [] for s in task.stages}
+    for seed in seeds:
         inst = task.sample(seed, "id")
         p = plan(inst, robot)
         res = robot.retarget(p.state, p.mask, source="robot")
-        assert res.reached.mean() > 0.95, (seed, "plan out of the robot's reach")
-        q = res.q
-        with TaskEnv(robot, inst, q0=q[0]) as env:
-            for t in range(1, len(q)):
-                env.send_joint_targets(q[t])
+        assert res.reached.mean() > 0.99, (task_name, seed, "plan out of the robot's reach")
+        with TaskEnv(robot, inst, q0=res.q[0]) as env:
+            for t in range(1, len(res.q)):
+                env.send_joint_targets(res.q[t])
                 env.step()
-            s = env.success()
-        ok += s["reach"]
-        lifted += s["lift"]
-        if not s["reach"]:
-            fails.append((seed, env.outcome()))
-    assert ok >= 19, fails
-    # the scripted grasp lifts the named object (>= 90 %; the shallow grasp before lifted 7/20)
-    assert lifted >= 18, lifted
+            for s, v in env.success().items():
+                ok[s] += v
+                if not v:
+                    missed[s].append(seed)
+    return ok, missed
+
+
+def test_robot_demos_succeed_open_loop_in_the_task_env(robot):
+    """Language demos, I.D. seeds 0-19: the named object reached first and lifted in >= 95 %
+    (measured 20/20 both, docs/EVALUATION.md; the scoop grasp before lifted 18/20)."""
+    ok, missed = _replay_demos(robot, "language", range(20))
+    assert ok["reach"] >= 19 and ok["lift"] >= 19, missed
 
 
 def test_human_plans_are_consistent_and_reach_the_target():
@@ -97,30 +102,18 @@ def test_plans_reproduce_from_seeds_and_vary_between_them(robot):
 
 
 def test_pick_place_demos_open_loop(robot):
-    """Pick-and-place demos replayed open loop: in the robot's reach, the object grasped in >= 90 %
-    of 20 seeds; placing is measured (docs/EVALUATION.md), the floor here only guards it."""
-    task = get_task("pick_place")
-    grasp = place = 0
-    for seed in range(20):
-        inst = task.sample(seed, "id")
-        p = plan(inst, robot)
-        assert p.events["retract"] > p.events["release"] > p.events["lower"] > p.events["carry"]
-        res = robot.retarget(p.state, p.mask, source="robot")
-        assert res.reached.mean() > 0.95, (seed, "plan out of the robot's reach")
-        with TaskEnv(robot, inst, q0=res.q[0]) as env:
-            for t in range(1, len(res.q)):
-                env.send_joint_targets(res.q[t])
-                env.step()
-            s = env.success()
-        grasp += s["grasp"]
-        place += s["place"]
-    assert grasp >= 18 and place >= 5, (grasp, place)
+    """Pick-and-place demos, I.D. seeds 0-19: the object grasped, carried and released resting in
+    the box in >= 95 % (measured 20/20; the scoop grasp before placed 6/20)."""
+    inst = get_task("pick_place").sample(0, "id")
+    ev = plan(inst, robot).events
+    assert ev["retract"] > ev["release"] > ev["lower"] > ev["carry"]
+    ok, missed = _replay_demos(robot, "pick_place", range(20))
+    assert ok["grasp"] >= 19 and ok["place"] >= 19, missed
 
 
 def test_bimanual_plans_take_the_vessel_then_the_receiver(robot):
     """Human plans: the right hand's fingertips reach the vessel, later the left hand's reach
-    the receiver, then the hands meet. Robot demos replayed open loop (seeds 0-5): the grasp
-    stages are measured (docs/EVALUATION.md: both 20/20 latched, tilt 0/20); the floor guards them."""
+    the receiver, then the hands meet. Robot demos replayed open loop: every stage."""
     task = get_task("bimanual")
     for seed, split in ((0, "id"), (1, "ood")):
         inst = task.sample(seed, split)
@@ -137,17 +130,52 @@ def test_bimanual_plans_take_the_vessel_then_the_receiver(robot):
             assert d.min() < 0.03, (seed, side, d)
         wr = p.wrists_A[:, :, :3, 3]
         assert np.linalg.norm(wr[ev["tilt"], 0] - wr[ev["tilt"], 1]) < 0.2  # the hands met
-    stages = {s: 0 for s in task.stages}
-    for seed in range(6):
-        inst = task.sample(seed, "id")
+    # robot demos, I.D. seeds 0-19: every stage in >= 95 % (measured 20/20 each; before: the
+    # grasps latched but the vessel slipped out, and the roll tilt passed the wrist's limit: 0/20)
+    ok, missed = _replay_demos(robot, "bimanual", range(20))
+    assert all(v >= 19 for v in ok.values()), (ok, missed)
+
+
+def test_robot_hand_synergy_opposes_the_thumb_before_the_fingers_flex(robot):
+    cfg = DEFAULT_PLANNER
+    idx = robot.hands["left"].independent
+    names = [robot.joint_names[i] for i in idx]
+    yaw = [k for k, n in enumerate(names) if "thumb_yaw" in n]
+    flex = [k for k, n in enumerate(names) if "thumb_yaw" not in n]
+    assert len(yaw) == 1 and len(flex) == 5
+    lo, hi = robot.lower[idx], robot.upper[idx]
+    q = robot_hand_q(robot, np.array([0.0, cfg.curl_open, 1.0]), "left")[:, idx]
+    assert np.allclose(q[0], lo)  # open hand
+    assert np.isclose(q[1, yaw[0]], hi[yaw[0]]) and np.allclose(q[1, flex], lo[flex])  # opposed, open
+    assert np.allclose(q[2], hi)  # closed
+    # a hand without an opposition joint (the gripper variant): every joint at the curl
+    from innon.robots import load_robot
+
+    grip = load_robot("innon_humanoid_gripper")
+    gi = grip.hands["right"].independent
+    qg = robot_hand_q(grip, np.array([0.3]), "right")[0, gi]
+    assert np.allclose(qg, grip.lower[gi] + 0.3 * (grip.upper[gi] - grip.lower[gi]))
+
+
+def test_grasp_keeps_the_opposed_thumb_behind_the_object(robot):
+    """At the grasp pose the open, opposed thumb (the robot's FK) is clear of the object's surface,
+    and the object's centre lies ahead of the wrist along the fingers."""
+    import mujoco
+
+    for task, seed in (("language", 0), ("pick_place", 3), ("bimanual", 10)):
+        inst = get_task(task).sample(seed, "id")
         p = plan(inst, robot)
-        res = robot.retarget(p.state, p.mask, source="robot")
-        # the grasps are in reach; the tilt's last part is beyond the wrist's roll limit
-        assert res.reached[: p.events["tilt"]].mean() > 0.95, seed
-        with TaskEnv(robot, inst, q0=res.q[0]) as env:
-            for t in range(1, len(res.q)):
-                env.send_joint_targets(res.q[t])
-                env.step()
-            for s, ok in env.success().items():
-                stages[s] += ok
-    assert stages["right_grasp"] >= 5 and stages["left_grasp"] >= 5, stages
+        side = "left" if task == "bimanual" else p.side
+        k = inst.receiver if task == "bimanual" else inst.target
+        t = p.events["left_close" if task == "bimanual" else "close"]
+        q = robot.inverse(p.state[t : t + 1], p.mask[t : t + 1], source="robot")[0]
+        with TaskEnv(robot, inst, q0=q) as env:
+            m, d = env.model, env.data
+            thumb = [
+                g
+                for g in range(m.ngeom)
+                if m.body(m.geom_bodyid[g]).name.startswith(f"{robot.name}/{side}_thumb")
+            ]
+            obj = [g for g in range(m.ngeom) if m.geom_bodyid[g] == env._obj_bodies[k]][0]
+            gap = min(mujoco.mj_geomDistance(m, d, g, obj, 0.1, None) for g in thumb)
+        assert gap > 0.002, (task, seed, gap)
