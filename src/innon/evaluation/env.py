@@ -100,12 +100,19 @@ def matched_planner(robot: Any, cfg: PlannerConfig = DEFAULT_PLANNER) -> Planner
     return replace(cfg, head_pitch_deg=pitch, human_head_height=(height, height))
 
 
+_CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+
+
 class TaskEnv(MujocoRobot):
     """A robot in MuJoCo at the table of ``instance``; `success()` is the task's staged success."""
 
     def __init__(self, robot: Any, instance: TaskInstance, cfg: TaskEnvConfig = TaskEnvConfig(), q0=None):
         from dataclasses import replace
 
+        if cfg.friction_cone not in _CONES:
+            raise ValueError(
+                f"TaskEnvConfig.friction_cone must be one of {tuple(_CONES)}, got {cfg.friction_cone!r}"
+            )
         self.instance = instance
         self.env_cfg = cfg
         self.task = get_task(instance.task)
@@ -114,12 +121,7 @@ class TaskEnv(MujocoRobot):
         super().__init__(robot, replace(cfg.sim, tabletop=instance.tabletop()), q0=q_start)
         self._q_start = q_start
         m = self.model
-        cones = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
-        if cfg.friction_cone not in cones:
-            raise ValueError(
-                f"TaskEnvConfig.friction_cone must be one of {tuple(cones)}, got {cfg.friction_cone!r}"
-            )
-        m.opt.cone = cones[cfg.friction_cone]
+        m.opt.cone = _CONES[cfg.friction_cone]
         m.opt.impratio = float(cfg.impratio)
         prefix = f"{self.name}/"
         links = hand_links_of(robot, self.source.description_path)
