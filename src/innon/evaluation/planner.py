@@ -441,16 +441,14 @@ def _plan_reach_lift(
     t_end = t_open + frames["retract"] if place else t_hold
     n = t_end + int(round((cfg.place_tail_s if place else cfg.tail_s) * fps)) + 1  # T + 1 frames
     box_c = _object_centre_A(instance, instance.container, cfg) if place else None
-    # the grasp's pitch must also reach down into the box
     g = _grasp_poses(instance, instance.target, side, rng, cfg)
     grasp, above, lifted, c_grasp, o = g.grasp, g.above, g.lifted, g.centre, instance.target_object
     if place:
         from innon.sim.tabletop import BIN_WALL
 
         sgn = 1.0 if side == "left" else -1.0
-
         # the object's centre over the box (a little jitter), released just above its floor,
-        # carried with its bottom clear of the rim; the wrist keeps the grasp's rotation
+        # carried with its bottom clear of the rim
         top = -instance.scene.table_below_head
         hh = o.table_object().half_height()
         box_hz = instance.objects[instance.container].size[2]
