@@ -30,7 +30,7 @@ import numpy as np
 from innon.sim.interface import MujocoRobot, MujocoRobotConfig, hand_links_by_side, hand_links_of
 
 from .planner import DEFAULT_PLANNER, SIDES, PlannerConfig, rest_pose, robot_head_A, robot_tips
-from .tasks import TaskInstance, get_task
+from .tasks import TaskInstance, get_task, object_distance  # noqa: F401 - re-exported
 
 
 @dataclass(frozen=True)
@@ -43,29 +43,11 @@ class TaskEnvConfig:
     release_tol: float = 0.01  # m: no hand link this close to a placed object (pick_place)
     tilt_deg: float = 60.0  # bimanual: the vessel's axis this far from vertical ...
     over_tol: float = 0.1  # m: ... with its centre this close (horizontally) to the receiver's, above it
-
-
-def object_distance(points: np.ndarray, pos: np.ndarray, R: np.ndarray, primitive: str, size) -> np.ndarray:
-    """Signed distance (P,) of points (P, 3) to a MuJoCo primitive at pose (pos, R); < 0 inside."""
-    p = (np.asarray(points, np.float64) - pos) @ R  # into the object's frame
-    s = np.asarray(size, np.float64)
-    if primitive == "sphere":
-        return np.linalg.norm(p, axis=-1) - s[0]
-    if primitive == "box":
-        q = np.abs(p) - s[:3]
-        return np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(-1), 0)
-    if primitive == "cylinder":
-        q = np.stack([np.linalg.norm(p[:, :2], axis=-1) - s[0], np.abs(p[:, 2]) - s[1]], -1)
-        return np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(-1), 0)
-    if primitive == "capsule":
-        z = np.clip(p[:, 2], -s[1], s[1])
-        return np.linalg.norm(p - np.stack([0 * z, 0 * z, z], -1), axis=-1) - s[0]
-    if primitive == "bin":  # the container's outer box (reaching it, not into it)
-        return object_distance(points, pos, R, "box", size)
-    if primitive == "ellipsoid":
-        # scaled-sphere approximation: exact on the axes, within a few mm for our sizes
-        return (np.linalg.norm(p / s[:3], axis=-1) - 1.0) * s[:3].min()
-    raise ValueError(f"unknown primitive {primitive!r}")
+    # contact friction as MuJoCo recommends for grasping: elliptic cones with friction "harder"
+    # than the normal force (impratio > 1; not recommended with pyramidal cones). With MuJoCo's
+    # defaults (pyramidal, 1) a held object creeps out of a grasp under friction alone
+    friction_cone: str = "elliptic"
+    impratio: float = 10.0
 
 
 _HOME: dict[tuple[str, str], np.ndarray] = {}
@@ -79,7 +61,7 @@ def home_q(robot: Any, cfg: PlannerConfig = DEFAULT_PLANNER) -> np.ndarray:
 
         head = robot_head_A(robot)[None]
         wr = np.stack([rest_pose(s, cfg) for s in SIDES])[None]
-        tips = np.stack([robot_tips(robot, np.array([cfg.curl_rest]), s)[0] for s in SIDES])[None]
+        tips = np.stack([robot_tips(robot, np.array([cfg.curl_rest]), s, cfg)[0] for s in SIDES])[None]
         grip = np.linalg.norm(tips[:, :, 0] - tips[:, :, 1], axis=-1)
         ones = np.ones(1, bool)
         mask = mask_from_parts(ones, np.ones((1, 2), bool), np.ones((1, 2, 5), bool), np.ones((1, 2), bool))
@@ -118,12 +100,19 @@ def matched_planner(robot: Any, cfg: PlannerConfig = DEFAULT_PLANNER) -> Planner
     return replace(cfg, head_pitch_deg=pitch, human_head_height=(height, height))
 
 
+_CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+
+
 class TaskEnv(MujocoRobot):
     """A robot in MuJoCo at the table of ``instance``; `success()` is the task's staged success."""
 
     def __init__(self, robot: Any, instance: TaskInstance, cfg: TaskEnvConfig = TaskEnvConfig(), q0=None):
         from dataclasses import replace
 
+        if cfg.friction_cone not in _CONES:
+            raise ValueError(
+                f"TaskEnvConfig.friction_cone must be one of {tuple(_CONES)}, got {cfg.friction_cone!r}"
+            )
         self.instance = instance
         self.env_cfg = cfg
         self.task = get_task(instance.task)
@@ -132,6 +121,8 @@ class TaskEnv(MujocoRobot):
         super().__init__(robot, replace(cfg.sim, tabletop=instance.tabletop()), q0=q_start)
         self._q_start = q_start
         m = self.model
+        m.opt.cone = _CONES[cfg.friction_cone]
+        m.opt.impratio = float(cfg.impratio)
         prefix = f"{self.name}/"
         links = hand_links_of(robot, self.source.description_path)
         if not links:

@@ -61,8 +61,8 @@ PLACE_OOD_TEMPLATES = ("drop the {obj} into the box", "move the {obj} to the box
 # right tips the vessel over it; both objects are named
 BIMANUAL_ID_TEMPLATES = ("pour the {a} over the {b}", "tip the {a} over the {b}")
 BIMANUAL_OOD_TEMPLATES = ("empty the {a} onto the {b}", "tilt the {a} above the {b}")
-# its vessels (right hand; tall: taken from the side) and the objects they are tipped over
-# (left hand; compact: scooped), each split's words disjoint
+# its vessels (right hand) and the objects they are tipped over (left hand), each split's words
+# disjoint
 VESSEL_ID_SHAPES = {"cup": ("cylinder", (0.028, 0.045))}
 VESSEL_OOD_SHAPES = {"bottle": ("cylinder", (0.024, 0.055))}
 BASE_ID_SHAPES = {"cube": ID_SHAPES["cube"]}
@@ -101,6 +101,29 @@ SHOULDER_A = (-0.04, 0.19, -0.2)
 def shoulder_A(side: str) -> np.ndarray:
     """The ``"left"`` or ``"right"`` shoulder in the agent frame A (3,)."""
     return np.array([SHOULDER_A[0], (1.0 if side == "left" else -1.0) * SHOULDER_A[1], SHOULDER_A[2]])
+
+
+def object_distance(points: np.ndarray, pos: np.ndarray, R: np.ndarray, primitive: str, size) -> np.ndarray:
+    """Signed distance (P,) of points (P, 3) to a MuJoCo primitive at pose (pos, R); < 0 inside."""
+    p = (np.asarray(points, np.float64) - pos) @ R  # into the object's frame
+    s = np.asarray(size, np.float64)
+    if primitive == "sphere":
+        return np.linalg.norm(p, axis=-1) - s[0]
+    if primitive == "box":
+        q = np.abs(p) - s[:3]
+        return np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(-1), 0)
+    if primitive == "cylinder":
+        q = np.stack([np.linalg.norm(p[:, :2], axis=-1) - s[0], np.abs(p[:, 2]) - s[1]], -1)
+        return np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(-1), 0)
+    if primitive == "capsule":
+        z = np.clip(p[:, 2], -s[1], s[1])
+        return np.linalg.norm(p - np.stack([0 * z, 0 * z, z], -1), axis=-1) - s[0]
+    if primitive == "bin":  # the container's outer box (reaching it, not into it)
+        return object_distance(points, pos, R, "box", size)
+    if primitive == "ellipsoid":
+        # scaled-sphere approximation: exact on the axes, within a few mm for our sizes
+        return (np.linalg.norm(p / s[:3], axis=-1) - 1.0) * s[:3].min()
+    raise ValueError(f"unknown primitive {primitive!r}")
 
 
 @dataclass(frozen=True)
