@@ -39,13 +39,14 @@ def main() -> None:
     from innon.evaluation.env import matched_planner
     from innon.evaluation.planner import plan
     from innon.evaluation.results import wilson_interval
-    from innon.evaluation.tasks import EVAL_SEED_OFFSET, get_task
+    from innon.evaluation.tasks import VALIDATION_SEED_OFFSET, get_task
     from innon.robots import load_robot
 
     seeds = seed_range(a.seeds)
-    if seeds.stop > EVAL_SEED_OFFSET:
+    if seeds.stop > VALIDATION_SEED_OFFSET:
         raise SystemExit(
-            f"--seeds {a.seeds}: evaluation seeds (>= {EVAL_SEED_OFFSET}) are not for planner checks"
+            f"--seeds {a.seeds}: validation and evaluation seeds (>= {VALIDATION_SEED_OFFSET}) are not "
+            "for planner checks"
         )
     robot = load_robot(a.robot)
     task = get_task(a.task)
