@@ -583,7 +583,7 @@ def _write_data_files(args: tuple) -> int:
 
 
 def _run_data_jobs(root: Path, jobs: list, chunks_size: int, workers: int, progress: bool) -> None:
-    bar = _progress(len(jobs), "data files", progress)
+    bar = progress_bar(len(jobs), "data files", progress)
     try:
         if workers <= 1 or len(jobs) < 2:
             for j in jobs:
@@ -653,7 +653,7 @@ def finalize(
     layout = first.layout if first else ()
     block = _EpisodeBlock(image_keys, fps, layout)
     offset = 0
-    bar = _progress(len(slots), "assemble", progress)
+    bar = progress_bar(len(slots), "assemble", progress)
 
     pending: dict[tuple[str, str], list[SparseStats]] = {}
 
@@ -882,7 +882,8 @@ class _NoBar:
         pass
 
 
-def _progress(total: int, desc: str, on: bool):
+def progress_bar(total: int, desc: str, on: bool):
+    """A tqdm bar over episodes, or one that does nothing (conversion and assembly share it)."""
     if not on:
         return _NoBar()
     from tqdm import tqdm

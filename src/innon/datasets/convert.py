@@ -33,6 +33,7 @@ from typing import Any, Protocol
 
 from innon.errors import UserError
 
+from .assembly import progress_bar
 from .common import EpisodeError, SyncConfig
 from .lerobot import (
     EpisodeData,
@@ -402,7 +403,7 @@ def _convert_shard(source_name, src, out, items, workers, shard, opts, progress,
     args = [(source_name, str(src), str(out), k, items[k], opts) for k in todo]
     results: list[dict] = []
     stopped: list[dict] = []
-    bar = _progress(len(args), f"convert {source_name} [{i}/{n}]", progress)
+    bar = progress_bar(len(args), f"convert {source_name} [{i}/{n}]", progress)
 
     def handle(r: dict) -> bool:
         if r["status"] == "environment":
@@ -532,22 +533,6 @@ def _write_json(path: Path, obj: Any) -> None:
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     tmp.write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n")
     os.replace(tmp, path)
-
-
-class _NoBar:
-    def update(self, n: int) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-def _progress(total: int, desc: str, on: bool):
-    if not on:
-        return _NoBar()
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="ep")
 
 
 def list_sources() -> Sequence[str]:
