@@ -27,8 +27,10 @@ class RobotsList:
 @command("robots download")
 @dataclass(frozen=True)
 class RobotsDownload:
-    """Fetch a robot's official description file into the cache (~/.cache/innon/robots or
-    $INNON_CACHE/robots) from the URL in its config: the one command that reaches the network."""
+    """Fetch a robot's official description file (URDF) into the cache, once, online.
+
+    From the URL in its config into ~/.cache/innon/robots (or $INNON_CACHE/robots): the one
+    command that reaches the network; loading a robot never downloads by itself."""
 
     robot: str = arg(help="built-in robot name or path to a robot YAML config", positional=True)
 
