@@ -18,7 +18,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "src" / "innon"
 DOC = REPO / "docs" / "ARCHITECTURE.md"
-SHARED = {"errors", "_lazy", "typed"}  # top-level helpers every stage may use (not stages)
+SHARED = {"errors", "_lazy", "typed", "atomic"}  # top-level helpers every stage may use (not stages)
 CLI_NAMES = {"command", "arg"}
 
 

@@ -41,6 +41,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from innon.atomic import write_text
 from innon.space import keys as K
 
 CLASSES = ("robot", "human")  # label 0, 1 (the discriminator's convention: human = 1)
@@ -447,12 +448,11 @@ def probe_checkpoint(
         "probabilities": plot_probabilities({label: res}, out / "probe_probabilities.png"),
     }
     js = out / "probe.json"
-    tmp = js.with_suffix(".json.tmp")
-    tmp.write_text(
+    write_text(
+        js,
         json.dumps(
             {"checkpoint": str(d), "data": _paths(data), "pool": feats.pool, **res.to_dict()}, indent=1
-        )
+        ),
     )
-    tmp.replace(js)
     paths["json"] = js
     return res, paths

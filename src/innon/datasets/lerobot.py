@@ -34,6 +34,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from innon.atomic import write_bytes as _atomic_write_bytes
 from innon.errors import UserError
 from innon.space import DIM, FINGERS, SIDES, SLOTS
 from innon.space.keys import ACTION, ACTION_MASK, HEAD_IMAGE, KEYPOINTS, OBS_STATE, OBS_STATE_MASK
@@ -193,13 +194,6 @@ def info_features(image_keys: Sequence[str], fps: float, spec: VideoSpec) -> dic
 
 
 # ---------------------------------------------------------------------------------------------- helpers
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def _atomic_write_json(path: Path, obj: Any) -> None:
     _atomic_write_bytes(path, (json.dumps(obj, indent=4, allow_nan=False) + "\n").encode())
 

@@ -22,7 +22,6 @@ statistics it was trained with. See docs/PIPELINE.md.
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +29,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from innon.atomic import write_text
 from innon.space import layout
 
 from .stats import RunningStats
@@ -279,12 +279,7 @@ class Normalizer:
 
     def save(self, path) -> Path:
         """Write JSON atomically (temp name, then rename)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        tmp.write_text(json.dumps(self.to_dict(), indent=1, allow_nan=False))
-        os.replace(tmp, path)
-        return path
+        return write_text(path, json.dumps(self.to_dict(), indent=1, allow_nan=False))
 
     @classmethod
     def load(cls, path) -> Normalizer:

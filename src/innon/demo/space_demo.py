@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from innon.atomic import atomic_target
 from innon.space import layout
 from innon.space.example import example_sequence
 
@@ -16,9 +17,8 @@ def write_example(out: Path, num_frames: int = 90) -> Path:
     state = example_sequence(num_frames)
     vec, mask = state.to_flat()
     path = out / "example_human.npz"
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, state=vec.astype(np.float32), mask=mask, timestamps=np.arange(num_frames) / 30.0)
-    tmp.replace(path)
+    with atomic_target(path) as tmp, open(tmp, "wb") as f:  # a file object: savez adds no suffix
+        np.savez(f, state=vec.astype(np.float32), mask=mask, timestamps=np.arange(num_frames) / 30.0)
     return path
 
 

@@ -34,6 +34,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from innon.atomic import write_text
+
 from .presets import EvalPreset, PresetError
 from .results import TrialRecord, write_results
 
@@ -73,11 +75,7 @@ def _log(msg: str) -> None:
 
 
 def _write_json(path: Path, obj: Any) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=1))
-    tmp.replace(path)
-    return path
+    return write_text(path, json.dumps(obj, indent=1))
 
 
 def check_preset_file(out: Path, preset: EvalPreset) -> None:

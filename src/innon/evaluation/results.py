@@ -17,6 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from innon.atomic import write_text
+
 SPLIT_LABEL = {"id": "I.D.", "ood": "O.O.D."}
 SCHEMA_VERSION = 1
 
@@ -259,14 +261,6 @@ def check_results(d: Mapping[str, Any]) -> None:
                 raise ResultsError(f"results: {group}.{name}: needs accuracy in [0, 1] and a features string")
 
 
-def _atomic_write(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-    return path
-
-
 def write_results(
     out: Path,
     trials: Sequence[TrialRecord],
@@ -298,7 +292,7 @@ def write_results(
         **({"meta": dict(meta)} if meta else {}),
     }
     check_results(doc)
-    _atomic_write(Path(out) / f"{name}.json", json.dumps(doc, indent=1, sort_keys=False) + "\n")
+    write_text(Path(out) / f"{name}.json", json.dumps(doc, indent=1, sort_keys=False) + "\n")
     md = [*header, "", "## Closed-loop success (successes/trials [Wilson 95 % interval])", ""]
     md += [main_table(variants, tasks, splits), ""]
     for t in tasks:
@@ -322,7 +316,7 @@ def write_results(
     ]
     if notes:
         md += ["## Notes", "", *(f"- {n}" for n in notes), ""]
-    _atomic_write(Path(out) / f"{name}.md", "\n".join(md).strip() + "\n")
+    write_text(Path(out) / f"{name}.md", "\n".join(md).strip() + "\n")
     return doc
 
 

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
+from innon.atomic import write_text
+
 if TYPE_CHECKING:
     from innon.train import TrainRecipe
 
@@ -204,7 +206,5 @@ def train_variant(
         },
         "recipe": recipe.to_dict(),
     }
-    tmp = summary_file.with_name(f".{summary_file.name}.tmp")
-    tmp.write_text(json.dumps(s, indent=1))
-    tmp.replace(summary_file)
+    write_text(summary_file, json.dumps(s, indent=1))
     return {**s, "trained": True}

@@ -28,6 +28,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from innon.atomic import atomic_target
+
 from .broker import BrokerConfig, ChunkBroker
 from .protocol import EMBODIMENT, IMAGE_PREFIX, JOINTS, PROMPT, parse_request
 from .safety import SafetyConfig, SafetyFilter
@@ -203,10 +205,9 @@ class Runtime:
         with LeRobotWriter(out, fps=1.0 / self.dt, robot_type=self.kin.name) as w:
             index = w.add_episode(ep)
         log_path = out / "joints" / f"episode_{index:06d}.npz"
-        log_path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = log_path.with_name(f".{log_path.name}.tmp.npz")
-        np.savez(tmp, **self.recording.arrays(), **_safety_counts(self.safety))
-        tmp.replace(log_path)
+        # a file object: np.savez would add ".npz" to a temporary's name
+        with atomic_target(log_path) as tmp, open(tmp, "wb") as f:
+            np.savez(f, **self.recording.arrays(), **_safety_counts(self.safety))
         return out
 
 

@@ -14,6 +14,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from innon.atomic import write_text
+
 WANDB_ID_FILE = "wandb_run_id"
 
 
@@ -57,9 +59,7 @@ def init_wandb(out: Path, *, project: str, name: str, config: Mapping[str, Any],
         resume="allow" if run_id else None,
         job_type=job_type,
     )
-    tmp = id_file.with_name(f".{id_file.name}.tmp")
-    tmp.write_text(run.id)
-    tmp.replace(id_file)
+    write_text(id_file, run.id)
     return run
 
 
