@@ -279,11 +279,7 @@ class RunningStats:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], where: str = "") -> RunningStats:
-        label = where or str(d.get("name", "stats"))
-        if d.get("format") != STATS_FORMAT:
-            raise StatsError(
-                f"{label}: not a RunningStats dict (format {d.get('format')!r}, want {STATS_FORMAT})"
-            )
+        label = _stats_label(d, where)
         try:
             out = cls(int(d["dim"]), Grid(**d["grid"]), str(d.get("name", "")))
             out.frames = int(d["frames"])
@@ -369,11 +365,7 @@ class SparseStats:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], where: str = "") -> SparseStats:
         """A RunningStats dict (either histogram encoding) read without the dense histogram."""
-        label = where or str(d.get("name", "stats"))
-        if d.get("format") != STATS_FORMAT:
-            raise StatsError(
-                f"{label}: not a RunningStats dict (format {d.get('format')!r}, want {STATS_FORMAT})"
-            )
+        label = _stats_label(d, where)
         try:
             dim, grid = int(d["dim"]), Grid(**d["grid"])
             bins, counts = _read_hist(d["hist"], dim, grid)
@@ -613,6 +605,16 @@ def _state_dict(s: Any, bins: np.ndarray, counts: np.ndarray, level: int = 1) ->
         "max": [float(v) if np.isfinite(v) else None for v in s.max],
         "hist": encode_hist(bins, counts, level),
     }
+
+
+def _stats_label(d: Mapping[str, Any], where: str) -> str:
+    """The name errors give a RunningStats dict; refuses a dict of another format."""
+    label = where or str(d.get("name", "stats"))
+    if d.get("format") != STATS_FORMAT:
+        raise StatsError(
+            f"{label}: not a RunningStats dict (format {d.get('format')!r}, want {STATS_FORMAT})"
+        )
+    return label
 
 
 def _check_state(s: Any, hist_total: int, label: str) -> None:
