@@ -178,12 +178,12 @@ def _train_steps(recipe_name: str, config: str, overrides: list[str], steps: int
 
     recipe = resolve(
         recipe_name,
-        ["--model.config", config, "model.init=", "--steps", "30000", "--log-every", "1", "--no-progress",
+        ["--model", config, "--weights.source", "random", "--weights.path", "", "--steps", "30000", "--log-every", "1", "--no-progress",
          "--no-tensorboard", "--out-dir", str(out), "--save-every", "1000000", *overrides],
     )  # fmt: skip
     torch.manual_seed(0)
     with torch.device("cuda"):
-        model = build_model(recipe.model)
+        model = build_model(recipe)
     cfg = model.cfg.replace(max_token_len=PROMPT)
     data = TrainData(
         dataset=_Samples(cfg),

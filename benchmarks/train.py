@@ -109,11 +109,11 @@ def main() -> int:
         wall = time.perf_counter() - t0
         trainer_sps = res.steps_per_s
         torch.manual_seed(0)
-        model = build_model(recipe.model)
+        model = build_model(recipe)
         td = build_data(recipe, model)
         batch = td.collate([td.dataset[i] for i in td.stream.take(args.batch_size)])
         ref_sps = bare_reference(model, batch, args.steps)
-    print(f"{args.recipe} recipe ({recipe.model.config} Human0, batch {args.batch_size}, CPU, "
+    print(f"{args.recipe} recipe ({recipe.model.name} Human0, batch {args.batch_size}, CPU, "
           f"{torch.get_num_threads()} threads):")  # fmt: skip
     print(f"  trainer         {trainer_sps:6.2f} steps/s  {trainer_sps * args.batch_size:7.1f} samples/s  "
           f"({res.step} steps in {wall:.1f} s incl. start-up)")  # fmt: skip

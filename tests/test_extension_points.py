@@ -36,7 +36,7 @@ def test_a_recipe_resolves_onto_a_known_model_config(name):
     recipe = get_recipe(name)
     assert recipe.name == name and recipe.description
     assert resolve(name) == recipe
-    assert recipe.model.config in list_configs()
+    assert recipe.model.name in list_configs()
 
 
 @pytest.fixture(scope="module")

@@ -176,7 +176,7 @@ def test_every_recipe_and_model_config_round_trips_through_json_and_override_tex
         cfg = get_config(name)
         assert Human0Config.from_dict(json.loads(cfg.to_json())) == cfg, name
     keys = override_keys()
-    assert "model.disc_weight" in keys and "name" not in keys
+    assert "model.discriminator.loss_weight" in keys and "name" not in keys
     for name in list_recipes():
         r = get_recipe(name)
         assert TrainRecipe.from_dict(json.loads(r.to_json())) == r, name
@@ -186,5 +186,8 @@ def test_every_recipe_and_model_config_round_trips_through_json_and_override_tex
             v = r
             for part in k.split("."):
                 v = getattr(v, part)
-            text[k] = repr(v) if isinstance(v, float) else str(v)
+            if isinstance(v, tuple):  # a comma-separated list on the command line
+                text[k] = ",".join(repr(x) if isinstance(x, float) else str(x) for x in v)
+            else:
+                text[k] = repr(v) if isinstance(v, float) else str(v)
         assert apply_overrides(r, text) == r, name

@@ -4,7 +4,9 @@
 dataclasses, ``tuple[X, ...]`` and fixed tuples, ``dict[str, X]``, ``Literal``, ``X | None``, enums,
 ``str``/``int``/``float``/``bool``/``Path``, each checked strictly (a bool is no int, a string no
 number, floats finite) and named by its path (``recipe.model.lr``). Unknown keys are refused with a
-suggestion (:func:`innon.errors.check_keys`), missing required fields are named.
+suggestion (:func:`innon.errors.check_keys`), missing required fields are named. A dataclass with a
+registry (a ``from_name(name)`` classmethod, as ``Human0Config`` has) is also read from its name:
+``model: mini`` in a file, ``--model mini`` on the command line.
 
 :func:`override` reads one ``dotted.key`` and its value (command-line text, or an already typed
 value) against a dataclass type at any depth, and :func:`replace` applies such values to an
@@ -68,6 +70,22 @@ def leaf_fields(cls: type, prefix: str = "", exclude: Iterable[str] = ()) -> dic
     return out
 
 
+def named_fields(cls: type, prefix: str = "", exclude: Iterable[str] = ()) -> dict[str, Any]:
+    """Every dotted key of ``cls`` whose whole sub-config can be given by a registry name (its
+    dataclass has ``from_name``), with that dataclass (``{"model": Human0Config}``)."""
+    exclude = set(exclude)
+    out: dict[str, Any] = {}
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        key, tp = prefix + f.name, hints[f.name]
+        if key in exclude or not (isinstance(tp, type) and dataclasses.is_dataclass(tp)):
+            continue
+        if hasattr(tp, "from_name"):
+            out[key] = tp
+        out.update(named_fields(tp, key + ".", exclude))
+    return out
+
+
 def override(
     cls: type,
     key: str,
@@ -82,7 +100,7 @@ def override(
 
     An unknown key names the keys with the same last part (``lr`` -> ``optim.lr``), else the
     closest spellings; ``help`` is appended (``see `innon train --list --keys```)."""
-    keys = leaf_fields(cls, exclude=exclude)
+    keys = leaf_fields(cls, exclude=exclude) | named_fields(cls, exclude=exclude)
     if key not in keys:
         leaf = key.split(".")[-1]
         close = [c for c in keys if c.split(".")[-1] == leaf]
@@ -93,7 +111,8 @@ def override(
 
 def replace(obj: T, values: Mapping[str, Any]) -> T:
     """``obj`` with the dotted keys of ``values`` replaced (already typed: see :func:`override`);
-    the dataclasses on each key's path are rebuilt with ``dataclasses.replace``."""
+    the dataclasses on each key's path are rebuilt with ``dataclasses.replace``. A whole sub-config
+    and keys inside it (``model`` and ``model.lr``) compose: the keys apply to the new one."""
     top: dict[str, Any] = {}
     nested: dict[str, dict[str, Any]] = {}
     for key, v in values.items():
@@ -103,7 +122,7 @@ def replace(obj: T, values: Mapping[str, Any]) -> T:
         else:
             top[head] = v
     for head, sub in nested.items():
-        top[head] = replace(getattr(obj, head), sub)
+        top[head] = replace(top[head] if head in top else getattr(obj, head), sub)
     return dataclasses.replace(obj, **top)  # type: ignore[type-var]
 
 
@@ -127,6 +146,11 @@ def _value(
     if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         if isinstance(v, tp):
             return v
+        if isinstance(v, str) and hasattr(tp, "from_name"):
+            try:
+                return tp.from_name(v)
+            except (KeyError, ValueError) as e:
+                raise error(f"{path}={v!r}: {e.args[0] if e.args else e}") from None
         if not isinstance(v, Mapping):
             raise error(f"{path}: expected a mapping, got {v!r}")
         fields = dataclasses.fields(tp)

@@ -40,12 +40,14 @@ def test_variants_map_to_recipes(tmp_path):
     p = with_overrides(get_preset("quick"), {"train_overrides": ("optim.ema_decay=0.5",)})
     data = [tmp_path / "language"]
     r = {v: variant_recipe(v, p, data, tmp_path / "runs" / v, progress=False) for v in VARIANT_NAMES}
-    assert r["human0"].model.discriminator and r["human0"].data.human_fraction == p.human_fraction
-    assert not r["human0-no-disc"].model.discriminator and r["human0-no-disc"].data.human_fraction > 0
+    assert r["human0"].model.discriminator.enabled and r["human0"].data.human_fraction == p.human_fraction
+    assert not r["human0-no-disc"].model.discriminator.enabled and r["human0-no-disc"].data.human_fraction > 0
     for v in ("human0-no-human", "pi0"):  # robot data only, hence no discriminator
-        assert r[v].data.human_fraction == 0.0 and not r[v].model.discriminator
-    assert r["pi0"].model.config == p.pi0_config and r["pi0"].model.vector_dim == DIM
-    assert {r[v].model.config for v in VARIANT_NAMES[:3]} == {p.model_config}
+        assert r[v].data.human_fraction == 0.0 and not r[v].model.discriminator.enabled
+    assert (
+        r["pi0"].model.name == p.pi0_config and r["pi0"].model.action_dim == r["pi0"].model.state_dim == DIM
+    )
+    assert {r[v].model.name for v in VARIANT_NAMES[:3]} == {p.model_config}
     # a Variant passes where a name does (get_variant lets it through)
     assert variant_recipe(get_variant("pi0"), p, data, tmp_path / "runs" / "pi0", progress=False) == r["pi0"]
     for v, rec in r.items():

@@ -34,10 +34,10 @@ def test_accumulated_gradient_equals_the_big_batch_gradient(mixed_dataset, discr
     recipe = resolve(
         "demo",
         ["--data.path", str(mixed_dataset), "--batch-size", "8", "--steps", "10",
-         f"model.discriminator={str(discriminator).lower()}", "model.grl_schedule=constant"],
+         f"model.discriminator.enabled={str(discriminator).lower()}", "model.discriminator.grl_schedule=constant"],
     )  # fmt: skip
     torch.manual_seed(0)
-    model = prepare_model(build_model(recipe.model), recipe.model)
+    model = prepare_model(build_model(recipe), recipe)
     model.fit_vocabulary(["pick up the cube", "wave hello"])
     model.train()
     data = build_data(recipe, model)
@@ -84,8 +84,8 @@ def test_micro_batch_size_keeps_the_global_batch_on_fewer_gpus():
 def test_model_compile_switch():
     from innon.model.human0 import shared_layer
 
-    r = resolve("demo", ["model.compile=true"])
-    model = prepare_model(build_model(r.model), r.model)
+    r = resolve("demo", ["compile=true"])
+    model = prepare_model(build_model(r), r)
     assert model._layer_fn is not shared_layer  # the compiled layer (compiles on first use)
-    with pytest.raises(RecipeError, match="model.compile is not supported with parallel=fsdp"):
-        resolve("pretrain", ["model.compile=true"]).check(world_size=8)
+    with pytest.raises(RecipeError, match="compile is not supported with parallel=fsdp"):
+        resolve("pretrain", ["compile=true"]).check(world_size=8)

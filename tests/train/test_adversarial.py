@@ -48,7 +48,11 @@ def test_disc_metrics_only_with_a_discriminator_and_the_run_name_in_the_progress
     assert coefs == pytest.approx([0.0, 2 / (1 + math.exp(-5)) - 1])
 
     without = tmp_path / "no-disc"
-    train(_recipe(mixed_dataset, without, "model.discriminator=false", "--run-name", "vanilla", "--progress"))
+    train(
+        _recipe(
+            mixed_dataset, without, "model.discriminator.enabled=false", "--run-name", "vanilla", "--progress"
+        )
+    )
     err = capsys.readouterr().err
     assert "train vanilla" in err and "disc" not in err
     assert not any(k.startswith("disc") or k == "grl_coef" for r in _metrics(without) for k in r)
@@ -57,11 +61,11 @@ def test_disc_metrics_only_with_a_discriminator_and_the_run_name_in_the_progress
 def test_no_discriminator_without_human_data(mixed_dataset, tmp_path, capsys):
     out = tmp_path / "robot-only"
     res = train(_recipe(mixed_dataset, out, "data.human_fraction=0"))
-    assert "hold no human episodes: model.discriminator switched off" in capsys.readouterr().out
+    assert "hold no human episodes: model.discriminator.enabled switched off" in capsys.readouterr().out
     ck = latest_checkpoint(out / "checkpoints")
     cfg = json.loads((ck / "config.json").read_text())["config"]
     assert cfg["discriminator"]["enabled"] is False
-    assert json.loads((ck / "recipe.json").read_text())["model"]["discriminator"] is False
+    assert json.loads((ck / "recipe.json").read_text())["model"]["discriminator"]["enabled"] is False
     assert not any(k.startswith("disc_") for k in res.metrics)
     assert not any(k.startswith("discriminator.") for k in load_weights(ck / "model.safetensors"))
 
@@ -69,8 +73,17 @@ def test_no_discriminator_without_human_data(mixed_dataset, tmp_path, capsys):
 def test_discriminator_lr_and_extra_steps_move_only_the_discriminator(mixed_dataset, tmp_path):
     one = tmp_path / "k1"
     three = tmp_path / "k3"
-    train(_recipe(mixed_dataset, one, "--steps", "1", "model.disc_lr=0.004"))
-    train(_recipe(mixed_dataset, three, "--steps", "1", "model.disc_lr=0.004", "model.disc_steps=3"))
+    train(_recipe(mixed_dataset, one, "--steps", "1", "model.discriminator.lr=0.004"))
+    train(
+        _recipe(
+            mixed_dataset,
+            three,
+            "--steps",
+            "1",
+            "model.discriminator.lr=0.004",
+            "model.discriminator.updates=3",
+        )
+    )
     ck1, ck3 = latest_checkpoint(one / "checkpoints"), latest_checkpoint(three / "checkpoints")
     w1, w3 = load_weights(ck1 / "model.safetensors"), load_weights(ck3 / "model.safetensors")
     disc = [k for k in w1 if k.startswith("discriminator.")]

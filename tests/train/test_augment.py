@@ -21,7 +21,7 @@ def test_recipes_augment_on_the_batch():
 def test_a_training_step_augments_the_batch_it_trains_on(mixed_dataset, tmp_path):
     args = ["--data.path", str(mixed_dataset), "--out-dir", str(tmp_path / "run"), "--batch-size", "4"]
     recipe = resolve("demo", [*args, "--steps", "1", "--no-progress", "--no-tensorboard"])
-    model = build_model(recipe.model)
+    model = build_model(recipe)
     seen: list[torch.Tensor] = []
     orig = model.compute_loss
 

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from innon.train import resolve
+from innon.train import Weights, resolve
 from innon.train.build import build_model, prepare_model
 from innon.train.optim import EMA, build_optimizer, lr_at
 
@@ -30,8 +30,8 @@ def _batch(model, B=2):
 
 
 def test_freeze_vision_tower():
-    spec = resolve("demo", ["model.freeze_vision=true"]).model
-    m = prepare_model(build_model(spec), spec)
+    r = resolve("demo", ["finetune.freeze_vision=true"])
+    m = prepare_model(build_model(r), r)
     assert not any(p.requires_grad for p in m.vision_tower.parameters())
     assert all(p.requires_grad for p in m.action_expert.parameters())
     opt = build_optimizer(m, resolve("demo").optim)
@@ -41,8 +41,8 @@ def test_freeze_vision_tower():
 
 def test_lora_trains_adapters_and_new_heads_only():
     pytest.importorskip("peft")
-    spec = resolve("demo", ["model.lora_rank=4"]).model
-    m = prepare_model(build_model(spec), spec)
+    r = resolve("demo", ["finetune.lora_rank=4"])
+    m = prepare_model(build_model(r), r)
     trainable = {n for n, p in m.named_parameters() if p.requires_grad}
     assert any("lora_A" in n for n in trainable)
     assert not any(n.startswith("language_model.") and "lora_" not in n for n in trainable)
@@ -81,21 +81,19 @@ def test_ema_tracks_the_weights():
 
 
 def test_pi0_baseline_takes_the_unified_vectors_through_pi0_projections():
-    import dataclasses
-
-    from innon.model import Human0, get_config
+    from innon.model import get_config
     from innon.space.layout import DIM
     from innon.train import get_recipe
-    from innon.train.build import model_config
 
-    spec = get_recipe("posttrain-pi0").model
-    cfg = model_config(spec)
+    cfg = get_recipe("posttrain-pi0").model
     assert cfg.projections == "pi0" and not cfg.discriminator.enabled
     assert cfg.state_dim == cfg.action_dim == DIM  # stock pi0 is 32-wide: these are re-initialised
     # the same recipe at tiny sizes trains on 59-d batches
-    tiny = model_config(dataclasses.replace(spec, config="tiny", init=""))
-    tiny = tiny.replace(projections="pi0")
-    model = Human0(tiny)
+    r = resolve(
+        "posttrain-pi0", ["--model", "pi0-tiny", "--model.state_dim", "59", "--model.action_dim", "59"]
+    )
+    assert r.weights.source == "pi0"
+    model = build_model(r.replace(weights=Weights()))
     assert model.action_out_proj.out_features == DIM
     out = model.compute_loss(_batch(model))
     out["loss"].backward()

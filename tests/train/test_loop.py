@@ -117,7 +117,7 @@ def test_sigkill_then_resume_equals_uninterrupted(mixed_dataset, tmp_path):
 def test_two_process_fsdp2_matches_one_process_and_resumes(mixed_dataset, tmp_path):
     one, two = tmp_path / "one", tmp_path / "fsdp"
     # the sharded run is extended from 2 to 3 steps: fix the GRL ramp (by default the run's steps)
-    ema = ("optim.ema_decay=0.9", "model.grl_ramp_steps=3")
+    ema = ("optim.ema_decay=0.9", "model.discriminator.grl_ramp_steps=3")
     _run(_args(mixed_dataset, one, 3, 4, *ema))
     _run(_args(mixed_dataset, two, 2, 4, "--parallel", "fsdp", *ema), nproc=2)
     assert _losses(one)[:2] == pytest.approx(_losses(two), rel=1e-4, abs=1e-5)

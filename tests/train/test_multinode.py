@@ -30,7 +30,7 @@ def _train_args(data: Path, out: Path) -> list[str]:
     # the pretrain recipe as it is (FSDP2, batch 160, micro-batches of 20, gradient checkpointing),
     # at the tiny model's size, from random weights, on the test's small dataset
     return [
-        "train", "pretrain", "--model.config", "tiny", "model.init=", "--data.path", str(data),
+        "train", "pretrain", "--model", "tiny", "--weights.source", "random", "--weights.path", "", "--data.path", str(data),
         "--steps", str(STEPS), "--optim.warmup-steps", "1", "--out-dir", str(out), "--log-every", "1",
         "--no-progress", "--no-tensorboard", "--cpu-threads", "1",
     ]  # fmt: skip

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from innon.train import RecipeError, get_recipe, list_recipes, parse_overrides, resolve
+from innon.train import RecipeError, Weights, get_recipe, list_recipes, parse_overrides, resolve
 from innon.train.build import mixture_for
 
 from .synth import write_mixed
@@ -23,40 +25,45 @@ def test_registry_holds_the_paper_recipes():
     ):
         assert n in names
     pre, post = get_recipe("pretrain"), get_recipe("posttrain")
-    assert (pre.steps, pre.batch_size, pre.model.init.startswith("pi0:")) == (100_000, 160, True)
+    assert (pre.steps, pre.batch_size, pre.weights.source) == (100_000, 160, "pi0")
     assert (post.steps, post.batch_size, post.data.human_fraction) == (30_000, 10, 0.7)
-    assert not get_recipe("posttrain-no-discriminator").model.discriminator
+    assert not get_recipe("posttrain-no-discriminator").model.discriminator.enabled
     assert get_recipe("posttrain-no-human").data.human_fraction == 0.0
-    assert get_recipe("posttrain-pi0").model.config == "pi0"
+    assert get_recipe("posttrain-pi0").model.name == "pi0"
 
 
 def test_ablations_run_in_both_stages_as_the_paper_does():
     # w/o human: no human data in either stage, hence no discriminator
     pre, post = get_recipe("pretrain-no-human"), get_recipe("posttrain-no-human")
     assert pre.data.human_fraction == post.data.human_fraction == 0.0
-    assert not pre.model.discriminator and not post.model.discriminator
-    assert post.model.init == "runs/pretrain-no-human"
+    assert not pre.model.discriminator.enabled and not post.model.discriminator.enabled
+    assert post.weights == Weights("checkpoint", "runs/pretrain-no-human")
     # the vanilla model of the probe figure: no discriminator in either stage
     pre, post = get_recipe("pretrain-no-discriminator"), get_recipe("posttrain-no-discriminator")
-    assert not pre.model.discriminator and not post.model.discriminator
-    assert post.model.init == "runs/pretrain-no-discriminator"
+    assert not pre.model.discriminator.enabled and not post.model.discriminator.enabled
+    assert post.weights == Weights("checkpoint", "runs/pretrain-no-discriminator")
     assert pre.data == get_recipe("pretrain").data  # the same data as the full model
     # the quick evaluation's recipes: mini, 70 % human, augmentation, loading in the main process
     q = get_recipe("eval-quick")
-    assert (q.model.config, q.data.human_fraction, q.data.augment, q.data.num_workers) == (
+    assert (q.model.name, q.data.human_fraction, q.data.augment, q.data.num_workers) == (
         "mini",
         0.7,
         True,
         0,
     )
-    assert q.model.discriminator and q.model.grl_schedule == "ganin"
-    assert not get_recipe("eval-quick-no-disc").model.discriminator
+    assert q.model.discriminator.enabled and q.model.discriminator.grl_schedule == "ganin"
+    assert not get_recipe("eval-quick-no-disc").model.discriminator.enabled
     nh = get_recipe("eval-quick-no-human")
-    assert nh.data.human_fraction == 0.0 and not nh.model.discriminator
+    assert nh.data.human_fraction == 0.0 and not nh.model.discriminator.enabled
     p = get_recipe("eval-quick-pi0")
-    assert (p.model.config, p.model.vector_dim, p.data.human_fraction) == ("pi0-mini", 59, 0.0)
-    r = resolve("eval-quick", ["--data.path", "X", "--steps", "10", "model.disc_steps=2"])
-    assert (r.data.path, r.steps, r.model.disc_steps) == ("X", 10, 2)
+    assert (p.model.name, p.model.action_dim, p.model.state_dim, p.data.human_fraction) == (
+        "pi0-mini",
+        59,
+        59,
+        0.0,
+    )
+    r = resolve("eval-quick", ["--data.path", "X", "--steps", "10", "model.discriminator.updates=2"])
+    assert (r.data.path, r.steps, r.model.discriminator.updates) == ("X", 10, 2)
     assert (post.optim.beta1, post.optim.beta2, post.optim.clip_norm) == (0.9, 0.95, 1.0)
 
 
@@ -84,8 +91,10 @@ def test_overrides_flags_and_key_value():
         True,
     )
     assert get_recipe("demo").steps != 100  # the registry entry itself is untouched
-    assert parse_overrides(["--model.discriminator=false"]) == {"model.discriminator": "false"}
-    assert not resolve("demo", ["model.discriminator=false"]).model.discriminator
+    assert parse_overrides(["--model.discriminator.enabled=false"]) == {
+        "model.discriminator.enabled": "false"
+    }
+    assert not resolve("demo", ["model.discriminator.enabled=false"]).model.discriminator.enabled
 
 
 @pytest.mark.parametrize(
@@ -123,3 +132,66 @@ def test_posttrain_samples_70_percent_human(tmp_path):
     # the ablation drops human data entirely
     no_h = resolve("posttrain-no-human", ["--data.root", str(tmp_path)])
     assert all("robot" in s.name for s in mixture_for(no_h.data).sources)
+
+
+def test_the_recipe_holds_the_model_config_and_overrides_reach_any_depth():
+    from innon.model import get_config
+
+    r = resolve("demo", ["--model.discriminator.lr", "1e-3", "--model", "mini", "model.action_horizon=8"])
+    # a whole config by name, and keys inside it, in any order: the keys apply to the named one
+    mini = get_config("mini")
+    assert r.model == mini.replace(action_horizon=8, discriminator=replace(mini.discriminator, lr=1e-3))
+    assert resolve("demo", ["--model.vision.depth", "1"]).model.vision.depth == 1
+    # a file gives the model by name or in full
+    from innon.train import TrainRecipe
+
+    d = get_recipe("demo").to_dict()
+    assert TrainRecipe.from_dict({**d, "model": "mini"}).model == get_config("mini")
+    with pytest.raises(
+        RecipeError, match=r"recipe: model='mnii': unknown model config 'mnii' \(did you mean 'mini'"
+    ):
+        TrainRecipe.from_dict({**d, "model": "mnii"})
+    with pytest.raises(
+        RecipeError, match=r"override model='tinny': unknown model config 'tinny' \(did you mean 'tiny'"
+    ):
+        resolve("demo", ["--model", "tinny"])
+    # the model config's own rules still hold, as a recipe error naming the override
+    with pytest.raises(
+        RecipeError, match=r"pi0 baseline has no discriminator \(overrides model.discriminator.enabled\)"
+    ):
+        resolve("eval-quick-pi0", ["model.discriminator.enabled=true"])
+    pi0 = {**get_recipe("eval-quick-pi0").model.to_dict(), "discriminator": {"enabled": True}}
+    with pytest.raises(
+        RecipeError, match=r"^recipe: config pi0-mini: the pi0 baseline has no discriminator$"
+    ):
+        TrainRecipe.from_dict({**d, "model": pi0})
+
+
+@pytest.mark.parametrize(
+    ("tokens", "message"),
+    [
+        (["--weights.source", "pi0"], r"weights: source 'pi0' takes a path \(weights.path\), got path ''"),
+        (["--weights.path", "runs/x"], r"weights: source 'random' takes no path, got path 'runs/x'"),
+        (
+            ["--weights.source", "hub"],
+            r"override weights.source='hub': expected one of \('random', 'pi0', 'checkpoint'\)",
+        ),
+        (["--model.discriminator.updates", "0"], r"model.discriminator.updates must be >= 1"),
+        (["--model.discriminator.lr", "-1"], r"model.discriminator.lr must be >= 0"),
+        (["--model.action_horizon", "0"], r"model.action_horizon = 0: must be >= 1"),
+    ],
+)
+def test_weights_and_model_values_are_checked_before_a_run(tokens, message):
+    with pytest.raises(RecipeError, match=message):
+        resolve("demo", tokens).check()
+
+
+def test_weights_load_refuses_a_missing_directory(tmp_path):
+    from innon.train.build import build_model
+
+    r = resolve("demo", ["--weights.source", "checkpoint", "--weights.path", str(tmp_path)])
+    with pytest.raises(RecipeError, match=r"weights.path .*holds no Human0 checkpoint \(config.json\)"):
+        build_model(r)
+    r = resolve("demo", ["--weights.source", "pi0", "--weights.path", str(tmp_path / "none")])
+    with pytest.raises(RecipeError, match=r"no pi0 checkpoint directory at"):
+        build_model(r)

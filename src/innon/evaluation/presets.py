@@ -14,7 +14,7 @@ import dataclasses
 import difflib
 import typing
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 from .variants import VARIANT_NAMES
 
@@ -46,7 +46,10 @@ class EvalPreset:
     recipe: str = _f("eval-quick", "base train recipe (VARIANT suffixes: -no-disc, -no-human, -pi0)")
     model_config: str = _f("mini", "model config of the Human0 variants")
     pi0_config: str = _f("pi0-mini", "model config of the pi0 variant (stock pi0 projections)")
-    init: str = _f("", "initial weights ('' random, 'pi0:DIR' pi0 weights)")
+    weights: Literal["random", "pi0", "checkpoint"] = _f(
+        "random", "initial weights of every variant (innon.train Weights.source)"
+    )
+    weights_path: str = _f("", "with weights pi0 / checkpoint: the directory (innon.train Weights.path)")
     steps: int = _f(600, "training steps per variant")
     batch_size: int = _f(16, "global batch")
     lr: float = _f(1e-3, "peak learning rate (cosine to lr / 10)")

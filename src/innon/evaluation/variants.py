@@ -93,11 +93,10 @@ def variant_overrides(
 
     pi0 = variant.projections == "pi0"
     ov: dict[str, Any] = {
-        "model.config": preset.pi0_config if pi0 else preset.model_config,
-        "model.discriminator": variant.discriminator,
-        "model.init": preset.init,
-        # the stock pi0 projections at the unified space's width (serving needs the 59-d vectors)
-        "model.vector_dim": DIM if pi0 else 0,
+        "model": preset.pi0_config if pi0 else preset.model_config,
+        "model.discriminator.enabled": variant.discriminator,
+        "weights.source": preset.weights,
+        "weights.path": preset.weights_path,
         "data.mixture": "",
         "data.path": ",".join(str(p) for p in data),
         "data.human_fraction": preset.human_fraction if variant.human_data else 0.0,
@@ -117,6 +116,8 @@ def variant_overrides(
         "wandb": preset.wandb,
         "wandb_project": preset.wandb_project,
     }
+    if pi0:  # the stock pi0 projections at the unified space's width (serving needs the 59-d vectors)
+        ov["model.state_dim"] = ov["model.action_dim"] = DIM
     return ov
 
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from innon import typed
-from innon.errors import check_keys
+from innon.errors import check_keys, suggest
 from innon.space import layout
 
 
@@ -54,7 +54,9 @@ class DiscriminatorConfig:
     ``grl_schedule``: ``ganin`` (default) ramps the reversal coefficient as
     ``coef * (2 / (1 + exp(-10 p)) - 1)`` over the training progress ``p = step / grl_ramp_steps``
     (``grl_ramp_steps`` 0: the run's steps) as Ganin et al. 2016 do; ``constant`` uses ``grl_coef``
-    from step 0.
+    from step 0. ``lr`` and ``updates`` are read by the trainer only (the discriminator's own
+    optimiser settings live with the rest of its config, so one key sets them:
+    ``--model.discriminator.lr 1e-3``).
     """
 
     enabled: bool = True
@@ -65,6 +67,11 @@ class DiscriminatorConfig:
     grl_coef: float = 1.0
     grl_schedule: Literal["constant", "ganin"] = "ganin"
     grl_ramp_steps: int = 0
+    # training: the discriminator's own learning rate (0: the policy's), with the same warm-up/decay
+    lr: float = 0.0
+    # training: discriminator updates per policy step; 1 = the joint step only, k > 1 adds k - 1
+    # updates of the discriminator alone on the step's (detached) features, so it keeps up
+    updates: int = 1
 
 
 @dataclass(frozen=True)
@@ -124,6 +131,11 @@ class Human0Config:
             check_keys(d, [f.name for f in dataclasses.fields(cls)], where, ValueError)
             raise ValueError(f"{where}: missing field 'discriminator'")
         return typed.build(cls, d, where, error=ValueError)
+
+    @classmethod
+    def from_name(cls, name: str) -> Human0Config:
+        """The registered config ``name`` (``innon.typed`` reads ``model: mini`` / ``--model mini``)."""
+        return get_config(name)
 
     def replace(self, **overrides: Any) -> Human0Config:
         return dataclasses.replace(self, **overrides)
@@ -199,7 +211,8 @@ _REGISTRY: dict[str, Human0Config] = {
 
 def _pi0_twin(cfg: Human0Config) -> Human0Config:
     """The stock-pi0-projection baseline of a size: pi0's linear projections over vectors padded to
-    32 (re-initialised at 59 by ``ModelSpec.vector_dim`` for the unified space), no discriminator."""
+    32 (the training recipes set ``state_dim``/``action_dim`` to 59 for the unified space, which
+    re-initialises them), no discriminator."""
     return cfg.replace(
         name=f"pi0-{cfg.name}", projections="pi0", state_dim=32, action_dim=32, discriminator=_NO_DISC
     )
@@ -216,6 +229,8 @@ def list_configs() -> list[str]:
 def get_config(name: str, **overrides: Any) -> Human0Config:
     """A named config, optionally with top-level fields replaced (``get_config("tiny", action_horizon=4)``)."""
     if name not in _REGISTRY:
-        raise KeyError(f"unknown model config {name!r}; known: {', '.join(_REGISTRY)}")
+        raise KeyError(
+            f"unknown model config {name!r}{suggest(name, _REGISTRY)}; known: {', '.join(_REGISTRY)}"
+        )
     cfg = _REGISTRY[name]
     return cfg.replace(**overrides) if overrides else cfg

@@ -16,10 +16,11 @@ __getattr__, __all__ = lazy_exports(
         "loop": ("train",),
         "recipes": (
             "DataSpec",
-            "ModelSpec",
+            "FinetuneSpec",
             "OptimSpec",
             "RecipeError",
             "TrainRecipe",
+            "Weights",
             "apply_overrides",
             "get_recipe",
             "list_recipes",

@@ -11,53 +11,32 @@ from torch import nn
 
 from innon.space import keys as K
 
-from .recipes import DataSpec, ModelSpec, RecipeError, TrainRecipe
+from .recipes import DataSpec, RecipeError, TrainRecipe, Weights
 
 
-def model_config(spec: ModelSpec):
-    from innon.model import get_config
-
-    cfg = get_config(spec.config)
-    disc = dataclasses.replace(
-        cfg.discriminator,
-        enabled=spec.discriminator and cfg.projections != "pi0",
-        loss_weight=spec.disc_weight,
-        grl_coef=spec.grl_coef,
-        grl_schedule=spec.grl_schedule,
-        grl_ramp_steps=spec.grl_ramp_steps,
-    )
-    kw: dict[str, Any] = {"discriminator": disc}
-    if spec.action_horizon:
-        kw["action_horizon"] = spec.action_horizon
-    if spec.vector_dim:
-        kw["state_dim"] = kw["action_dim"] = spec.vector_dim
-    return cfg.replace(**kw)
-
-
-def build_model(spec: ModelSpec) -> nn.Module:
-    """A Human0 for ``spec``: random, from pi0 weights (``pi0:DIR``) or from a checkpoint directory."""
+def load_weights(weights: Weights, cfg: Any) -> nn.Module:
+    """A Human0 of config ``cfg`` with ``weights`` (see :class:`innon.train.recipes.Weights`)."""
     from innon.model import Human0
 
-    cfg = model_config(spec)
-    if not spec.init:
+    weights.check()
+    if weights.source == "random":
         return Human0(cfg)
-    if spec.init.startswith("pi0:"):
-        d = Path(spec.init[4:])
+    d = Path(weights.path)
+    if weights.source == "pi0":
         if not d.is_dir():
             raise RecipeError(
-                f"model.init {spec.init!r}: no pi0 checkpoint directory at {d} "
-                "(download LeRobot's pi0_base there, or override --model.init)"
+                f"weights.path {weights.path!r}: no pi0 checkpoint directory at {d} "
+                "(download LeRobot's pi0_base there, or override --weights.path)"
             )
         model, report = Human0.from_pi0_checkpoint(d, cfg)
         print(report.summary() if hasattr(report, "summary") else report)
         return model
-    d = Path(spec.init)
     if (d / "checkpoints").is_dir():  # a run directory: its newest checkpoint
         from .checkpoint import latest_checkpoint
 
         d = latest_checkpoint(d / "checkpoints") or d
     if not (d / "config.json").is_file():
-        raise RecipeError(f"model.init {spec.init!r}: {d} holds no Human0 checkpoint (config.json)")
+        raise RecipeError(f"weights.path {weights.path!r}: {d} holds no Human0 checkpoint (config.json)")
     src = Human0.from_pretrained(d)
     if src.cfg == cfg:
         return src
@@ -68,25 +47,31 @@ def build_model(spec: ModelSpec) -> nn.Module:
     return model
 
 
-def prepare_model(model: nn.Module, spec: ModelSpec) -> nn.Module:
-    """Gradient checkpointing, compiled layers, vision-tower freezing and LoRA, as the spec asks."""
-    if spec.gradient_checkpointing:
+def build_model(recipe: TrainRecipe) -> nn.Module:
+    """The recipe's model (``recipe.model``) with its initial weights (``recipe.weights``)."""
+    return recipe.weights.load(recipe.model)
+
+
+def prepare_model(model: nn.Module, recipe: TrainRecipe) -> nn.Module:
+    """Gradient checkpointing, compiled layers, vision-tower freezing and LoRA, as the recipe asks."""
+    if recipe.gradient_checkpointing:
         if hasattr(model, "gradient_checkpointing"):
             model.gradient_checkpointing = True
         else:
             warnings.warn(f"{type(model).__name__} does not support gradient checkpointing", stacklevel=2)
-    if spec.compile:
+    if recipe.compile:
         if not hasattr(model, "compile_layers"):
-            raise RecipeError(f"model.compile: {type(model).__name__} has no compile_layers()")
+            raise RecipeError(f"compile: {type(model).__name__} has no compile_layers()")
         model.compile_layers()
-    if spec.freeze_vision:
+    ft = recipe.finetune
+    if ft.freeze_vision:
         tower = getattr(model, "vision_tower", None)
         if tower is None:
-            raise RecipeError("model.freeze_vision: the model has no vision_tower")
+            raise RecipeError("finetune.freeze_vision: the model has no vision_tower")
         for p in tower.parameters():
             p.requires_grad_(False)
-    if spec.lora_rank > 0:
-        model = add_lora(model, spec.lora_rank, spec.lora_alpha)
+    if ft.lora_rank > 0:
+        model = add_lora(model, ft.lora_rank, ft.lora_alpha)
     return model
 
 
@@ -99,7 +84,7 @@ def add_lora(model: nn.Module, rank: int, alpha: int) -> nn.Module:
     try:
         from peft import LoraConfig, inject_adapter_in_model
     except ImportError as e:
-        raise RecipeError("model.lora_rank > 0 needs peft: pip install 'innon[lora]' (peft)") from e
+        raise RecipeError("finetune.lora_rank > 0 needs peft: pip install 'innon[lora]' (peft)") from e
     cfg = LoraConfig(r=rank, lora_alpha=alpha, target_modules=list(_LORA_TARGETS), lora_dropout=0.0)
     model = inject_adapter_in_model(cfg, model)
     for n, p in model.named_parameters():

@@ -14,7 +14,7 @@ class Train:
     """Train a named recipe (see --list), single process or under torchrun (DDP / FSDP2).
 
     Overrides follow the recipe, as `--steps 100 --batch-size 4 --data.path DIR` or
-    `optim.lr=1e-4 model.discriminator=false`; `--resume` continues from the newest checkpoint of
+    `optim.lr=1e-4 model.discriminator.enabled=false`, `--model mini`; `--resume` continues from the newest checkpoint of
     the run directory (`--out-dir`, default runs/RECIPE). `--list --keys` shows every key.
     Multi-GPU: `torchrun --nproc-per-node 8 -m innon.cli train pretrain`.
     """
@@ -45,8 +45,8 @@ class Train:
             print(format_recipes())
             if keys:
                 print("\noverride keys:")
-                for k, tp in override_keys().items():
-                    print(f"  {k:32s} {getattr(tp, '__name__', str(tp))}")
+                for k, tp in override_keys(named=True).items():
+                    print(f"  {k:36s} {_type_label(tp)}")
             return 0 if listing else 2
         # RecipeError is a UserError: innon.cli prints it as one line on stderr, exit code 2
         recipe = resolve(self.recipe, toks)
@@ -76,3 +76,16 @@ class Train:
                 f"{disc}{res.steps_per_s:.2f} steps/s; checkpoint {res.checkpoint}"
             )
         return 0
+
+
+def _type_label(tp) -> str:
+    """``int``, ``one of random|pi0|checkpoint``, ``a model config name (mini, tiny, ...)``."""
+    import typing
+
+    if typing.get_origin(tp) is typing.Literal:
+        return "one of " + "|".join(str(a) for a in typing.get_args(tp))
+    if hasattr(tp, "from_name"):
+        from innon.model.config import list_configs
+
+        return f"a {tp.__name__} name ({', '.join(list_configs())}), or its keys below"
+    return getattr(tp, "__name__", str(tp))

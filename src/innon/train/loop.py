@@ -251,8 +251,9 @@ class StepSpec:
 
 
 def _extra_disc_steps(model: Policy, recipe: TrainRecipe) -> int:
-    """k - 1 discriminator-only updates per step for ``model.disc_steps = k`` (0 without a discriminator)."""
-    return recipe.model.disc_steps - 1 if model.cfg.discriminator.enabled else 0
+    """k - 1 discriminator-only updates per step for ``model.discriminator.updates = k`` (0 without
+    a discriminator)."""
+    return recipe.model.discriminator.updates - 1 if model.cfg.discriminator.enabled else 0
 
 
 def accumulate_gradients(
@@ -486,20 +487,21 @@ def _build(
     from .build import build_data, build_model, mixture_for, mixture_has_human, mixture_tasks, prepare_model
 
     mix = mixture_for(recipe.data) if data is None else None
-    if mix is not None and recipe.model.discriminator and not mixture_has_human(mix):
+    if mix is not None and recipe.model.discriminator.enabled and not mixture_has_human(mix):
         # the discriminator has nothing to tell apart: train (and save) the model without one
         if info.is_main:
             print(
                 f"train {recipe.label}: the data ({mix.name}) hold no human episodes: "
-                "model.discriminator switched off"
+                "model.discriminator.enabled switched off"
             )
-        recipe = recipe.replace(model=dataclasses.replace(recipe.model, discriminator=False))
+        off = dataclasses.replace(recipe.model.discriminator, enabled=False)
+        recipe = recipe.replace(model=recipe.model.replace(discriminator=off))
     # same initial weights on every rank
     torch.manual_seed(recipe.seed)
     np.random.seed(recipe.seed)
     if model is None:
-        model = build_model(recipe.model)
-    policy = as_policy(prepare_model(model, recipe.model))
+        model = build_model(recipe)
+    policy = as_policy(prepare_model(model, recipe))
     if data is None:
         if hasattr(policy, "fit_vocabulary"):
             # a word-level tokenizer learns the training tasks' words (saved with every checkpoint)
@@ -535,7 +537,8 @@ class _Run:
         accum = recipe.accumulation(info.world_size)
         _install_forward(model)
         wrapped = wrap_model(model, info, recipe.parallel, bf16)
-        disc_scale = recipe.model.disc_lr / recipe.optim.lr if recipe.model.disc_lr > 0 else 1.0
+        disc_lr = recipe.model.discriminator.lr
+        disc_scale = disc_lr / recipe.optim.lr if disc_lr > 0 else 1.0
         opt = build_optimizer(wrapped, recipe.optim, disc_lr_scale=disc_scale)
         # k > 1 discriminator updates per step: the model keeps its discriminator's inputs for them
         extra_disc = _extra_disc_steps(model, recipe)
@@ -602,7 +605,7 @@ class _Run:
         recipe, info, model = self.recipe, self.info, self.model
         # Human0 checkpoints stay loadable with Human0.from_pretrained: its own files, plus ours
         can_save = (
-            recipe.parallel != "fsdp" and hasattr(model, "save_pretrained") and recipe.model.lora_rank == 0
+            recipe.parallel != "fsdp" and hasattr(model, "save_pretrained") and recipe.finetune.lora_rank == 0
         )
         return ckpt.write_checkpoint(
             ck_root,

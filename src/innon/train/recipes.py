@@ -3,7 +3,10 @@
 A recipe fixes everything a run needs (model config, data mixture, optimiser, schedule, steps,
 batch, parallelism, checkpointing, logging). ``innon train --list`` prints the registry;
 ``innon train RECIPE --steps 100 --data.path X optim.lr=1e-4`` applies overrides that are
-generated from the dataclass fields (types come from the annotations).
+generated from the dataclass fields (types come from the annotations), to any depth: the recipe
+holds the model config itself (``--model mini``, ``--model.discriminator.lr 1e-3``) and its weight
+loader (``--weights.source pi0 --weights.path DIR``). Files, recipes and the command line all read
+through :mod:`innon.typed`.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from typing import Any, Literal
 
 from innon import typed
 from innon.errors import UserError
+from innon.model.config import Human0Config, get_config
 from innon.space.layout import DIM
 
 
@@ -26,32 +30,34 @@ class RecipeError(UserError, ValueError):
 
 
 @dataclass(frozen=True)
-class ModelSpec:
-    """Which model to build and how to initialise and adapt it."""
+class Weights:
+    """Where a run's initial weights come from: a weight loader as an object (openpi's style).
 
-    config: str = "tiny"  # innon.model config name: human0, small, tiny, pi0
-    # initial weights: "" = random; a directory with LeRobot/openpi pi0 weights ("pi0:DIR") or a
-    # Human0 checkpoint ("DIR", as written by save_pretrained or by this trainer)
-    init: str = ""
-    # the embodiment discriminator; switched off (with a message) when the data hold no human episodes
-    discriminator: bool = True
-    disc_weight: float = 0.1  # lambda in L = L_FM + lambda * L_D
-    grl_coef: float = 1.0
-    # ganin: coef * (2 / (1 + exp(-10 p)) - 1) over the progress p = step / ramp (Ganin et al. 2016)
-    grl_schedule: Literal["constant", "ganin"] = "ganin"
-    grl_ramp_steps: int = 0  # ganin schedule: steps to ramp the GRL coefficient up (0: the run's steps)
-    # the discriminator's own learning rate (0: the policy's), following the same warm-up/decay
-    disc_lr: float = 0.0
-    # discriminator updates per policy step: 1 = the joint step only; k > 1 adds k - 1 updates of
-    # the discriminator alone on the step's (detached) features, so it keeps up with the encoders
-    disc_steps: int = 1
-    action_horizon: int = 0  # 0: the model config's
-    # state/action width, 0 = the model config's. The stock-pi0 baseline takes the unified 59-d
-    # vectors through pi0's own linear projections, re-initialised at that width (32 in pi0).
-    vector_dim: int = 0
-    gradient_checkpointing: bool = False
-    # torch.compile the shared-attention layer (regional: one graph for every layer; not with FSDP2)
-    compile: bool = False
+    ``random``: a fresh model; ``pi0``: LeRobot/openpi pi0 weights in the directory ``path`` (the
+    new heads stay random); ``checkpoint``: a Human0 checkpoint directory or a run directory (its
+    newest checkpoint) at ``path``, as written by ``save_pretrained`` or by this trainer; what does
+    not fit the recipe's model (a discriminator switched off) is dropped or re-initialised.
+    """
+
+    source: Literal["random", "pi0", "checkpoint"] = "random"
+    path: str = ""
+
+    def check(self, where: str = "weights") -> None:
+        if (self.source == "random") != (not self.path):
+            need = "no path" if self.source == "random" else "a path (weights.path)"
+            raise RecipeError(f"{where}: source {self.source!r} takes {need}, got path {self.path!r}")
+
+    def load(self, cfg: Any) -> Any:
+        """A Human0 of config ``cfg`` with these weights (imports torch)."""
+        from .build import load_weights
+
+        return load_weights(self, cfg)
+
+
+@dataclass(frozen=True)
+class FinetuneSpec:
+    """What of the model trains: the vision tower frozen, or LoRA adapters on the backbone."""
+
     freeze_vision: bool = False
     lora_rank: int = 0  # >0: LoRA adapters (peft) on the backbone's attention/MLP projections
     lora_alpha: int = 16
@@ -97,11 +103,21 @@ class OptimSpec:
     ema_decay: float = 0.99  # 0 disables EMA weights
 
 
+def _tiny() -> Human0Config:
+    return get_config("tiny")
+
+
 @dataclass(frozen=True)
 class TrainRecipe:
+    """A run. ``model`` is the model config itself (``innon.model.config``): ``--model mini`` picks
+    a registered one, ``--model.discriminator.enabled false`` or ``--model.action_horizon 16``
+    change any field of it."""
+
     name: str
     description: str
-    model: ModelSpec = field(default_factory=ModelSpec)
+    model: Human0Config = field(default_factory=_tiny)
+    weights: Weights = field(default_factory=Weights)
+    finetune: FinetuneSpec = field(default_factory=FinetuneSpec)
     data: DataSpec = field(default_factory=DataSpec)
     optim: OptimSpec = field(default_factory=OptimSpec)
     steps: int = 1000
@@ -114,6 +130,9 @@ class TrainRecipe:
     seed: int = 0
     precision: Literal["auto", "bf16", "fp32"] = "auto"  # auto: bf16 autocast on CUDA, fp32 on CPU
     parallel: Literal["ddp", "fsdp"] = "ddp"
+    gradient_checkpointing: bool = False
+    # torch.compile the shared-attention layer (regional: one graph for every layer; not with FSDP2)
+    compile: bool = False
     hardware: str = "1 CPU"  # what the recipe was sized for (documentation)
     cpu_threads: int = 0  # torch intra-op threads on CPU (0: torch's default)
     out_dir: str = ""  # "": runs/<name>
@@ -143,7 +162,12 @@ class TrainRecipe:
     def from_dict(cls, d: dict[str, Any], where: str = "recipe") -> TrainRecipe:
         """The inverse of :meth:`to_dict` (``innon.typed.build``): typed, nested to any depth;
         unknown keys are errors with a suggestion."""
-        return typed.build(cls, d, where, error=RecipeError, sep=": ")
+        try:
+            return typed.build(cls, d, where, error=RecipeError, sep=": ")
+        except ValueError as e:  # a model config's own consistency check (__post_init__)
+            if isinstance(e, RecipeError):
+                raise
+            raise RecipeError(f"{where}: {e}") from None
 
     @property
     def label(self) -> str:
@@ -189,19 +213,23 @@ class TrainRecipe:
         self.accumulation(world_size)
         if self.steps <= 0:
             raise RecipeError(f"recipe {self.name}: steps must be > 0")
-        if self.model.disc_steps < 1:
-            raise RecipeError(f"recipe {self.name}: model.disc_steps must be >= 1 (1 = the joint step only)")
-        if self.model.disc_steps > 1 and self.parallel == "fsdp":
+        disc = self.model.discriminator
+        if disc.updates < 1:
             raise RecipeError(
-                f"recipe {self.name}: model.disc_steps > 1 is not supported with parallel=fsdp (use ddp)"
+                f"recipe {self.name}: model.discriminator.updates must be >= 1 (1 = the joint step only)"
             )
-        if self.model.compile and self.parallel == "fsdp":
+        if disc.updates > 1 and self.parallel == "fsdp":
             raise RecipeError(
-                f"recipe {self.name}: model.compile is not supported with parallel=fsdp (FSDP2's "
-                "hooks inside the compiled layer are untested): use ddp, or leave model.compile off"
+                f"recipe {self.name}: model.discriminator.updates > 1 is not supported with parallel=fsdp (use ddp)"
             )
-        if self.model.disc_lr < 0:
-            raise RecipeError(f"recipe {self.name}: model.disc_lr must be >= 0 (0: the policy's lr)")
+        if self.compile and self.parallel == "fsdp":
+            raise RecipeError(
+                f"recipe {self.name}: compile is not supported with parallel=fsdp (FSDP2's "
+                "hooks inside the compiled layer are untested): use ddp, or leave compile off"
+            )
+        if disc.lr < 0:
+            raise RecipeError(f"recipe {self.name}: model.discriminator.lr must be >= 0 (0: the policy's lr)")
+        self.weights.check(f"recipe {self.name}: weights")
 
 
 # Ranges of the numeric fields (inclusive minimum, or "above" for an exclusive one); every float
@@ -216,13 +244,13 @@ _MIN = {
     "save_every": 1,
     "keep_last": 0,
     "log_every": 1,
-    "model.disc_weight": 0,
-    "model.grl_coef": 0,
-    "model.grl_ramp_steps": 0,
-    "model.action_horizon": 0,
-    "model.vector_dim": 0,
-    "model.lora_rank": 0,
-    "model.lora_alpha": 1,
+    "model.discriminator.loss_weight": 0,
+    "model.discriminator.grl_coef": 0,
+    "model.discriminator.grl_ramp_steps": 0,
+    "model.action_horizon": 1,
+    "model.num_steps": 1,
+    "finetune.lora_rank": 0,
+    "finetune.lora_alpha": 1,
     "data.num_workers": 0,
     "optim.min_lr": 0,
     "optim.warmup_steps": 0,
@@ -261,7 +289,18 @@ def _check_values(recipe: TrainRecipe) -> None:
 # The mixtures are innon.datasets.mixture's registry: `pretrain_phsd` (EgoDex, PH2D, ActionNet,
 # rebalanced against the overwhelming human share as in the paper's Fig. 4a; the figure's exact
 # factors are not in the text) and `posttrain_ontask` (on-task human + robot).
-_PI0_INIT = "pi0:checkpoints/pi0_base"
+_PI0_BASE = Weights("pi0", "checkpoints/pi0_base")
+
+
+def _without_discriminator(cfg: Human0Config) -> Human0Config:
+    return cfg.replace(discriminator=dataclasses.replace(cfg.discriminator, enabled=False))
+
+
+def _pi0_at_unified_width(name: str) -> Human0Config:
+    """The stock-pi0 baseline ``name`` with its linear projections at the unified space's width
+    (59, not pi0's zero-padded 32; pi0 weights' projections are re-initialised)."""
+    return get_config(name).replace(state_dim=DIM, action_dim=DIM)
+
 
 _RECIPES: dict[str, TrainRecipe] = {}
 
@@ -276,7 +315,9 @@ def _register(r: TrainRecipe) -> TrainRecipe:
 _PRE = TrainRecipe(
     name="pretrain",
     description="Human0 base model from pi0 weights on the in-the-wild mix (EgoDex, ActionNet, PH2D), rebalanced",
-    model=ModelSpec(config="human0", init=_PI0_INIT, gradient_checkpointing=True),
+    model=get_config("human0"),
+    weights=_PI0_BASE,
+    gradient_checkpointing=True,
     data=DataSpec(mixture="pretrain_phsd", root="data"),
     optim=OptimSpec(lr=2.5e-5, min_lr=2.5e-6, warmup_steps=1000, decay_steps=100_000),
     steps=100_000,
@@ -287,7 +328,7 @@ _PRE = TrainRecipe(
     hardware="8x H200 (torchrun --nproc-per-node 8)",
     save_every=5000,
 )
-_NO_DISC = dataclasses.replace(_PRE.model, discriminator=False)
+_NO_DISC = _without_discriminator(_PRE.model)
 _register(_PRE)
 # The ablations run as the paper does, in BOTH stages: "w/o human" never sees human data (so it
 # has no discriminator: nothing to tell apart), and the vanilla model of the probe figure has no
@@ -310,7 +351,9 @@ _register(
 _POST = TrainRecipe(
     name="posttrain",
     description="post-train the base model on on-task human + robot data, ~70% human sampling",
-    model=ModelSpec(config="human0", init="runs/pretrain", gradient_checkpointing=True),
+    model=get_config("human0"),
+    weights=Weights("checkpoint", "runs/pretrain"),
+    gradient_checkpointing=True,
     data=DataSpec(mixture="posttrain_ontask", root="data", human_fraction=0.7),
     optim=OptimSpec(lr=2.5e-5, min_lr=2.5e-6, warmup_steps=1000, decay_steps=30_000),
     steps=30_000,
@@ -323,7 +366,8 @@ _register(
     _POST.replace(
         name="posttrain-no-human",
         description="ablation (w/o human), stage 2: robot data only, from pretrain-no-human, no discriminator",
-        model=dataclasses.replace(_POST.model, init="runs/pretrain-no-human", discriminator=False),
+        model=_without_discriminator(_POST.model),
+        weights=Weights("checkpoint", "runs/pretrain-no-human"),
         data=DataSpec(mixture="posttrain_ontask", root="data", human_fraction=0.0),
     )
 )
@@ -331,16 +375,16 @@ _register(
     _POST.replace(
         name="posttrain-no-discriminator",
         description="ablation (vanilla), stage 2: no discriminator, from pretrain-no-discriminator",
-        model=dataclasses.replace(_POST.model, init="runs/pretrain-no-discriminator", discriminator=False),
+        model=_without_discriminator(_POST.model),
+        weights=Weights("checkpoint", "runs/pretrain-no-discriminator"),
     )
 )
 _register(
     _POST.replace(
         name="posttrain-pi0",
-        description="baseline: stock pi0 (32-d padded projections, no discriminator) fine-tuned on the robot data",
-        model=ModelSpec(
-            config="pi0", init=_PI0_INIT, discriminator=False, vector_dim=DIM, gradient_checkpointing=True
-        ),
+        description="baseline: stock pi0 (its linear projections, at the 59-d width; no discriminator) fine-tuned on the robot data",
+        model=_pi0_at_unified_width("pi0"),
+        weights=_PI0_BASE,
         data=DataSpec(mixture="posttrain_ontask", root="data", human_fraction=0.0),
     )
 )
@@ -348,7 +392,7 @@ _register(
     TrainRecipe(
         name="demo",
         description="CPU, minutes: the tiny model on the demo's generated human + robot data",
-        model=ModelSpec(config="tiny", discriminator=True, disc_weight=0.1),
+        model=get_config("tiny"),
         # loading in the main process: a forked loader worker can deadlock in PyAV once the parent has decoded
         data=DataSpec(mixture="", path="demo_out/data", human_fraction=0.5, augment=True, num_workers=0),
         optim=OptimSpec(lr=1e-3, min_lr=1e-4, warmup_steps=20, ema_decay=0.0),
@@ -368,7 +412,7 @@ _register(
 _EVAL = TrainRecipe(
     name="eval-quick",
     description="evaluation, quick preset: mini from scratch on a generated task (--data.path), 70% human, CPU",
-    model=ModelSpec(config="mini", discriminator=True, disc_weight=0.1),
+    model=get_config("mini"),
     # loading in the main process: a forked loader worker can deadlock in PyAV once the parent has decoded
     data=DataSpec(mixture="", path="", human_fraction=0.7, augment=True, num_workers=0),
     optim=OptimSpec(lr=1e-3, min_lr=1e-4, warmup_steps=50, ema_decay=0.99),
@@ -385,14 +429,14 @@ _register(
     _EVAL.replace(
         name="eval-quick-no-disc",
         description="evaluation, quick preset: human + robot data, no discriminator",
-        model=dataclasses.replace(_EVAL.model, discriminator=False),
+        model=_without_discriminator(_EVAL.model),
     )
 )
 _register(
     _EVAL.replace(
         name="eval-quick-no-human",
         description="evaluation, quick preset: robot data only, no discriminator",
-        model=dataclasses.replace(_EVAL.model, discriminator=False),
+        model=_without_discriminator(_EVAL.model),
         data=dataclasses.replace(_EVAL.data, human_fraction=0.0),
     )
 )
@@ -400,7 +444,7 @@ _register(
     _EVAL.replace(
         name="eval-quick-pi0",
         description="evaluation, quick preset: stock pi0 projections (pi0-mini at the 59-d width), robot data only",
-        model=ModelSpec(config="pi0-mini", discriminator=False, vector_dim=DIM),
+        model=_pi0_at_unified_width("pi0-mini"),
         data=dataclasses.replace(_EVAL.data, human_fraction=0.0),
     )
 )
@@ -422,7 +466,7 @@ def format_recipes() -> str:
         data = r.data.mixture or r.data.path
         if r.data.human_fraction >= 0:
             data += f" (human {r.data.human_fraction:.0%})"
-        model = r.model.config + ("" if r.model.discriminator else " -disc")
+        model = r.model.name + ("" if r.model.discriminator.enabled else " -disc")
         rows.append((r.name, model, data, str(r.steps), str(r.batch_size), r.hardware, r.description))
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]) - 1)]
     lines = []
@@ -435,9 +479,11 @@ def format_recipes() -> str:
 # overrides
 
 
-def override_keys(cls: type = TrainRecipe, prefix: str = "") -> dict[str, Any]:
-    """Every overridable dotted key with its type (nested dataclasses flattened, any depth)."""
-    return typed.leaf_fields(cls, prefix, exclude=_NOT_OVERRIDABLE)
+def override_keys(cls: type = TrainRecipe, prefix: str = "", named: bool = False) -> dict[str, Any]:
+    """Every overridable dotted key with its type (nested dataclasses flattened, any depth);
+    ``named``: also the sub-configs that take a registry name (``model``)."""
+    keys = typed.leaf_fields(cls, prefix, exclude=_NOT_OVERRIDABLE)
+    return (typed.named_fields(cls, prefix, exclude=_NOT_OVERRIDABLE) | keys) if named else keys
 
 
 _NOT_OVERRIDABLE = ("name",)
@@ -495,7 +541,12 @@ def apply_overrides(recipe: TrainRecipe, overrides: typing.Mapping[str, Any]) ->
         )
         for k, v in overrides.items()
     }
-    return typed.replace(recipe, values)
+    try:
+        return typed.replace(recipe, values)
+    except ValueError as e:  # a model config's own consistency check (__post_init__)
+        if isinstance(e, RecipeError):
+            raise
+        raise RecipeError(f"recipe {recipe.name}: {e} (overrides {', '.join(values)})") from None
 
 
 def resolve(name: str, tokens: typing.Sequence[str] = ()) -> TrainRecipe:
