@@ -151,7 +151,8 @@ LOGGING_FIELDS = ("progress", "tensorboard", "wandb", "wandb_project", "wandb_mo
 def _same_run(a: dict[str, Any] | None, b: dict[str, Any]) -> bool:
     if a is None:
         return False
-    strip = lambda d: {k: v for k, v in d.items() if k not in LOGGING_FIELDS}  # noqa: E731
+    # as JSON both: a stored recipe's tuples (the model's vocabulary) read back as lists
+    strip = lambda d: json.loads(json.dumps({k: v for k, v in d.items() if k not in LOGGING_FIELDS}))  # noqa: E731
     return strip(a) == strip(b)
 
 
