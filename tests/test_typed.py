@@ -101,6 +101,21 @@ def test_build_takes_the_error_class_and_the_path_separator():
 
 
 @pytest.mark.parametrize(
+    ("data", "path", "problem"),
+    [
+        ({}, "cfg.name", "missing"),
+        ({"name": "x", "modle": {}}, "cfg", "unknown key 'modle' (did you mean 'model'?)"),
+        ({"name": "x", "sizes": [1, "2"]}, "cfg.sizes[1]", "expected int, got '2'"),
+        ({"name": "x", "table": {"k": 3}}, "cfg.table.k", "expected a mapping, got 3"),
+    ],
+)
+def test_build_errors_carry_the_field_path_and_the_problem(data, path, problem):
+    with pytest.raises(UserError) as e:
+        typed.build(Outer, data, "cfg")
+    assert e.value.path == path and e.value.problem.startswith(problem), (e.value.path, e.value.problem)
+
+
+@pytest.mark.parametrize(
     ("key", "text", "value"),
     [
         ("model.discriminator.lr", "1e-4", 1e-4),

@@ -30,4 +30,10 @@ def check_keys(
     known = list(known)
     for key in d:
         if key not in known:
-            raise error(f"{where}: unknown key {key!r}{suggest(str(key), known)}; known: {', '.join(known)}")
+            raise error(f"{where}: {unknown_key(key, known)}")
+
+
+def unknown_key(key: Any, known: Iterable[str]) -> str:
+    """The problem :func:`check_keys` reports: ``unknown key 'x' (did you mean 'y'?); known: a, b``."""
+    known = list(known)
+    return f"unknown key {key!r}{suggest(str(key), known)}; known: {', '.join(known)}"

@@ -26,7 +26,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin
 
-from innon.errors import UserError, check_keys, suggest
+from innon.errors import UserError, suggest, unknown_key
 
 T = TypeVar("T")
 _TRUE = ("1", "true", "yes", "on")
@@ -38,7 +38,11 @@ def build(
 ) -> T:
     """``cls`` from ``data`` (a mapping, recursively): strict types, unknown keys refused with a
     suggestion, missing fields named. ``where`` names the source (a file, ``recipe``); nested
-    fields are named ``where + sep + field`` (``config.vision``)."""
+    fields are named ``where + sep + field`` (``config.vision``).
+
+    Each error also carries its parts, for callers with their own message format
+    (``innon.robots.config``): ``.path``, the dotted path of the field at fault (a missing field's
+    own path), and ``.problem``, what is wrong with it (``missing``, ``expected int, got 'x'``)."""
     return _value(cls, data, where, error, sep, text=False)
 
 
@@ -118,6 +122,19 @@ def _required(f: dataclasses.Field) -> bool:
     return f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
 
 
+_NO_VALUE = object()
+
+
+def _fail(error: type[Exception], path: str, problem: str, value: Any = _NO_VALUE) -> Exception:
+    """``error("{path}: {problem}")``, or ``error("{path}={value!r}: {problem}")`` given the value,
+    with ``.path`` and ``.problem`` (value included) kept on it (see :func:`build`)."""
+    given = value is not _NO_VALUE
+    e = error(f"{path}={value!r}: {problem}" if given else f"{path}: {problem}")
+    e.path = path  # type: ignore[attr-defined]
+    e.problem = f"{problem}, got {value!r}" if given else problem  # type: ignore[attr-defined]
+    return e
+
+
 def _value(
     tp: Any, v: Any, path: str, error: type[Exception], sep: str, text: bool, finite: bool = True
 ) -> Any:
@@ -128,16 +145,21 @@ def _value(
         if isinstance(v, tp):
             return v
         if not isinstance(v, Mapping):
-            raise error(f"{path}: expected a mapping, got {v!r}")
+            raise _fail(error, path, f"expected a mapping, got {v!r}")
         fields = dataclasses.fields(tp)
-        check_keys(v, [f.name for f in fields], path, error)
+        names = [f.name for f in fields]
+        for key in v:
+            if key not in names:
+                raise _fail(error, path, unknown_key(key, names))
         hints = typing.get_type_hints(tp)
         kw = {}
         for f in fields:
             if f.name in v:
                 kw[f.name] = _value(hints[f.name], v[f.name], f"{path}{sep}{f.name}", error, sep, False)
             elif _required(f):
-                raise error(f"{path}: missing field {f.name!r}")
+                e = _fail(error, path, f"missing field {f.name!r}")
+                e.path, e.problem = f"{path}{sep}{f.name}", "missing"  # type: ignore[attr-defined]
+                raise e
         return tp(**kw)
     if origin in (typing.Union, types.UnionType):
         if v is None and type(None) in args:
@@ -158,24 +180,24 @@ def _value(
                 text and not isinstance(choice, str) and v == str(choice)
             ):
                 return choice
-        raise error(f"{path}={v!r}: expected one of {args}")
+        raise _fail(error, path, f"expected one of {args}", v)
     if origin is tuple:
         if text:
             v = [s.strip() for s in v.split(",")] if v.strip() else []
         if not isinstance(v, list | tuple):
-            raise error(f"{path}={v!r}: expected a list")
+            raise _fail(error, path, "expected a list", v)
         if len(args) == 2 and args[1] is Ellipsis:
             items = [args[0]] * len(v)
         else:
             items = list(args)
             if len(v) != len(items):
-                raise error(f"{path}={v!r}: expected {len(items)} values")
+                raise _fail(error, path, f"expected {len(items)} values", v)
         return tuple(
             _value(a, x, f"{path}[{i}]", error, sep, text, finite) for i, (a, x) in enumerate(zip(items, v))
         )
     if origin in (dict, Mapping):
         if not isinstance(v, Mapping):
-            raise error(f"{path}: expected a mapping, got {v!r}")
+            raise _fail(error, path, f"expected a mapping, got {v!r}")
         kt, vt = args or (Any, Any)
         return {
             _value(kt, k, path, error, sep, isinstance(k, str)): _value(
@@ -189,13 +211,13 @@ def _value(
         for m in tp:
             if v == m.value or v == m.name:
                 return m
-        raise error(f"{path}={v!r}: expected one of {tuple(m.value for m in tp)}")
+        raise _fail(error, path, f"expected one of {tuple(m.value for m in tp)}", v)
     if tp is bool:
         if isinstance(v, bool):
             return v
         if text and v.lower() in _TRUE + _FALSE:
             return v.lower() in _TRUE
-        raise error(f"{path}={v!r}: expected a boolean (true/false)")
+        raise _fail(error, path, "expected a boolean (true/false)", v)
     if tp is int:
         if text:
             try:
@@ -204,26 +226,26 @@ def _value(
                 pass
         elif isinstance(v, int) and not isinstance(v, bool):
             return v
-        raise error(f"{path}={v!r}: expected int")
+        raise _fail(error, path, "expected int", v)
     if tp is float:
         if text:
             try:
                 x = float(v)
             except ValueError:
-                raise error(f"{path}={v!r}: expected float") from None
+                raise _fail(error, path, "expected float", v) from None
         elif isinstance(v, int | float) and not isinstance(v, bool):
             x = float(v)
         else:
-            raise error(f"{path}={v!r}: expected float")
+            raise _fail(error, path, "expected float", v)
         if finite and not math.isfinite(x):  # float() takes "nan" and "inf"
-            raise error(f"{path}={v!r}: expected a finite number")
+            raise _fail(error, path, "expected a finite number", v)
         return x
     if tp is str:
         if isinstance(v, str):
             return v
-        raise error(f"{path}={v!r}: expected str")
+        raise _fail(error, path, "expected str", v)
     if tp is Path:
         if isinstance(v, str | Path):
             return Path(v)
-        raise error(f"{path}={v!r}: expected a path")
+        raise _fail(error, path, "expected a path", v)
     raise TypeError(f"{path}: unsupported config type {_name(tp)}")
