@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from innon.robots import AssetNotFoundError, RobotConfigError, list_robots, load_config, load_robot
-from innon.robots.config import CONFIG_DIR, PACKAGE_ASSETS
+from innon.robots.config import CONFIG_DIR, PACKAGE_ASSETS, Description, config_from_dict
 
 
 def _yaml(name="innon_humanoid") -> dict:
@@ -68,7 +68,7 @@ def test_missing_joint_and_bad_fields(tmp_path):
         load_robot(_write(tmp_path, d))
     d = _yaml()
     d["colour"] = "blue"
-    with pytest.raises(RobotConfigError, match="unknown keys"):
+    with pytest.raises(RobotConfigError, match=r"field '<root>': unknown key 'colour'"):
         load_robot(_write(tmp_path, d))
     d = _yaml()
     d["limits"] = {"left_elbow_joint": [1.0, 0.5]}
@@ -76,6 +76,74 @@ def test_missing_joint_and_bad_fields(tmp_path):
         load_robot(_write(tmp_path, d))
     with pytest.raises(RobotConfigError, match="no built-in robot"):
         load_robot("robot_that_does_not_exist")
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (
+            lambda d: d["hands"]["left"].update(wrist_lnk="x"),
+            "field 'hands.left': unknown key 'wrist_lnk' (did you mean 'wrist_link'?)",
+        ),
+        (
+            lambda d: d["hands"].update(rigth=d["hands"]["right"]),
+            "field 'hands': unknown key 'rigth' (did you mean 'right'?)",
+        ),
+        (
+            lambda d: d["hands"]["left"]["mcp"].pop("middle"),
+            "field 'hands.left.mcp.middle': missing (a link name)",
+        ),
+        (
+            lambda d: d["hands"]["left"]["fingertips"].pop("ring"),
+            "field 'hands.left.fingertips.ring': missing",
+        ),
+        (
+            lambda d: d["hands"]["left"]["scale"].update(thumbb=1.0),
+            "field 'hands.left.scale': unknown fingers ['thumbb']",
+        ),
+        (
+            lambda d: d["hands"]["left"].pop("fingertips"),
+            "field 'hands.left.fingertips': give exactly one of",
+        ),
+        (lambda d: d["groups"].update(left_arm="a"), "field 'groups.left_arm': expected a list, got 'a'"),
+        (lambda d: d.update(velocity={"j": "fast"}), "field 'velocity.j': expected float, got 'fast'"),
+        (
+            lambda d: d.update(hand_objective="ik"),
+            "field 'hand_objective': expected one of ('vector', 'dexpilot'), got 'ik'",
+        ),
+        (lambda d: d.update(mimic=[{"joint": "a"}]), "field 'mimic[0].source': missing"),
+        (
+            lambda d: d.update(joint_vectors={"v": ["a", {"joint": "b", "scael": 2}]}),
+            "field 'joint_vectors.v[1]': unknown key 'scael' (did you mean 'scale'?)",
+        ),
+        (lambda d: d.update(source="x"), "field '<root>': unknown key 'source'"),
+    ],
+)
+def test_config_errors_name_the_file_and_field(edit, message):
+    d = _yaml()
+    edit(d)
+    with pytest.raises(RobotConfigError) as e:
+        config_from_dict(d, "x.yaml")
+    assert str(e.value).startswith(f"x.yaml: {message}"), str(e.value)
+
+
+def test_yaml_shorthands_read_as_their_full_form():
+    short = _yaml()
+    full = _yaml()
+    for side in ("left", "right"):
+        tips = short["hands"][side]["fingertips"]
+        assert all(isinstance(t, str) for t in tips.values())  # the shipped config uses bare link names
+        full["hands"][side]["fingertips"] = {f: {"link": t, "offset": [0, 0, 0]} for f, t in tips.items()}
+        del short["hands"][side]["scale"]["thumb"]  # omitted fingers scale 1
+        full["hands"][side]["scale"]["thumb"] = 1.0
+    short["mimic"] = None  # an empty YAML entry is its default
+    short["joint_vectors"] = {"v": ["left_elbow_joint"]}
+    full["joint_vectors"] = {"v": [{"joint": "left_elbow_joint", "scale": 1.0, "offset": 0.0}]}
+    a, b = config_from_dict(short, "x.yaml"), config_from_dict(full, "x.yaml")
+    assert a == b and a.hands["left"].fingertips["index"].offset == (0.0, 0.0, 0.0)
+    assert list(a.hands["left"].scale) == ["thumb", "index", "middle", "ring", "little"]
+    # a bare description path
+    assert config_from_dict({**full, "description": "d.urdf"}, "x.yaml").description == Description("d.urdf")
 
 
 def test_landmark_that_moves_with_the_fingers_is_rejected(tmp_path):

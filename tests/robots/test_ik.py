@@ -217,7 +217,9 @@ def test_human_workspace_config_errors():
 
     d = yaml.safe_load((CONFIG_DIR / "innon_humanoid.yaml").read_text())
     d["workspace"] = {"reach": 0.8, "raech": 1}
-    with pytest.raises(RobotConfigError, match=r"field 'workspace': unknown keys \['raech'\]"):
+    with pytest.raises(
+        RobotConfigError, match=r"^x\.yaml: field 'workspace': unknown key 'raech' \(did you mean 'reach'\?\)"
+    ):
         config_from_dict(d, "x.yaml")
     d["workspace"] = {"human_arm": -1}
     with pytest.raises(RobotConfigError, match=r"field 'workspace.human_arm': must be positive"):

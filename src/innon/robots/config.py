@@ -7,13 +7,16 @@ errors name the config file and the field.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import yaml
 
+from innon import typed
+from innon.errors import unknown_key
 from innon.space import FINGERS, SIDES
 
 CONFIG_DIR = Path(__file__).parent / "configs"
@@ -148,7 +151,7 @@ class RobotConfig:
     velocity: dict[str, float] = field(default_factory=dict)  # max joint speed overrides (rad/s, m/s)
     default_velocity: float = 3.0
     joint_vectors: dict[str, tuple[VectorEntry, ...]] = field(default_factory=dict)
-    hand_objective: str = "dexpilot"
+    hand_objective: Literal["vector", "dexpilot"] = "dexpilot"
     # human sources without a workspace: wrist positions relative to the head are scaled by this
     arm_scale: float = 1.0
     workspace: Workspace | None = None  # human sources: shoulder-relative mapping of the wrists
@@ -163,205 +166,111 @@ def list_configs() -> list[str]:
     return sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
 
 
-def _req(d: dict, key: str, src: str, where: str):
-    if not isinstance(d, dict) or key not in d:
-        raise RobotConfigError(src, f"{where}{key}", "missing")
-    return d[key]
+GROUPS = ("left_arm", "right_arm", "left_hand", "right_hand")
 
 
-def _vec3(v, src: str, where: str) -> tuple[float, float, float]:
+class _Invalid(ValueError):
+    """What `innon.typed.build` raises here; turned into a `RobotConfigError` by `config_from_dict`."""
+
+
+def config_from_dict(d: Any, source: str = "<dict>") -> RobotConfig:
+    """A `RobotConfig` from plain data (YAML): the conveniences of the YAML format are spelled out
+    (`_expand`), the types checked by `innon.typed.build`, then the rules between fields (`_validate`)."""
+    if not isinstance(d, Mapping):
+        raise RobotConfigError(source, "<root>", "expected a mapping")
+    if "source" in d:
+        raise RobotConfigError(source, "<root>", "unknown key 'source' (it is the config file's path)")
     try:
-        a = tuple(float(x) for x in v)
-    except (TypeError, ValueError):
-        raise RobotConfigError(src, where, f"expected 3 numbers, got {v!r}") from None
-    if len(a) != 3:
-        raise RobotConfigError(src, where, f"expected 3 numbers, got {v!r}")
-    return a
+        cfg = typed.build(RobotConfig, {**_expand(d), "source": source}, "<root>", error=_Invalid)
+    except _Invalid as e:
+        raise RobotConfigError(source, e.path.removeprefix("<root>."), e.problem) from None  # type: ignore[attr-defined]
+    _validate(cfg)
+    return cfg
 
 
-def _offset(d: Any, src: str, where: str) -> Offset:
-    if d is None:
-        return Offset()
-    if not isinstance(d, dict) or set(d) - {"xyz", "rpy"}:
-        raise RobotConfigError(src, where, f"expected {{xyz: [..], rpy: [..]}}, got {d!r}")
-    return Offset(
-        _vec3(d.get("xyz", (0, 0, 0)), src, f"{where}.xyz"),
-        _vec3(d.get("rpy", (0, 0, 0)), src, f"{where}.rpy"),
-    )
+def _expand(d: Mapping) -> dict:
+    """The YAML shorthands as full mappings: `description: file.urdf`, a fingertip as its link's name,
+    a joint vector entry as its joint's name, empty (null) optional entries, scales of omitted
+    fingers (1). Known keys come in their canonical order (sides, fingers, slots, groups), as the
+    robot code iterates them; anything unexpected is left for `typed.build` and `_validate` to refuse."""
+    d = _without_nulls(d, ("nominal", "mimic", "limits", "velocity", "joint_vectors"))
+    if isinstance(d.get("description"), str):
+        d["description"] = {"path": d["description"]}
+    if isinstance(d.get("head"), Mapping):
+        d["head"] = _without_nulls(d["head"], ("offset",))
+    if isinstance(d.get("hands"), Mapping):
+        d["hands"] = _ordered({s: _hand(h) for s, h in d["hands"].items()}, SIDES)
+    if isinstance(d.get("groups"), Mapping):
+        d["groups"] = _ordered(d["groups"], GROUPS)
+    if isinstance(d.get("joint_vectors"), Mapping):
+        d["joint_vectors"] = {
+            k: [{"joint": e} if isinstance(e, str) else e for e in v] if isinstance(v, list) else v
+            for k, v in d["joint_vectors"].items()
+        }
+    return d
 
 
-def _names(v, src: str, where: str) -> tuple[str, ...]:
-    if not isinstance(v, list | tuple) or not all(isinstance(x, str) for x in v):
-        raise RobotConfigError(src, where, f"expected a list of joint names, got {v!r}")
-    return tuple(v)
+def _hand(h: Any) -> Any:
+    if not isinstance(h, Mapping):
+        return h
+    h = _without_nulls(h, ("correction", "scale"))
+    if isinstance(h.get("mcp"), Mapping):
+        h["mcp"] = _ordered(h["mcp"], HAND_SLOTS)
+    if isinstance(h.get("fingertips"), Mapping):
+        tips = {f: {"link": t} if isinstance(t, str) else t for f, t in h["fingertips"].items()}
+        h["fingertips"] = _ordered(tips, FINGERS)
+    scale = h.get("scale", {})
+    if isinstance(scale, Mapping):
+        h["scale"] = {**dict.fromkeys(FINGERS, 1.0), **scale}
+    return h
 
 
-def _hand(d: dict, src: str, side: str) -> HandConfig:
-    w = f"hands.{side}."
-    mcp = _req(d, "mcp", src, w)
-    for k in HAND_SLOTS:
-        if not isinstance(mcp, dict) or not isinstance(mcp.get(k), str):
-            raise RobotConfigError(src, f"{w}mcp.{k}", "missing (a link name)")
-    tips = None
-    if d.get("fingertips") is not None:
-        tips = {}
-        for f in FINGERS:
-            t = d["fingertips"].get(f)
-            if t is None:
-                raise RobotConfigError(src, f"{w}fingertips.{f}", "missing")
-            if isinstance(t, str):
-                t = {"link": t}
-            tips[f] = Fingertip(
-                _req(t, "link", src, f"{w}fingertips.{f}."),
-                _vec3(t.get("offset", (0, 0, 0)), src, f"{w}fingertips.{f}.offset"),
-            )
-    grip = None
-    if d.get("gripper") is not None:
-        g = d["gripper"]
-        pos = tuple(float(x) for x in _req(g, "position", src, f"{w}gripper."))
-        dist = tuple(float(x) for x in _req(g, "distance", src, f"{w}gripper."))
-        if len(pos) != 2 or len(dist) != 2 or pos[0] == pos[1] or dist[0] == dist[1]:
-            raise RobotConfigError(src, f"{w}gripper", "position and distance need two distinct values each")
-        grip = Gripper(_req(g, "joint", src, f"{w}gripper."), pos, dist)
-    if (tips is None) == (grip is None):
-        raise RobotConfigError(src, f"{w}fingertips", "give exactly one of 'fingertips' and 'gripper'")
-    scale = {f: float(d.get("scale", {}).get(f, 1.0)) for f in FINGERS}
-    unknown = set(d.get("scale", {})) - set(FINGERS)
-    if unknown:
-        raise RobotConfigError(src, f"{w}scale", f"unknown fingers {sorted(unknown)}")
-    extra = set(d) - {"wrist_link", "mcp", "correction", "fingertips", "scale", "gripper"}
-    if extra:
-        raise RobotConfigError(src, f"hands.{side}", f"unknown keys {sorted(extra)}")
-    return HandConfig(
-        wrist_link=_req(d, "wrist_link", src, w),
-        mcp={k: mcp[k] for k in HAND_SLOTS},
-        correction=_offset(d.get("correction"), src, f"{w}correction"),
-        fingertips=tips,
-        scale=scale,
-        gripper=grip,
-    )
+def _without_nulls(d: Mapping, keys: tuple[str, ...]) -> dict:
+    """`d` without the `keys` whose value is null (an empty YAML entry): their defaults apply."""
+    return {k: v for k, v in d.items() if not (v is None and k in keys)}
 
 
-_TOP = {
-    "name",
-    "description",
-    "base_link",
-    "head",
-    "hands",
-    "groups",
-    "nominal",
-    "mimic",
-    "limits",
-    "velocity",
-    "default_velocity",
-    "joint_vectors",
-    "hand_objective",
-    "arm_scale",
-    "workspace",
-}
+def _ordered(d: Mapping, keys: tuple[str, ...]) -> dict:
+    return {**{k: d[k] for k in keys if k in d}, **d}
 
 
-def _workspace(d: Any, src: str) -> Workspace | None:
-    if d is None:
-        return None
-    if not isinstance(d, dict):
-        raise RobotConfigError(src, "workspace", f"expected a mapping, got {d!r}")
-    extra = set(d) - {"human_shoulder", "human_arm", "reach", "scale", "offset", "rotation"}
-    if extra:
-        raise RobotConfigError(src, "workspace", f"unknown keys {sorted(extra)}")
-    w = Workspace()
-    num = {}
-    for k in ("human_arm", "reach", "scale"):
-        try:
-            num[k] = float(d.get(k, getattr(w, k)))
-        except (TypeError, ValueError):
-            raise RobotConfigError(src, f"workspace.{k}", f"expected a number, got {d[k]!r}") from None
-        if not np.isfinite(num[k]) or num[k] < 0 or (k != "scale" and num[k] == 0):
-            raise RobotConfigError(src, f"workspace.{k}", f"must be positive, got {d[k]!r}")
-    return Workspace(
-        human_shoulder=_vec3(d.get("human_shoulder", w.human_shoulder), src, "workspace.human_shoulder"),
-        offset=_vec3(d.get("offset", w.offset), src, "workspace.offset"),
-        rotation=_vec3(d.get("rotation", w.rotation), src, "workspace.rotation"),
-        **num,
-    )
+def _validate(cfg: RobotConfig) -> None:
+    """The rules `typed.build` cannot know: the fixed sides, slots, fingers and groups, one hand
+    model per hand, usable gripper calibrations, ordered limits, positive workspace sizes."""
+    src = cfg.source
+    _exact_keys(cfg.hands, SIDES, src, "hands")
+    for side, h in cfg.hands.items():
+        w = f"hands.{side}"
+        _exact_keys(h.mcp, HAND_SLOTS, src, f"{w}.mcp", "missing (a link name)")
+        if h.fingertips is not None:
+            _exact_keys(h.fingertips, FINGERS, src, f"{w}.fingertips")
+        g = h.gripper
+        if g is not None and (g.position[0] == g.position[1] or g.distance[0] == g.distance[1]):
+            raise RobotConfigError(src, f"{w}.gripper", "position and distance need two distinct values each")
+        if (h.fingertips is None) == (g is None):
+            raise RobotConfigError(src, f"{w}.fingertips", "give exactly one of 'fingertips' and 'gripper'")
+        unknown = set(h.scale) - set(FINGERS)
+        if unknown:
+            raise RobotConfigError(src, f"{w}.scale", f"unknown fingers {sorted(unknown)}")
+    _exact_keys(cfg.groups, GROUPS, src, "groups")
+    for j, (lo, hi) in cfg.limits.items():
+        if lo > hi:
+            raise RobotConfigError(src, f"limits.{j}", f"expected [lower, upper], got {[lo, hi]}")
+    ws = cfg.workspace
+    if ws is not None:
+        for k in ("human_arm", "reach", "scale"):
+            x = getattr(ws, k)
+            if x < 0 or (k != "scale" and x == 0):
+                raise RobotConfigError(src, f"workspace.{k}", f"must be positive, got {x!r}")
 
 
-def config_from_dict(d: dict, source: str = "<dict>") -> RobotConfig:
-    src = source
-    if not isinstance(d, dict):
-        raise RobotConfigError(src, "<root>", "expected a mapping")
-    extra = set(d) - _TOP
-    if extra:
-        raise RobotConfigError(src, "<root>", f"unknown keys {sorted(extra)}")
-    desc = _req(d, "description", src, "")
-    if isinstance(desc, str):
-        desc = {"path": desc}
-    description = Description(
-        path=str(_req(desc, "path", src, "description.")),
-        builtin=bool(desc.get("builtin", False)),
-        repository=str(desc.get("repository", "")),
-        repository_path=str(desc.get("repository_path", "")),
-        url=str(desc.get("url", "")),
-    )
-    head = _req(d, "head", src, "")
-    head_cfg = HeadConfig(
-        str(_req(head, "link", src, "head.")), _offset(head.get("offset"), src, "head.offset")
-    )
-    hands_d = _req(d, "hands", src, "")
-    hands = {s: _hand(_req(hands_d, s, src, "hands."), src, s) for s in SIDES}
-    groups_d = _req(d, "groups", src, "")
-    groups = {}
-    for g in ("left_arm", "right_arm", "left_hand", "right_hand"):
-        groups[g] = _names(_req(groups_d, g, src, "groups."), src, f"groups.{g}")
-    mimic = tuple(
-        Mimic(
-            str(_req(m, "joint", src, f"mimic[{i}].")),
-            str(_req(m, "source", src, f"mimic[{i}].")),
-            float(m.get("multiplier", 1.0)),
-            float(m.get("offset", 0.0)),
-        )
-        for i, m in enumerate(d.get("mimic") or [])
-    )
-    limits = {}
-    for j, v in (d.get("limits") or {}).items():
-        if not isinstance(v, list | tuple) or len(v) != 2 or float(v[0]) > float(v[1]):
-            raise RobotConfigError(src, f"limits.{j}", f"expected [lower, upper], got {v!r}")
-        limits[j] = (float(v[0]), float(v[1]))
-    vectors = {}
-    for vname, entries in (d.get("joint_vectors") or {}).items():
-        ents = []
-        for i, e in enumerate(entries):
-            if isinstance(e, str):
-                e = {"joint": e}
-            ents.append(
-                VectorEntry(
-                    str(_req(e, "joint", src, f"joint_vectors.{vname}[{i}].")),
-                    float(e.get("scale", 1.0)),
-                    float(e.get("offset", 0.0)),
-                )
-            )
-        vectors[vname] = tuple(ents)
-    objective = str(d.get("hand_objective", "dexpilot"))
-    if objective not in ("vector", "dexpilot"):
-        raise RobotConfigError(src, "hand_objective", f"expected 'vector' or 'dexpilot', got {objective!r}")
-    return RobotConfig(
-        name=str(_req(d, "name", src, "")),
-        description=description,
-        base_link=str(_req(d, "base_link", src, "")),
-        head=head_cfg,
-        hands=hands,
-        groups=groups,
-        nominal={str(k): float(v) for k, v in (d.get("nominal") or {}).items()},
-        mimic=mimic,
-        limits=limits,
-        velocity={str(k): float(v) for k, v in (d.get("velocity") or {}).items()},
-        default_velocity=float(d.get("default_velocity", 3.0)),
-        joint_vectors=vectors,
-        hand_objective=objective,
-        arm_scale=float(d.get("arm_scale", 1.0)),
-        workspace=_workspace(d.get("workspace"), src),
-        source=src,
-    )
+def _exact_keys(d: Mapping, keys: tuple[str, ...], src: str, where: str, missing: str = "missing") -> None:
+    for k in d:
+        if k not in keys:
+            raise RobotConfigError(src, where, unknown_key(k, keys))
+    for k in keys:
+        if k not in d:
+            raise RobotConfigError(src, f"{where}.{k}", missing)
 
 
 def load_config(name_or_path: str | Path) -> RobotConfig:

@@ -13,10 +13,8 @@ from innon.space.se3 import inverse as se3_inverse
 from innon.space.se3 import inverse_transform_points
 
 from .assets import resolve_description
-from .config import Mimic, RobotConfig, RobotConfigError, list_configs, load_config
+from .config import GROUPS, Mimic, RobotConfig, RobotConfigError, list_configs, load_config
 from .kinematics import Plan, Tree
-
-GROUPS = ("left_arm", "right_arm", "left_hand", "right_hand")
 
 
 def list_robots() -> list[str]:
