@@ -158,8 +158,12 @@ def test_recipe_typos_are_errors_with_a_suggestion(tmp_path):
         ),
         ({"sources": [{"path": "a", "embodiment": ["human"]}]}, "did you mean 'embodiments'?"),
         ({"sorces": [{"path": "a"}]}, "unknown key 'sorces' (did you mean 'sources'?)"),
-        ({"sources": [{"path": "a", "weight": "heavy"}]}, "'weight' 'heavy' is not a number"),
-        ({"sources": "a"}, "'sources' must be a non-empty list"),
+        ({"sources": [{"path": "a", "weight": "heavy"}]}, "sources[0]: weight='heavy': expected float"),
+        ({"sources": "a"}, "sources='a': expected a list"),
+        ({"sources": []}, "'sources' must be a non-empty list"),
+        ({"name": "m"}, "missing field 'sources'"),
+        ({"sources": [{"path": "a", "weight": 0}]}, "recipe 'mix': weights sum to zero"),
+        ({"sources": [{"path": "a", "tasks": [1]}]}, "sources[0]: tasks[0]=1: expected str"),
     )
     for d, message in cases:
         with pytest.raises(MixtureError) as e:
@@ -168,6 +172,7 @@ def test_recipe_typos_are_errors_with_a_suggestion(tmp_path):
     # one name for a filter is that name, not its letters
     one = MixtureRecipe.from_dict({"sources": [{"path": "a", "embodiments": "human"}]})
     assert one.sources[0].embodiments == ("human",)
+    assert MixtureRecipe.from_dict({"sources": [{"path": "a", "tasks": None}]}).sources[0].tasks == ()
     (tmp_path / "typo.yaml").write_text("sources:\n  - {path: a, wieght: 9}\n")
     with pytest.raises(MixtureError, match=r"typo\.yaml: sources\[0\]: unknown key 'wieght'"):
         get_recipe(tmp_path / "typo.yaml")

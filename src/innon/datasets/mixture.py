@@ -22,13 +22,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from innon.errors import UserError, check_keys
+from innon import typed
+from innon.errors import UserError
 
 
 class MixtureError(UserError, ValueError):
@@ -86,41 +87,24 @@ class MixtureRecipe:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], where: str = "recipe", root: str = "") -> MixtureRecipe:
-        """A recipe from plain data (YAML). Unknown keys are errors with a suggestion: a typo such
-        as ``wieght`` or ``embodiment`` must not silently become the default."""
+        """A recipe from plain data (YAML), through ``innon.typed.build``. Unknown keys are errors
+        with a suggestion: a typo such as ``wieght`` or ``embodiment`` must not silently become the
+        default. ``name`` defaults to ``where``'s stem, ``root`` to the argument; a filter may be
+        one name (``embodiments: human``)."""
         if not isinstance(d, Mapping):
             raise MixtureError(f"{where}: a recipe is a mapping with 'sources', got {type(d).__name__}")
-        check_keys(d, _RECIPE_KEYS, where, MixtureError)
-        raw = d.get("sources")
-        if not isinstance(raw, Sequence) or isinstance(raw, str) or not raw:
+        sources = d.get("sources")
+        if isinstance(sources, list) and not sources:  # else the recipe would only say "no sources"
             raise MixtureError(f"{where}: 'sources' must be a non-empty list of {{path, weight}} mappings")
-        sources = []
-        for i, s in enumerate(raw):
-            at = f"{where}: sources[{i}]"
-            if not isinstance(s, Mapping):
-                raise MixtureError(f"{at}: expected a mapping with 'path', got {s!r}")
-            check_keys(s, _SOURCE_KEYS, at, MixtureError)
-            if "path" not in s:
-                raise MixtureError(f"{at}: 'path' is required")
-            try:
-                weight = float(s.get("weight", 1.0))
-            except (TypeError, ValueError):
-                raise MixtureError(f"{at}: 'weight' {s['weight']!r} is not a number") from None
-            sources.append(
-                MixtureSource(
-                    path=str(s["path"]),
-                    weight=weight,
-                    embodiments=_names(s.get("embodiments"), f"{at}: 'embodiments'"),
-                    tasks=_names(s.get("tasks"), f"{at}: 'tasks'"),
-                    name=str(s.get("name", "")),
-                )
-            )
-        return cls(
-            name=str(d.get("name", Path(where).stem)),
-            sources=tuple(sources),
-            root=str(d.get("root", root)),
-            description=str(d.get("description", "")),
-        )
+        d = {"name": Path(where).stem, "root": root, **d}
+        if isinstance(sources, list):
+            d["sources"] = [_one_name_filters(s) for s in sources]
+        try:
+            return typed.build(cls, d, where, error=MixtureError, sep=": ")
+        except MixtureError as e:
+            if hasattr(e, "path"):  # typed's: it names the file and field already
+                raise
+            raise MixtureError(f"{where}: {e}") from None  # __post_init__'s: weights, duplicate ids
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> MixtureRecipe:
@@ -158,19 +142,15 @@ class MixtureRecipe:
         }
 
 
-_RECIPE_KEYS = tuple(f.name for f in fields(MixtureRecipe))
-_SOURCE_KEYS = tuple(f.name for f in fields(MixtureSource))
+def _one_name_filters(source: Any) -> Any:
+    """``embodiments: human`` means ``("human",)``, not its letters; a null filter keeps all."""
+    if not isinstance(source, Mapping):
+        return source
+    out = {k: v for k, v in source.items() if not (k in _FILTERS and v is None)}
+    return out | {k: [v] for k, v in out.items() if k in _FILTERS and isinstance(v, str)}
 
 
-def _names(value: Any, where: str) -> tuple[str, ...]:
-    """A filter list from YAML: a list of names, one name, or nothing (all)."""
-    if value is None:
-        return ()
-    if isinstance(value, str):  # `embodiments: human` means ("human",), not its letters
-        return (value,)
-    if not isinstance(value, Sequence) or not all(isinstance(v, str) for v in value):
-        raise MixtureError(f"{where}: expected a list of names, got {value!r}")
-    return tuple(value)
+_FILTERS = ("embodiments", "tasks")
 
 
 # The registry of named recipes (paths relative to the data root given at run time, e.g. --root).
