@@ -16,6 +16,8 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any
 
+from innon import typed
+
 from .variants import VARIANT_NAMES
 
 
@@ -227,18 +229,14 @@ def preset_fields() -> dict[str, tuple[Any, str]]:
 
 
 def with_overrides(preset: EvalPreset, overrides: dict[str, Any]) -> EvalPreset:
-    """``preset`` with fields replaced (values already typed, e.g. from the CLI); None = keep."""
-    known = preset_fields()
-    kw = {}
-    for k, v in overrides.items():
-        if k not in known:
-            close = difflib.get_close_matches(k, known, n=2)
-            raise PresetError(
-                f"unknown preset field {k!r}" + (f" (did you mean {', '.join(close)}?)" if close else "")
-            )
-        if v is not None:
-            kw[k] = tuple(v) if isinstance(v, list) else v
-    return preset.replace(**kw) if kw else preset
+    """``preset`` with fields replaced (values already typed, e.g. from the CLI, checked by
+    ``innon.typed.override``); None = keep."""
+    kw = {
+        k: typed.override(EvalPreset, k, v, where="preset", error=PresetError, exclude=("name",))
+        for k, v in overrides.items()
+        if v is not None or k not in preset_fields()  # an unknown key is refused, None or not
+    }
+    return typed.replace(preset, kw) if kw else preset
 
 
 def format_presets() -> str:
