@@ -22,6 +22,7 @@ from innon.space import FINGERS, SIDES
 CONFIG_DIR = Path(__file__).parent / "configs"
 PACKAGE_ASSETS = Path(__file__).parent / "assets"
 HAND_SLOTS = ("index", "middle", "little")
+GROUPS = ("left_arm", "right_arm", "left_hand", "right_hand")
 
 
 class RobotConfigError(ValueError):
@@ -164,9 +165,6 @@ class RobotConfig:
 
 def list_configs() -> list[str]:
     return sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
-
-
-GROUPS = ("left_arm", "right_arm", "left_hand", "right_hand")
 
 
 class _Invalid(ValueError):
