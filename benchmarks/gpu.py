@@ -18,6 +18,10 @@
 
 Each part stops cleanly at ``--budget-s`` (what was measured is printed) and an out-of-memory
 failure is reported as such. Without a CUDA device the script says so and exits 0.
+
+``--device cpu --config tiny --max-batch 2`` runs every part on the CPU (gloo, no CUDA graph, no
+compile, no peak memory): not a figure, but the same code path, so that CI keeps it working for the
+day a GPU is lent (``tests/test_gpu_benchmark.py``).
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ import time
 from pathlib import Path
 
 CAMERAS, PROMPT, STEPS = 1, 48, 10
+DEVICE = "cuda"  # --device cpu: the code path alone (CI)
 
 
 def _no_gpu() -> bool:
@@ -42,6 +47,19 @@ def _no_gpu() -> bool:
         return False
     print("no CUDA device: benchmarks/gpu.py measures nothing on the CPU (run it on a GPU machine)")
     return True
+
+
+def _gib(x: float | None) -> str:
+    return "n/a (CPU)" if x is None else f"{x:.1f} GiB"
+
+
+def _cuda() -> bool:
+    return DEVICE == "cuda"
+
+
+def _sync() -> None:
+    if _cuda():
+        __import__("torch").cuda.synchronize()
 
 
 def _batch(cfg, bsz: int, device, seed: int = 0) -> dict:
@@ -62,15 +80,14 @@ def _batch(cfg, bsz: int, device, seed: int = 0) -> dict:
 
 
 def _median_ms(fn, repeats: int) -> float:
-    import torch
 
     fn()
-    torch.cuda.synchronize()
+    _sync()
     out = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         fn()
-        torch.cuda.synchronize()
+        _sync()
         out.append(time.perf_counter() - t0)
     return statistics.median(out) * 1e3
 
@@ -79,8 +96,9 @@ def _free() -> None:
     import torch
 
     gc.collect()
-    torch.cuda.empty_cache()
-    torch.cuda.reset_peak_memory_stats()
+    if _cuda():
+        torch.cuda.empty_cache()
+        torch.cuda.reset_peak_memory_stats()
 
 
 def sampling(config: str, repeats: int, deadline: float) -> dict:
@@ -91,16 +109,18 @@ def sampling(config: str, repeats: int, deadline: float) -> dict:
 
     cfg = get_config(config, max_token_len=PROMPT)
     torch.manual_seed(0)
-    with torch.device("cuda"):
+    with torch.device(DEVICE):
         model = Human0(cfg).eval()
     model.to(torch.bfloat16)
-    b = _batch(cfg, 1, "cuda")
-    noise = torch.randn(1, cfg.action_horizon, cfg.action_dim, device="cuda")
+    b = _batch(cfg, 1, DEVICE)
+    noise = torch.randn(1, cfg.action_horizon, cfg.action_dim, device=DEVICE)
     res = {"params": sum(p.numel() for p in model.parameters())}
     res["sample_actions_ms"] = _median_ms(
         lambda: model.sample_actions(b, noise=noise, num_steps=STEPS), repeats
     )
     print(f"  sample_actions (eager, KV cache, SDPA): {res['sample_actions_ms']:.1f} ms")
+    if not _cuda():
+        return res  # CUDA graphs and their compiled form need the GPU
     graph = Sampler(model, STEPS, cuda_graph=True)
     res["cuda_graph_ms"] = _median_ms(lambda: graph(b, noise), repeats)
     print(f"  Sampler, CUDA graph:                    {res['cuda_graph_ms']:.1f} ms")
@@ -182,7 +202,7 @@ def _train_steps(recipe_name: str, config: str, overrides: list[str], steps: int
          "--no-tensorboard", "--out-dir", str(out), "--save-every", "1000000", *overrides],
     )  # fmt: skip
     torch.manual_seed(0)
-    with torch.device("cuda"):
+    with torch.device(DEVICE):
         model = build_model(recipe)
     cfg = model.cfg.replace(max_token_len=PROMPT)
     data = TrainData(
@@ -197,7 +217,7 @@ def _train_steps(recipe_name: str, config: str, overrides: list[str], steps: int
     t = [h["step"] / h["steps_per_s"] for h in res.history]
     rate = (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 else res.steps_per_s
     # the loop's peak: from its first step on, with the weights, optimiser and EMA states allocated
-    peak = float(res.peak_memory_gb)
+    peak = None if res.peak_memory_gb is None else float(res.peak_memory_gb)
     del model, data, res
     _free()
     return {"steps_per_s": rate, "peak_gb": peak, "recipe_steps": recipe.steps}
@@ -210,7 +230,7 @@ def _oom_free(fn):
     why = None
     try:
         return fn(), None
-    except torch.OutOfMemoryError as e:
+    except torch.OutOfMemoryError as e:  # (on the CPU, --max-batch bounds the search instead)
         why = str(e).splitlines()[0][:160]
     _free()
     return None, why
@@ -223,24 +243,27 @@ def posttrain(config: str, steps: int, info, out: Path) -> dict:
         return {"oom": why}
     r["projected_h"] = 30_000 / r["steps_per_s"] / 3600
     print(
-        f"  posttrain step at batch 10: {r['steps_per_s']:.2f} steps/s, peak {r['peak_gb']:.1f} GiB; "
+        f"  posttrain step at batch 10: {r['steps_per_s']:.2f} steps/s, peak {_gib(r['peak_gb'])}; "
         f"30,000 steps projected at {r['projected_h']:.1f} h"
     )
     return r
 
 
-def largest_batch(config: str, info, out: Path, deadline: float) -> dict:
+def largest_batch(config: str, info, out: Path, deadline: float, max_batch: int = 0) -> dict:
     tried: dict[int, dict | None] = {}
 
     def fits(b: int) -> bool:
         if b in tried:
             return tried[b] is not None
+        if max_batch and b > max_batch:
+            tried[b] = None
+            return False
         over = ["--batch-size", str(b), "--micro-batch-size", str(b), "--parallel", "fsdp"]
         r, _ = _oom_free(lambda: _train_steps("pretrain", config, over, 2, info, out / f"pretrain_b{b}"))
         tried[b] = r
         print(
             f"  pretrain micro-batch {b}: "
-            + (f"peak {r['peak_gb']:.1f} GiB, {r['steps_per_s']:.2f} steps/s" if r else "out of memory")
+            + (f"peak {_gib(r['peak_gb'])}, {r['steps_per_s']:.2f} steps/s" if r else "out of memory")
         )
         return r is not None
 
@@ -256,7 +279,7 @@ def largest_batch(config: str, info, out: Path, deadline: float) -> dict:
             lo = mid
         else:
             hi = mid
-    done = {b: r for b, r in tried.items() if r}
+    done = {b: r for b, r in tried.items() if r and r["peak_gb"] is not None}
     res: dict = {
         "largest": lo,
         "exact": hi is not None and hi - lo <= 1,
@@ -290,17 +313,23 @@ def main() -> int:
     ap.add_argument("--train-steps", type=int, default=6)
     ap.add_argument("--skip", nargs="*", default=[], choices=["sampling", "posttrain", "batch"])
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    ap.add_argument("--device", default="cuda", choices=["cuda", "cpu"], help="cpu: the code path alone (CI)")
+    ap.add_argument("--max-batch", type=int, default=0, help="stop the batch search above this (0: at OOM)")
     a = ap.parse_args()
-    if _no_gpu():
+    global DEVICE
+    DEVICE = a.device
+    if DEVICE == "cuda" and _no_gpu():
         return 0
     import torch
     import torch.distributed as tdist
 
     from innon.train.dist import DistInfo
 
+    if not _cuda() and not a.max_batch:
+        ap.error("--device cpu needs --max-batch (nothing runs out of memory to end the search)")
     t_start = time.time()
     deadline = t_start + a.budget_s
-    name = torch.cuda.get_device_name()
+    name = torch.cuda.get_device_name() if _cuda() else "CPU (code path only, no figures)"
     print(f"{name}, torch {torch.__version__}, config {a.config}, budget {a.budget_s:.0f} s")
     torch.backends.cuda.matmul.allow_tf32 = True
     torch.backends.cudnn.allow_tf32 = True
@@ -309,8 +338,9 @@ def main() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
-    tdist.init_process_group("nccl", init_method=f"tcp://127.0.0.1:{port}", rank=0, world_size=1)
-    info = DistInfo(device=torch.device("cuda:0"))
+    backend = "nccl" if _cuda() else "gloo"
+    tdist.init_process_group(backend, init_method=f"tcp://127.0.0.1:{port}", rank=0, world_size=1)
+    info = DistInfo(device=torch.device("cuda:0" if _cuda() else "cpu"))
     try:
         with tempfile.TemporaryDirectory() as tmp:
             if "sampling" not in a.skip:
@@ -322,7 +352,7 @@ def main() -> int:
                 res["posttrain"] = posttrain(a.config, a.train_steps, info, Path(tmp))
             if "batch" not in a.skip and time.time() < deadline:
                 print("3. largest pre-training micro-batch per GPU (recipe pretrain, FSDP2):")
-                res["pretrain_batch"] = largest_batch(a.config, info, Path(tmp), deadline)
+                res["pretrain_batch"] = largest_batch(a.config, info, Path(tmp), deadline, a.max_batch)
     finally:
         tdist.destroy_process_group()
     res["wall_s"] = time.time() - t_start
