@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from innon.datasets.sources import SOURCES
-from innon.evaluation.tasks import SPLITS, get_task, list_tasks
+from innon.evaluation.tasks import ID_WORDS, OOD_WORDS, SPLITS, get_task, list_tasks
 from innon.model.config import Human0Config, get_config, list_configs
 from innon.train import get_recipe, list_recipes, resolve
 
@@ -48,6 +48,7 @@ def humanoid():
 
 @pytest.mark.parametrize("name", list_tasks())
 def test_a_task_samples_plans_and_scores_its_stages(name, humanoid):
+    from innon.evaluation.data import execute
     from innon.evaluation.env import TaskEnv
     from innon.evaluation.planner import plan
 
@@ -57,9 +58,18 @@ def test_a_task_samples_plans_and_scores_its_stages(name, humanoid):
         inst = task.sample(0, split)
         assert inst == task.sample(0, split) and inst.task == name and inst.split == split
         assert 0 <= inst.target < len(inst.objects) and inst.instruction
+    for seed in range(20):  # its words are in the vocabularies: O.O.D. ones only in O.O.D. instances
+        words = set(task.sample(seed, "id").instruction.split())
+        assert words <= ID_WORDS, words - ID_WORDS
+        words = set(task.sample(seed, "ood").instruction.split())
+        assert words <= ID_WORDS | OOD_WORDS and words & OOD_WORDS, words - ID_WORDS - OOD_WORDS
     inst = task.sample(0, "id")
     for embodiment in ("human", humanoid):  # a scripted demonstration for both
         p = plan(inst, embodiment)
         assert p.num_frames > 1 and p.state.shape == (p.num_frames, 59)
     with TaskEnv(humanoid, inst) as env:  # its staged success criterion
         assert env.success() == {s: False for s in task.stages}
+    # the robot's demonstrations, run open loop with physics, score every stage (2 of 3 seeds)
+    runs = [execute(plan(task.sample(seed, "id"), humanoid), humanoid, render=False) for seed in range(3)]
+    for s in task.stages:
+        assert sum(r["outcome"]["success"][s] for r in runs) >= 2, (s, [r["outcome"] for r in runs])

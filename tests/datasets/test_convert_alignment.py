@@ -14,6 +14,7 @@ import pytest
 
 from innon.datasets.convert import convert_dataset
 from innon.datasets.lerobot import LeRobotDataset
+from innon.datasets.sources import SOURCES as REGISTRY
 from innon.space import layout
 from tests.datasets.convert_fixtures import (
     frame_level,
@@ -61,6 +62,17 @@ SOURCES = {
     "visionpro": _visionpro,
     "aria": _aria,
 }
+# robot joint data, checked through forward kinematics in test_convert_robots.py instead
+ROBOT_SOURCES = {"actionnet"}
+
+
+def test_every_source_has_a_synthetic_recording_here():
+    """A new source needs a writer in convert_fixtures.py and an entry in SOURCES above (a robot
+    source: a test in test_convert_robots.py and its name in ROBOT_SOURCES), else it is not tested."""
+    covered = {"ph2d" if n.startswith("ph2d") else n for n in SOURCES} | ROBOT_SOURCES
+    assert not set(REGISTRY) - covered, (
+        f"sources without a synthetic recording: {sorted(set(REGISTRY) - covered)}"
+    )
 
 
 def image_indices(frames: np.ndarray, offset: float) -> np.ndarray:

@@ -76,7 +76,8 @@ def test_a_malformed_source_module_is_refused(tmp_path, files, message):
 
 
 def test_every_source_has_its_convert_command_with_its_docstring_as_help():
-    assert sorted(SOURCES) == ["actionnet", "aria", "egodex", "ph2d", "visionpro"]
+    # the built-in ones at least: a new module is one more (docs/ARCHITECTURE.md, "A dataset source")
+    assert {"actionnet", "aria", "egodex", "ph2d", "visionpro"} <= set(SOURCES)
     cli.build_parser()  # registers the commands
     for name, entry in source_entries().items():
         cls = SOURCES[name]

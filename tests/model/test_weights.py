@@ -161,16 +161,10 @@ def test_prompt_tokenizer_is_pi0_style(tmp_path):
 
 
 def test_registry_and_parameter_counts():
-    assert set(list_configs()) == {
-        "human0",
-        "pi0",
-        "small",
-        "tiny",
-        "mini",
-        "pi0-mini",
-        "pi0-tiny",
-        "pi0-small",
-    }
+    # the built-in configs at least: a new `_REGISTRY` entry is one more, checked below by itself
+    assert {"human0", "pi0", "small", "tiny", "mini", "pi0-mini", "pi0-tiny", "pi0-small"} <= set(
+        list_configs()
+    )
     with pytest.raises(KeyError, match="known"):
         get_config("huge")
     human0, pi0 = describe(get_config("human0")), describe(get_config("pi0"))
@@ -179,6 +173,12 @@ def test_registry_and_parameter_counts():
     tiny = describe(get_config("tiny"))["total"]
     assert 1e6 < tiny < 1e7
     assert tiny == sum(p.numel() for p in Human0(get_config("tiny")).parameters())
+
+
+@pytest.mark.parametrize("name", list_configs())
+def test_every_model_config_builds(name):
+    d = describe(get_config(name))  # built on meta; it asserts that its components cover the model
+    assert d["config"] == name and d["total"] > 0
 
 
 def test_mini_configs_for_the_quick_evaluation():

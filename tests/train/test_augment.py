@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 
+import pytest
 import torch
 
 from innon.train import get_recipe, list_recipes, resolve
@@ -11,11 +12,11 @@ from innon.train.build import build_data, build_model
 from innon.train.loop import augment_images, train
 
 
-def test_recipes_augment_on_the_batch():
-    for name in list_recipes():
-        assert get_recipe(name).data.augment_in == "batch", name
-    for name in ("pretrain", "posttrain", "demo"):
-        assert get_recipe(name).data.augment, name
+@pytest.mark.parametrize("name", list_recipes())
+def test_recipes_augment_on_the_batch(name):
+    assert get_recipe(name).data.augment_in == "batch"
+    if name in ("pretrain", "posttrain", "demo"):
+        assert get_recipe(name).data.augment
 
 
 def test_a_training_step_augments_the_batch_it_trains_on(mixed_dataset, tmp_path):
