@@ -43,7 +43,7 @@ def test_resize_with_pad_keeps_aspect_and_pads_with_black():
     assert fit_size(240, 320, 224, 224) == (168, 224) and fit_size(1, 2048, 32, 32) == (1, 32)
 
 
-def test_resize_is_antialiased_and_the_same_for_uint8_frames_and_float_batches():
+def test_resize_is_antialiased_and_the_same_for_single_frames_batches_and_tensors():
     # a one-pixel checkerboard averages to grey when downscaled 3.7x (a plain bilinear resize
     # samples two pixels per output pixel: values up to ±0.95, aliasing)
     board = ((np.indices((128, 128)).sum(0) % 2) * 255).astype(np.uint8)
@@ -51,10 +51,52 @@ def test_resize_is_antialiased_and_the_same_for_uint8_frames_and_float_batches()
     x = image_to_model(img, 37, 37)
     assert x.abs().max() < 0.02
     frames = np.stack([_smooth(), np.tile(img, (2, 3, 1))[:240, :320]])
-    batch = torch.as_tensor(frames).permute(0, 3, 1, 2).float() * (2 / 255) - 1
     one = torch.stack([image_to_model(f, 32, 32) for f in frames])
-    torch.testing.assert_close(resize_with_pad(batch[None], 32, 32)[0], one, rtol=0, atol=0)
     torch.testing.assert_close(image_to_model(frames, 32, 32), one, rtol=0, atol=0)
+    torch.testing.assert_close(image_to_model(torch.from_numpy(frames), 32, 32), one, rtol=0, atol=0)
+    ro = frames.copy()
+    ro.flags.writeable = False  # a decoded wire message
+    torch.testing.assert_close(image_to_model(ro, 32, 32), one, rtol=0, atol=0)
+
+
+def _scene(h=240, w=320, seed=0):
+    """Camera-like content: gradients, 8-pixel texture, sensor noise (the loader benchmark's)."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    texture = rng.normal(0, 1, (h // 8, w // 8)).repeat(8, 0).repeat(8, 1)
+    base = 60 + 0.3 * xx + 0.2 * yy + 20 * texture + rng.normal(0, 3, (h, w))
+    img = np.stack([base, base * 0.8 + 20, 200 - base * 0.5], -1)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("size", [(224, 224), (32, 32), (448, 448), (224, 160)])
+def test_the_8bit_resize_is_within_one_level_of_the_models_float_resize(size):
+    # image_to_model resizes in 8 bits; the model's own resize_with_pad (for float images handed
+    # to it at another size) in float: they differ by the rounding to 8 bits, at most one level
+    img = _scene()
+    u8 = image_to_model(img, *size)
+    flt = resize_with_pad(image_to_model(img, 240, 320), *size)
+    assert u8.shape == flt.shape == (3, *size)
+    diff = (u8 - flt).abs()
+    assert diff.max() <= 2 / 255 + 1e-6
+    assert 0 < diff.mean() < 0.3 * 2 / 255  # ~0.2 levels on average (rounding), not identical
+    np.testing.assert_array_equal((u8 == -1).numpy(), (flt == -1).numpy())  # same padding
+
+
+@pytest.mark.parametrize("shape", [(240, 320), (128, 128), (480, 640), (96, 304)])
+def test_the_8bit_resize_is_pillows_bilinear_as_in_openpi(shape):
+    from PIL import Image
+
+    img = _scene(*shape, seed=1)
+    x = image_to_model(img, 224, 224) if shape != (128, 128) else image_to_model(img, 37, 37)
+    out_h, out_w = x.shape[1:]
+    rh, rw = fit_size(*shape, out_h, out_w)
+    top, left = (out_h - rh) // 2, (out_w - rw) // 2
+    got = ((x[:, top : top + rh, left : left + rw] + 1) * 127.5).round().to(torch.uint8)
+    assert torch.equal((got.float() * (2 / 255) - 1), x[:, top : top + rh, left : left + rw])  # 8-bit values
+    pil = np.asarray(Image.fromarray(img).resize((rw, rh), resample=Image.BILINEAR)).astype(int)
+    d = np.abs(got.permute(1, 2, 0).numpy().astype(int) - pil)
+    assert d.max() <= 1 and (d > 0).mean() < 0.01  # the same filter, rare ±1 roundings
 
 
 def test_evaluation_transform_is_deterministic_in_minus_one_to_one():

@@ -1,4 +1,5 @@
-"""One image preprocessing: the server, the evaluation loader and the model agree bit for bit."""
+"""One image preprocessing: the server and the evaluation loader agree bit for bit, and the
+model's own float resize (for images handed to it at another size) to within one 8-bit level."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from innon.datasets.decoding import FrameDecoder
 from innon.datasets.loader import LoaderConfig, MixtureDataset
 from innon.datasets.mixture import MixtureRecipe, MixtureSource
 from innon.serve import parse_request, serve_in_thread
-from innon.space.images import image_to_model
+from innon.space.images import fit_size, image_to_model
 from innon.space.layout import DIM
 
 from ..datasets.conftest_pipeline import write_dataset
@@ -54,12 +55,18 @@ def test_server_and_evaluation_loader_give_bit_identical_model_inputs(serve_poli
     try:
         with serve_in_thread(serve_policy) as server:
             WebsocketClientPolicy("127.0.0.1", server.port).infer(obs)
-        # the model's own resize (a full-size frame handed to it) is the same function too
+        # the model's own resize (a full-size frame handed to it): the float resize_with_pad
         with torch.inference_mode():
             model.embed_images(image_to_model(frame, 240, 320)[None, None])
     finally:
         hook.remove()
     assert len(seen) == 2
     assert torch.equal(seen[0][0].float(), loader_input)  # through a real server round trip
-    assert torch.equal(seen[1][0].float(), loader_input)
+    # ... which differs from the 8-bit image_to_model only by its rounding: at most one level
+    own = seen[1][0].float()
+    assert (own - loader_input).abs().max() <= 2 / 255 + 1e-6
+    rh, _ = fit_size(240, 320, s, s)
+    top = (s - rh) // 2
+    for pad in (own[:, :top], own[:, top + rh :], loader_input[:, :top], loader_input[:, top + rh :]):
+        assert (pad == -1).all()  # the same padding bands
     assert serve_policy.infer(parse_request(obs))["actions"].shape == (serve_policy.action_horizon, DIM)

@@ -1,12 +1,21 @@
 """The one image preprocessing of the project: uint8 camera frame -> model input.
 
 openpi's resize-with-pad: keep the aspect ratio, resize the content to fit (out_h, out_w) with
-antialiased bilinear filtering, pad centred with black (-1), values in [-1, 1]. The training
-loader (evaluation transform), the policy server and the model's own resize all call these
-functions, so a frame gives bit-identical model inputs in all three (docs/PIPELINE.md, docs/SERVE.md).
+antialiased bilinear filtering, pad centred with black (-1), values in [-1, 1].
 
-It lives in the space because it is the one stage every other one may import (the model may
-import nothing else). torch is imported inside the functions: importing the space stays cheap.
+- :func:`image_to_model` (uint8 frames): the training loader (evaluation transform and
+  batch-augmentation mode), the policy server and the evaluation runtime (through the server)
+  all call it, so a frame gives them bit-identical model inputs. It resizes in 8 bits with
+  torch's uint8 kernel: the filter of Pillow's ``BILINEAR`` resize, openpi's own (the same values
+  but for rare ±1 roundings, ``tests/datasets/test_transforms.py``), 4-5x faster than the float
+  kernel.
+- :func:`resize_with_pad` (float images, any device): the model's own resize, for images handed
+  to it at another size (the loader and the server never do). Against :func:`image_to_model` of
+  the same frame it differs only by the 8-bit rounding of the latter: at most one level (2/255).
+
+See docs/PIPELINE.md and docs/SERVE.md. It lives in the space because it is the one stage every
+other one may import (the model may import nothing else). torch is imported inside the
+functions: importing the space stays cheap.
 """
 
 from __future__ import annotations
@@ -58,22 +67,45 @@ def resize_with_pad(images, out_h: int, out_w: int):
 def image_to_model(img, out_h: int, out_w: int):
     """uint8 (H, W, 3) or (N, H, W, 3) frame(s), numpy or torch -> float32 (.., 3, out_h, out_w) in [-1, 1].
 
-    The scaling to [-1, 1] comes first (``x * 2/255 - 1``, exact at 0 and 255), then
-    :func:`resize_with_pad`; computed where the input lies (the CPU for numpy).
+    The content is resized in 8 bits (torch's uint8 antialiased bilinear kernel, the filter of
+    Pillow's ``BILINEAR`` as in openpi's ``resize_with_pad``), then scaled (``x * 2/255 - 1``, exact at 0 and
+    255) into the centre of a black (-1) canvas; a frame already of the output size is only
+    scaled. It runs on the CPU whatever the input's device (the result goes back there), so the
+    bits do not depend on where it runs. Cost for 240x320 -> 224x224, one thread: ~0.25 ms (the
+    float path, scaling then :func:`resize_with_pad`, was ~1.3-1.9 ms).
     """
     import torch
+    import torch.nn.functional as F
 
     if isinstance(img, np.ndarray):
         # a read-only buffer (a decoded wire message) cannot back a tensor: copy it (small)
         t = torch.from_numpy(np.ascontiguousarray(img) if img.flags.writeable else img.copy())
+        device = None
     else:
         t = torch.as_tensor(img)
+        device = t.device
+        t = t.cpu()
     if t.ndim not in (3, 4) or t.shape[-1] != 3:
         raise ValueError(f"expected (H, W, 3) or (N, H, W, 3) images, got {tuple(t.shape)}")
     if t.dtype != torch.uint8:
         raise ValueError(f"expected uint8 images, got {t.dtype}")
-    # contiguous (N, 3, H, W): the same memory layout as every other caller's, hence the same kernel.
-    # Scaled in the frame's (H, W, 3) layout and moved after: the same values as moving the uint8
-    # frame first (elementwise), but a float32 transpose costs a third of torch's uint8 one.
-    x = t.to(torch.float32).mul_(2.0 / 255.0).sub_(1.0).movedim(-1, -3).contiguous()
-    return resize_with_pad(x, out_h, out_w)
+    lead, (h, w) = t.shape[:-3], t.shape[-3:-1]
+    # (N, 3, H, W) as a channels-last view of the (H, W, 3) frames: no copy, and the layout the
+    # uint8 kernel's vectorised path reads
+    x = t.contiguous().reshape(-1, h, w, 3).permute(0, 3, 1, 2)
+    rh, rw = fit_size(h, w, out_h, out_w)
+    if (rh, rw) != (h, w):
+        x = F.interpolate(x, size=(rh, rw), mode="bilinear", antialias=True, align_corners=False)
+    # the content is converted, scaled and shifted in place inside the canvas, and only the
+    # padding bands are filled: no pass over the whole canvas
+    out = torch.empty((x.shape[0], 3, out_h, out_w), dtype=torch.float32)
+    top, left = (out_h - rh) // 2, (out_w - rw) // 2
+    if (rh, rw) != (out_h, out_w):
+        out[:, :, :top] = -1.0
+        out[:, :, top + rh :] = -1.0
+        out[:, :, top : top + rh, :left] = -1.0
+        out[:, :, top : top + rh, left + rw :] = -1.0
+    content = out[:, :, top : top + rh, left : left + rw]
+    content.copy_(x).mul_(2.0 / 255.0).sub_(1.0)
+    out = out.reshape(*lead, 3, out_h, out_w)
+    return out if device is None or device.type == "cpu" else out.to(device)
