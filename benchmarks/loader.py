@@ -12,8 +12,12 @@ for uniformly random frames (group=1, evaluation and training transforms) and, w
 longer than 1, for the sampler's GOP-run option (group=4: 4 consecutive frames of one GOP per draw;
 the naive loader gets the same indices, so it reopens the file for each of them),
 
-in the same process, one thread, and prints samples/s, the ratio, and the peak RSS (plus its
-growth over the timed run, to show memory stays bounded).
+in the same process, one thread, and prints samples/s (median over 12 alternating slices), the
+ratio (median of the slices' paired ratios), and the peak RSS (plus its growth over the
+timed run, to show memory stays bounded). Every mode runs at the model's 224x224 output (the row
+that counts: it includes the resize-with-pad, ``innon.space.images.image_to_model``, which both
+loaders share); evaluation runs once more at the stored 240x320 frame (no resize, what LeRobot's
+loader returns), for like with like.
 
 Training mode runs twice: ``train`` (pi0 augmentation per sample in the loader, both loaders) and
 ``train-batch`` (``LoaderConfig(augment_in="batch")``, the recipes' default: both loaders do the
@@ -136,9 +140,11 @@ def naive_frame(path: str, i: int, size=None) -> np.ndarray:
     raise RuntimeError(f"{path}: frame {i} not found")
 
 
-def compare(fast: MixtureDataset, naive: MixtureDataset, indices: np.ndarray, rounds: int = 6):
+def compare(fast: MixtureDataset, naive: MixtureDataset, indices: np.ndarray, rounds: int = 12):
     """Alternate the two loaders over slices of the same indices (the machine is shared: load
-    changes over seconds), and return the median samples/s of each plus innon's RSS growth."""
+    changes over seconds), and return the median samples/s of each, the median of the per-slice
+    ratios (each a pair run back to back, so a change of load moves both of its terms), and
+    innon's RSS growth."""
     for i in indices[:20]:  # warm-up (first touches, allocator)
         fast[int(i)]
         naive[int(i)]
@@ -151,7 +157,8 @@ def compare(fast: MixtureDataset, naive: MixtureDataset, indices: np.ndarray, ro
                 x = ds[int(i)]
             rates[name].append(len(part) / (time.perf_counter() - t))
             assert x["action"].shape[0] == ds.config.action_horizon
-    return float(np.median(rates["innon"])), float(np.median(rates["naive"])), _current_rss_mb() - rss0
+    ratio = float(np.median(np.asarray(rates["innon"]) / np.asarray(rates["naive"])))
+    return float(np.median(rates["innon"])), float(np.median(rates["naive"])), ratio, _current_rss_mb() - rss0
 
 
 def batch_augment_cost(ds: MixtureDataset, indices: np.ndarray, batch: int = 32, rounds: int = 15) -> float:
@@ -238,23 +245,36 @@ def main() -> None:
     )
     results = {}
     train_modes = (("train", "loader"), ("train-batch", "batch"))
-    runs = [(("eval", "loader"), 1), *((m, 1) for m in train_modes)]
+    # (mode, where augmentation runs, sampler group, output size): the model's 224x224 first, then
+    # the stored 240x320 frame (no resize: what LeRobot's loader returns) for like with like
+    stored = (info["features"][HEAD_IMAGE]["shape"][0], info["features"][HEAD_IMAGE]["shape"][1])
+    out = (224, 224)
+    runs = [
+        ("eval", "loader", 1, out),
+        *((m, w, 1, out) for m, w in train_modes),
+        ("eval", "loader", 1, stored),
+    ]
     if gop > 1:
-        runs += [(("eval", "loader"), 4), *((m, 4) for m in train_modes)]
-    for (name, where), group in runs:
+        runs += [("eval", "loader", 4, out), *((m, w, 4, out) for m, w in train_modes)]
+    for name, where, group, (h, w) in runs:
         cfg = LoaderConfig(
-            action_horizon=args.horizon, train=name != "eval", normalization="quantile", augment_in=where
+            action_horizon=args.horizon,
+            train=name != "eval",
+            normalization="quantile",
+            augment_in=where,
+            image_height=h,
+            image_width=w,
         )
         fast = MixtureDataset.from_paths([root], cfg)
         idx = fast.sampler(seed=1, samples_per_epoch=args.samples, group=group).indices(args.samples)
         naive = NaiveDataset(fast.recipe, cfg)
         mode = f"{name} group={group}"
-        f_rate, n_rate, growth = compare(fast, naive, idx)
-        results[mode] = (f_rate, n_rate)
+        f_rate, n_rate, ratio, growth = compare(fast, naive, idx)
+        results[mode if (h, w) == out else f"{mode} {h}x{w}"] = (f_rate, n_rate, ratio)
         side = " (loader side)" if where == "batch" else ""
         print(
-            f"{mode:>21}: innon {f_rate:7.1f} samples/s   naive {n_rate:7.1f} samples/s   "
-            f"ratio {f_rate / n_rate:5.2f}x{side}   RSS growth over the run {growth:+.1f} MB"
+            f"{mode:>21} {h}x{w}: innon {f_rate:7.1f} samples/s   naive {n_rate:7.1f} samples/s   "
+            f"ratio {ratio:5.2f}x{side}   RSS growth over the run {growth:+.1f} MB"
         )
         st = fast.decoder.stats
         print(
@@ -271,6 +291,11 @@ def main() -> None:
                 f"augmentation, {both / naive_both:4.2f}x naive + the same batched augmentation"
             )
     print(f"peak RSS {_rss_mb():.0f} MB (whole process, dataset arrays and both loaders included)")
+    ev, ev_stored = results["eval group=1"], results[f"eval group=1 {stored[0]}x{stored[1]}"]
+    print(
+        f"innon / naive, evaluation image work: {ev[2]:.2f}x at 224x224, "
+        f"{ev_stored[2]:.2f}x at the stored {stored[0]}x{stored[1]}"
+    )
     print(f"goal: >= 3x naive and >= 100 samples/s per core; H={args.horizon}, 224x224 output, 1 thread")
     if tmp is not None:
         tmp.cleanup()

@@ -100,9 +100,10 @@ def image_to_model(img, out_h: int, out_w: int):
     # padding bands are filled: no pass over the whole canvas
     out = torch.empty((x.shape[0], 3, out_h, out_w), dtype=torch.float32)
     top, left = (out_h - rh) // 2, (out_w - rw) // 2
-    if (rh, rw) != (out_h, out_w):
+    if rh < out_h:
         out[:, :, :top] = -1.0
         out[:, :, top + rh :] = -1.0
+    if rw < out_w:
         out[:, :, top : top + rh, :left] = -1.0
         out[:, :, top : top + rh, left + rw :] = -1.0
     content = out[:, :, top : top + rh, left : left + rw]
