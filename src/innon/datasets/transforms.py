@@ -1,8 +1,9 @@
 """Image transforms for training and evaluation, in plain torch (torchvision does not work here).
 
 - Evaluation: ``innon.space.images.image_to_model``, the project's one resize-with-pad (keep the
-  aspect ratio, bilinear with antialiasing, black padding centred, as openpi's ``resize_with_pad``,
-  in [-1, 1]); the policy server and the model call the same function.
+  aspect ratio, antialiased bilinear in 8 bits, black padding centred, as openpi's
+  ``resize_with_pad``, in [-1, 1]); the policy server calls the same function (bit-identical
+  inputs), the model's own float resize agrees within one 8-bit level.
 - Training adds pi0's augmentation (openpi ``_transforms``/``augmax``): random crop to 95 % and
   resize back, rotation by up to ±5°, for non-wrist cameras; colour jitter (brightness 0.3,
   contrast 0.4, saturation 0.5) for every camera. Crop, rotation, resize and padding are ONE
@@ -159,7 +160,7 @@ class ImageTransform:
         return x.sub_(1.0)
 
     def _evaluate(self, img) -> torch.Tensor:
-        # the server and the model preprocess with this same function: bit-identical inputs
+        # the server preprocesses with this same function: bit-identical inputs
         return image_to_model(img, self.out_h, self.out_w)
 
 

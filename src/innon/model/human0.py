@@ -28,7 +28,7 @@ from transformers import GemmaConfig, GemmaModel, SiglipVisionConfig, SiglipVisi
 from transformers.models.gemma.modeling_gemma import apply_rotary_pos_emb, repeat_kv
 
 from innon.space import keys as K
-from innon.space.images import resize_with_pad  # the loader's and the server's, too
+from innon.space.images import resize_with_pad  # within one 8-bit level of the loader's and the server's
 
 from .config import Human0Config
 from .discriminator import EmbodimentDiscriminator, embodiment_loss, grad_reverse, grl_coefficient

@@ -98,8 +98,8 @@ class Human0Predictor:
                 frames.append(torch.full((3, s, s), -1.0))
                 present.append(False)
                 continue
-            # on the CPU, with the loader's own function: the model sees what it was trained on,
-            # bit for bit (a GPU resize would differ in the last bits)
+            # with the loader's own function (8-bit resize, on the CPU): the model sees what it was
+            # trained on, bit for bit
             frames.append(image_to_model(img, s, s))
             present.append(True)
         key = self.stats_embodiment(embodiment)
