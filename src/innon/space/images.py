@@ -71,8 +71,8 @@ def image_to_model(img, out_h: int, out_w: int):
     Pillow's ``BILINEAR`` as in openpi's ``resize_with_pad``), then scaled (``x * 2/255 - 1``, exact at 0 and
     255) into the centre of a black (-1) canvas; a frame already of the output size is only
     scaled. It runs on the CPU whatever the input's device (the result goes back there), so the
-    bits do not depend on where it runs. Cost for 240x320 -> 224x224, one thread: ~0.25 ms (the
-    float path, scaling then :func:`resize_with_pad`, was ~1.3-1.9 ms).
+    bits do not depend on where it runs. Cost for 240x320 -> 224x224, one thread: 0.25-0.35 ms (the
+    float path, scaling then :func:`resize_with_pad`, was 1.9-2.0 ms, measured the same way).
     """
     import torch
     import torch.nn.functional as F
