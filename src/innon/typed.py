@@ -60,34 +60,26 @@ def convert(
 def leaf_fields(cls: type, prefix: str = "", exclude: Iterable[str] = ()) -> dict[str, Any]:
     """Every dotted key of ``cls`` that holds a value, with its type (nested dataclasses flattened
     to any depth). ``exclude``: dotted keys (or whole sub-configs) left out."""
-    exclude = set(exclude)
-    out: dict[str, Any] = {}
-    hints = typing.get_type_hints(cls)
-    for f in dataclasses.fields(cls):
-        key, tp = prefix + f.name, hints[f.name]
-        if key in exclude:
-            continue
-        if isinstance(tp, type) and dataclasses.is_dataclass(tp):
-            out.update(leaf_fields(tp, key + ".", exclude))
-        else:
-            out[key] = tp
-    return out
+    return {k: tp for k, tp, sub in _fields(cls, prefix, set(exclude)) if not sub}
 
 
 def named_fields(cls: type, prefix: str = "", exclude: Iterable[str] = ()) -> dict[str, Any]:
     """Every dotted key of ``cls`` whose whole sub-config can be given by a registry name (its
     dataclass has ``from_name``), with that dataclass (``{"model": Human0Config}``)."""
-    exclude = set(exclude)
-    out: dict[str, Any] = {}
+    return {k: tp for k, tp, sub in _fields(cls, prefix, set(exclude)) if sub and hasattr(tp, "from_name")}
+
+
+def _fields(cls: type, prefix: str, exclude: set[str]) -> Iterable[tuple[str, Any, bool]]:
+    """(dotted key, type, is a sub-config) of every field of ``cls`` at any depth, outside ``exclude``."""
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         key, tp = prefix + f.name, hints[f.name]
-        if key in exclude or not (isinstance(tp, type) and dataclasses.is_dataclass(tp)):
+        if key in exclude:
             continue
-        if hasattr(tp, "from_name"):
-            out[key] = tp
-        out.update(named_fields(tp, key + ".", exclude))
-    return out
+        sub = isinstance(tp, type) and dataclasses.is_dataclass(tp)
+        yield key, tp, sub
+        if sub:
+            yield from _fields(tp, key + ".", exclude)
 
 
 def override(

@@ -48,12 +48,8 @@ def test_ray_redoes_the_episode_of_a_killed_worker(ray_cluster, src_long, refere
     from innon.datasets.engines import RayEngine
 
     out = tmp_path / "out"
-    killer = Killer(out)
-    killer.start()
-    try:
+    with Killer(out) as killer:
         s = convert_dataset("egodex", src_long, out, engine=RayEngine(), progress=False)
-    finally:
-        killer.done.set()
     assert len(killer.killed) == 1, killer.killed
     assert s["converted"] == 4 and s["skipped"] == [] and s["finalized"]
     assert leftovers(out) == []
@@ -65,12 +61,8 @@ def test_ray_reports_an_episode_whose_worker_is_lost_twice(ray_cluster, src_long
     from innon.datasets.engines import RayEngine
 
     out = tmp_path / "out"
-    killer = Killer(out, slot=1)
-    killer.start()
-    try:
+    with Killer(out, slot=1) as killer:
         s = convert_dataset("egodex", src_long, out, engine=RayEngine(), progress=False)
-    finally:
-        killer.done.set()
     assert len(killer.killed) == 2, killer.killed
     (skip,) = s["skipped"]
     assert (
@@ -99,12 +91,8 @@ def test_submitit_local_array_resubmits_a_killed_job(src_long, reference, tmp_pa
     out = tmp_path / "out"
     spec = SlurmSpec(folder=str(tmp_path / "logs"), cluster="local", time_min=10, poll_s=0.2)
     lines: list[str] = []
-    killer = Killer(out)
-    killer.start()
-    try:
+    with Killer(out) as killer:
         s = convert_slurm("egodex", src_long, out, jobs=2, spec=spec, progress=False, log=lines.append)
-    finally:
-        killer.done.set()
     assert len(killer.killed) == 1, killer.killed
     assert s["failed"] == [] and s["finalized"], (s, lines)
     assert s["episodes"] == 4 and s["converted"] == 4 and s["skipped"] == []

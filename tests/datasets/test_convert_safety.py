@@ -205,6 +205,13 @@ class Killer(threading.Thread):
         self.killed: list[int] = []
         self.done = threading.Event()
 
+    def __enter__(self) -> Killer:
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.done.set()
+
     def run(self) -> None:
         while not self.done.is_set():
             names = os.listdir(self.parts) if self.parts.is_dir() else []
@@ -227,10 +234,8 @@ class Killer(threading.Thread):
 @pytest.mark.timeout(240)
 def test_a_killed_worker_is_retried_and_the_run_ends(src_long, tmp_path):
     out = tmp_path / "out"
-    killer = Killer(out)
-    killer.start()
-    r = cli(["convert", "egodex", src_long, out, "--workers", "2", "--no-progress"])
-    killer.done.set()
+    with Killer(out) as killer:
+        r = cli(["convert", "egodex", src_long, out, "--workers", "2", "--no-progress"])
     assert len(killer.killed) == 1, (killer.killed, r.stdout, r.stderr)
     assert r.returncode == 0, r.stderr
     assert "4 of 4 episodes converted" in r.stdout and "dataset assembled" in r.stdout
@@ -243,10 +248,8 @@ def test_a_killed_worker_is_retried_and_the_run_ends(src_long, tmp_path):
 @pytest.mark.timeout(240)
 def test_an_episode_whose_worker_dies_twice_is_reported(src_long, tmp_path):
     out = tmp_path / "out"
-    killer = Killer(out, slot=1)
-    killer.start()
-    r = cli(["convert", "egodex", src_long, out, "--workers", "2", "--no-progress"])
-    killer.done.set()
+    with Killer(out, slot=1) as killer:
+        r = cli(["convert", "egodex", src_long, out, "--workers", "2", "--no-progress"])
     assert len(killer.killed) == 2, (killer.killed, r.stdout, r.stderr)
     assert r.returncode == 0, r.stderr
     report = json.loads((out / SUMMARY_FILE).read_text())

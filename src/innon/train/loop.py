@@ -485,6 +485,7 @@ def _build(
     """The run's recipe, model and data: the model and data the recipe names unless given (same
     initial weights on every rank), the discriminator switched off when the data hold no human."""
     from .build import build_data, build_model, mixture_for, mixture_has_human, mixture_tasks, prepare_model
+    from .recipes import without_discriminator
 
     mix = mixture_for(recipe.data) if data is None else None
     if mix is not None and recipe.model.discriminator.enabled and not mixture_has_human(mix):
@@ -494,8 +495,7 @@ def _build(
                 f"train {recipe.label}: the data ({mix.name}) hold no human episodes: "
                 "model.discriminator.enabled switched off"
             )
-        off = dataclasses.replace(recipe.model.discriminator, enabled=False)
-        recipe = recipe.replace(model=recipe.model.replace(discriminator=off))
+        recipe = recipe.replace(model=without_discriminator(recipe.model))
     # same initial weights on every rank
     torch.manual_seed(recipe.seed)
     np.random.seed(recipe.seed)

@@ -11,6 +11,7 @@ through :mod:`innon.typed`.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -162,12 +163,8 @@ class TrainRecipe:
     def from_dict(cls, d: dict[str, Any], where: str = "recipe") -> TrainRecipe:
         """The inverse of :meth:`to_dict` (``innon.typed.build``): typed, nested to any depth;
         unknown keys are errors with a suggestion."""
-        try:
+        with _config_rules_as_recipe_errors(f"{where}: "):
             return typed.build(cls, d, where, error=RecipeError, sep=": ")
-        except ValueError as e:  # a model config's own consistency check (__post_init__)
-            if isinstance(e, RecipeError):
-                raise
-            raise RecipeError(f"{where}: {e}") from None
 
     @property
     def label(self) -> str:
@@ -292,8 +289,20 @@ def _check_values(recipe: TrainRecipe) -> None:
 _PI0_BASE = Weights("pi0", "checkpoints/pi0_base")
 
 
-def _without_discriminator(cfg: Human0Config) -> Human0Config:
+def without_discriminator(cfg: Human0Config) -> Human0Config:
+    """``cfg`` with its embodiment discriminator switched off (the rest of its settings kept)."""
     return cfg.replace(discriminator=dataclasses.replace(cfg.discriminator, enabled=False))
+
+
+@contextlib.contextmanager
+def _config_rules_as_recipe_errors(prefix: str, suffix: str = ""):
+    """A model config's own consistency rules (its ``__post_init__`` ValueErrors) as RecipeErrors."""
+    try:
+        yield
+    except RecipeError:
+        raise
+    except ValueError as e:
+        raise RecipeError(f"{prefix}{e}{suffix}") from None
 
 
 def _pi0_at_unified_width(name: str) -> Human0Config:
@@ -328,7 +337,7 @@ _PRE = TrainRecipe(
     hardware="8x H200 (torchrun --nproc-per-node 8)",
     save_every=5000,
 )
-_NO_DISC = _without_discriminator(_PRE.model)
+_NO_DISC = without_discriminator(_PRE.model)
 _register(_PRE)
 # The ablations run as the paper does, in BOTH stages: "w/o human" never sees human data (so it
 # has no discriminator: nothing to tell apart), and the vanilla model of the probe figure has no
@@ -366,7 +375,7 @@ _register(
     _POST.replace(
         name="posttrain-no-human",
         description="ablation (w/o human), stage 2: robot data only, from pretrain-no-human, no discriminator",
-        model=_without_discriminator(_POST.model),
+        model=without_discriminator(_POST.model),
         weights=Weights("checkpoint", "runs/pretrain-no-human"),
         data=DataSpec(mixture="posttrain_ontask", root="data", human_fraction=0.0),
     )
@@ -375,7 +384,7 @@ _register(
     _POST.replace(
         name="posttrain-no-discriminator",
         description="ablation (vanilla), stage 2: no discriminator, from pretrain-no-discriminator",
-        model=_without_discriminator(_POST.model),
+        model=without_discriminator(_POST.model),
         weights=Weights("checkpoint", "runs/pretrain-no-discriminator"),
     )
 )
@@ -429,14 +438,14 @@ _register(
     _EVAL.replace(
         name="eval-quick-no-disc",
         description="evaluation, quick preset: human + robot data, no discriminator",
-        model=_without_discriminator(_EVAL.model),
+        model=without_discriminator(_EVAL.model),
     )
 )
 _register(
     _EVAL.replace(
         name="eval-quick-no-human",
         description="evaluation, quick preset: robot data only, no discriminator",
-        model=_without_discriminator(_EVAL.model),
+        model=without_discriminator(_EVAL.model),
         data=dataclasses.replace(_EVAL.data, human_fraction=0.0),
     )
 )
@@ -541,12 +550,8 @@ def apply_overrides(recipe: TrainRecipe, overrides: typing.Mapping[str, Any]) ->
         )
         for k, v in overrides.items()
     }
-    try:
+    with _config_rules_as_recipe_errors(f"recipe {recipe.name}: ", f" (overrides {', '.join(values)})"):
         return typed.replace(recipe, values)
-    except ValueError as e:  # a model config's own consistency check (__post_init__)
-        if isinstance(e, RecipeError):
-            raise
-        raise RecipeError(f"recipe {recipe.name}: {e} (overrides {', '.join(values)})") from None
 
 
 def resolve(name: str, tokens: typing.Sequence[str] = ()) -> TrainRecipe:
