@@ -264,6 +264,8 @@ def main() -> None:
             augment_in=where,
             image_height=h,
             image_width=w,
+            # the recipes' loader: uint8 canvases (the device scales them) unless it augments per sample
+            image_dtype="float32" if (name, where) == ("train", "loader") else "uint8",
         )
         fast = MixtureDataset.from_paths([root], cfg)
         idx = fast.sampler(seed=1, samples_per_epoch=args.samples, group=group).indices(args.samples)

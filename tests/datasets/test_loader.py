@@ -122,6 +122,26 @@ def test_augmentation_deferred_to_the_batch_leaves_the_evaluation_images(data):
         MixtureDataset(_recipe(data), dataclasses.replace(cfg, augment_in="gpu"))
 
 
+def test_uint8_images_are_the_float_ones_before_their_scaling(data):
+    # what the recipes hand the device: the canvas the model scales there, bit for bit the float
+    # images (evaluation and batch-augmentation modes), padding 0 (-> -1)
+    from innon.space.images import canvas_to_model
+
+    ev = MixtureDataset(_recipe(data), EVAL)
+    for cfg in (EVAL, LoaderConfig(action_horizon=8, train=True, normalization="none", augment_in="batch")):
+        u8 = MixtureDataset(_recipe(data), dataclasses.replace(cfg, image_dtype="uint8"))
+        for index in (0, 11, 16, 25):
+            img = u8[index]["observation.images.head"]
+            assert img.shape == (3, 224, 224) and img.dtype == torch.uint8
+            assert torch.equal(canvas_to_model(img), ev[index]["observation.images.head"])
+            assert int(img[:, :20].max()) == 0
+    per_sample = LoaderConfig(action_horizon=4, train=True, image_dtype="uint8")
+    with pytest.raises(LoaderError, match="image_dtype 'uint8' needs the images unaugmented"):
+        MixtureDataset(_recipe(data), per_sample)
+    with pytest.raises(LoaderError, match="image_dtype 'float16'"):
+        MixtureDataset(_recipe(data), dataclasses.replace(EVAL, image_dtype="float16"))
+
+
 def test_normalised_outputs_use_merged_per_embodiment_stats(data):
     cfg = LoaderConfig(action_horizon=4, train=False, normalization="zscore")
     ds = MixtureDataset(_recipe(data), cfg)

@@ -16,7 +16,7 @@ from innon.datasets.transforms import (
     color_jitter,
     draw_augment_params,
 )
-from innon.space.images import fit_size, image_to_model, resize_with_pad
+from innon.space.images import canvas_to_model, fit_size, image_to_canvas, image_to_model, resize_with_pad
 
 
 def _smooth(h=240, w=320):
@@ -41,6 +41,21 @@ def test_resize_with_pad_keeps_aspect_and_pads_with_black():
     same = image_to_model(_smooth(224, 224), 224, 224)
     torch.testing.assert_close(same, torch.as_tensor(_smooth(224, 224)).permute(2, 0, 1).float() / 127.5 - 1)
     assert fit_size(240, 320, 224, 224) == (168, 224) and fit_size(1, 2048, 32, 32) == (1, 32)
+
+
+def test_the_uint8_canvas_is_the_model_input_before_its_scaling():
+    rng = np.random.default_rng(1)
+    for shape in ((240, 320, 3), (300, 100, 3), (2, 224, 224, 3)):
+        img = rng.integers(0, 256, shape, dtype=np.uint8)
+        c = image_to_canvas(img, 224, 224)
+        assert c.dtype == torch.uint8 and c.shape == (*shape[:-3], 3, 224, 224)
+        assert torch.equal(canvas_to_model(c), image_to_model(img, 224, 224))
+    c = image_to_canvas(np.full((240, 320, 3), 255, np.uint8), 224, 224)
+    assert int(c[:, :28].max()) == 0 and int(c[:, 196:].max()) == 0 and int(c[:, 28:196].min()) == 255
+    x = canvas_to_model(c)
+    assert x[0, 0, 0].item() == -1.0 and x[0, 100, 0].item() == 1.0  # exact at both ends
+    assert canvas_to_model(x) is x  # float images pass through
+    assert canvas_to_model(c, torch.bfloat16).dtype == torch.bfloat16
 
 
 def test_resize_is_antialiased_and_the_same_for_single_frames_batches_and_tensors():
@@ -198,6 +213,14 @@ def test_batched_augmentation_is_seeded_and_shape_range_dtype_preserving():
     torch.testing.assert_close(augment_batch(x, torch.Generator(), off), x, atol=1e-4, rtol=0)
     with pytest.raises(ValueError, match="parameters"):
         augment_batch(x, params=draw_augment_params((2, 2)))
+
+
+def test_batched_augmentation_of_uint8_canvases_is_that_of_their_float_images():
+    u8 = torch.from_numpy(np.random.default_rng(0).integers(0, 256, (2, 2, 3, 32, 32), dtype=np.uint8))
+    a = augment_batch(u8, torch.Generator().manual_seed(0))
+    b = augment_batch(canvas_to_model(u8), torch.Generator().manual_seed(0))
+    assert a.dtype == torch.float32
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
 
 
 def test_per_sample_seeding_does_not_depend_on_the_batch():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -117,6 +118,20 @@ def test_masked_camera_and_tokens_do_not_matter(tiny, batch):
 def test_images_of_other_sizes_are_resized_with_padding(tiny, batch):
     b = dict(batch, images=torch.rand(3, 2, 3, 24, 40) * 2 - 1)
     assert tiny.sample_actions(b, num_steps=1).shape == (3, tiny.cfg.action_horizon, 59)
+
+
+@torch.no_grad()
+def test_uint8_canvases_are_scaled_on_the_device_as_the_loaders_float_images(tiny, batch):
+    from innon.space.images import canvas_to_model
+
+    u8 = torch.from_numpy(
+        np.random.default_rng(0).integers(0, 256, tuple(batch["images"].shape), dtype=np.uint8)
+    )
+    noise = torch.randn(3, tiny.cfg.action_horizon, 59)
+    a = tiny.sample_actions(dict(batch, images=u8), noise=noise, num_steps=2)
+    b = tiny.sample_actions(dict(batch, images=canvas_to_model(u8)), noise=noise, num_steps=2)
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert not torch.allclose(tiny.sample_actions(batch, noise=noise, num_steps=2), a, atol=1e-6)
 
 
 def test_masked_slots_and_padded_steps_contribute_nothing(tiny, batch):

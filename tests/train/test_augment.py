@@ -7,6 +7,7 @@ import inspect
 import pytest
 import torch
 
+from innon.space.images import canvas_to_model
 from innon.train import get_recipe, list_recipes, resolve
 from innon.train.build import build_data, build_model
 from innon.train.loop import augment_images, train
@@ -39,10 +40,12 @@ def test_a_training_step_augments_the_batch_it_trains_on(mixed_dataset, tmp_path
     assert data.augment is not None and data.dataset.batch_augment is not None
     ids = data.stream.take(4)
     batch = data.collate([data.dataset[i] for i in ids])
-    plain = batch["images"].clone()
+    # the loader hands the device uint8 canvases; the augmentation scales them first
+    assert batch["images"].dtype == torch.uint8
+    plain = canvas_to_model(batch["images"])
     augment_images(batch, data.augment, recipe.seed, 0, list(range(4)))
-    torch.testing.assert_close(seen[0], batch["images"])
-    assert (seen[0] - plain).abs().mean() > 0.01
+    torch.testing.assert_close(seen[0], batch["images"], rtol=0, atol=0)
+    assert seen[0].dtype == torch.float32 and (seen[0] - plain).abs().mean() > 0.01
     assert seen[0].min() >= -1 and seen[0].max() <= 1
     # evaluation data (train=False) are not augmented
     assert build_data(recipe, model, train=False).augment is None

@@ -277,6 +277,7 @@ def _open(model: nn.Module, data, normalizer):
         image_height=cfg.vision.image_size,
         image_width=cfg.vision.image_size,
         train=False,
+        image_dtype="uint8",  # the model scales them on its device
         normalization="quantile" if normalizer is None else normalizer.mode,
     )
     paths = _paths(data)

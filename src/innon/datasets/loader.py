@@ -6,7 +6,8 @@
 Each sample (a dict, collated by torch's default collate) holds:
 
 - ``observation.images.<cam>``: float32 (3, h, w) in [-1, 1] (resize-with-pad; pi0 augmentation
-  when ``config.train`` and ``config.augment_in == "loader"``), for every camera of the dataset
+  when ``config.train`` and ``config.augment_in == "loader"``), or with ``config.image_dtype``
+  "uint8" the uint8 canvas the model scales on its device, for every camera of the dataset
   (or ``config.image_keys``); with ``augment_in="batch"`` the images are the evaluation ones and
   ``augment_wrist`` (ncam,) bool says which cameras are wrist cameras, for
   ``transforms.augment_batch`` on the collated batch (``dataset.batch_augment`` is its config);
@@ -71,6 +72,11 @@ class LoaderConfig:
     # (``transforms.augment_batch`` on the training device, as openpi; the loader then does exactly
     # the evaluation image work)
     augment_in: Literal["loader", "batch"] = "loader"
+    # "uint8": images leave the loader as uint8 canvases (``innon.space.images.image_to_canvas``)
+    # and the model or the batch augmentation scales them on the device (bit-identical to
+    # "float32"; a quarter of the bytes through worker pipes and host-to-device copies, and no
+    # per-sample float pass); only without per-sample augmentation, whose output is float
+    image_dtype: Literal["float32", "uint8"] = "float32"
     normalization: Literal["quantile", "zscore", "none"] = "quantile"
     verify_videos: bool = True  # index every video at open (checks frame counts; needed for speed too)
     seed: int = 0  # augmentation seed (with the epoch and the sample index)
@@ -312,7 +318,22 @@ class MixtureDataset(torch.utils.data.Dataset):
         if config.augment_in not in ("loader", "batch"):
             raise LoaderError(f"LoaderConfig.augment_in {config.augment_in!r}: expected 'loader' or 'batch'")
         per_sample = config.train and config.augment_in == "loader"
-        self.transform = ImageTransform(config.image_height, config.image_width, per_sample, config.augment)
+        if config.image_dtype not in ("float32", "uint8"):
+            raise LoaderError(
+                f"LoaderConfig.image_dtype {config.image_dtype!r}: expected 'float32' or 'uint8'"
+            )
+        if per_sample and config.image_dtype == "uint8":
+            raise LoaderError(
+                "LoaderConfig.image_dtype 'uint8' needs the images unaugmented in the loader "
+                "(train=False or augment_in='batch'): per-sample augmentation outputs float"
+            )
+        self.transform = ImageTransform(
+            config.image_height,
+            config.image_width,
+            per_sample,
+            config.augment,
+            uint8=config.image_dtype == "uint8",
+        )
         self.wrist_cameras = tuple(is_wrist_camera(k) for k in self.image_keys)
         self.epoch = 0
         self._token_cache: dict[str, Mapping[str, Any]] = {}

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from innon.space.images import fit_size, image_to_model
+from innon.space.images import canvas_to_model, fit_size, image_to_canvas, image_to_model
 
 _GRAY_NP = np.array([0.299, 0.587, 0.114])
 _GRAY = torch.tensor(_GRAY_NP, dtype=torch.float32)
@@ -129,12 +129,19 @@ def _chw_float(img) -> torch.Tensor:
 
 @dataclass(frozen=True)
 class ImageTransform:
-    """Decoded uint8 frame -> model input float32 (3, out_h, out_w) in [-1, 1]."""
+    """Decoded uint8 frame -> model input float32 (3, out_h, out_w) in [-1, 1], or without
+    augmentation and with ``uint8``, its uint8 canvas (``innon.space.images.image_to_canvas``)
+    for the device to scale."""
 
     out_h: int = 224
     out_w: int = 224
     train: bool = False
     augment: AugmentConfig = AugmentConfig()
+    uint8: bool = False
+
+    def __post_init__(self):
+        if self.train and self.uint8:
+            raise ValueError("augmented images are float: uint8 output needs train=False")
 
     def __call__(self, img, rng: np.random.Generator | None = None, wrist: bool = False) -> torch.Tensor:
         if not self.train:
@@ -160,7 +167,9 @@ class ImageTransform:
         return x.sub_(1.0)
 
     def _evaluate(self, img) -> torch.Tensor:
-        # the server preprocesses with this same function: bit-identical inputs
+        # the server preprocesses with these same functions: bit-identical inputs
+        if self.uint8:
+            return image_to_canvas(img, self.out_h, self.out_w)
         return image_to_model(img, self.out_h, self.out_w)
 
 
@@ -241,7 +250,8 @@ def augment_batch(
     """pi0's training augmentation of a whole batch: one ``grid_sample`` + one colour matrix.
 
     ``images``: (B, 3, H, W) or (B, ncam, 3, H, W) in [-1, 1], already resize-with-pad'ed (the
-    loader's evaluation output), any device and floating dtype. ``wrist``: bool, broadcastable
+    loader's evaluation output), any device and floating dtype, or its uint8 canvases (scaled
+    first, as the model would: the result is then float32). ``wrist``: bool, broadcastable
     to the leading (B[, ncam]) shape (e.g. (ncam,) or (B, ncam)); those images get no
     crop/rotation unless ``cfg.geometric_for_wrist``. ``params`` (from :func:`draw_augment_params`
     or :func:`augment_params_for`) or else fresh draws from ``generator``.
@@ -259,6 +269,7 @@ def augment_batch(
         params = draw_augment_params(lead, cfg, generator)
     if params.shape != lead:
         raise ValueError(f"augmentation parameters for {params.shape} images, the batch has {lead}")
+    images = canvas_to_model(images)
     dev, dt = images.device, images.dtype
     work = dt if dt in (torch.float32, torch.float64) else torch.float32
     n = math.prod(lead)

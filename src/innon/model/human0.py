@@ -28,7 +28,7 @@ from transformers import GemmaConfig, GemmaModel, SiglipVisionConfig, SiglipVisi
 from transformers.models.gemma.modeling_gemma import apply_rotary_pos_emb, repeat_kv
 
 from innon.space import keys as K
-from innon.space.images import resize_with_pad  # within one 8-bit level of the loader's and the server's
+from innon.space.images import canvas_to_model, resize_with_pad  # within one 8-bit level of the loader's
 
 from .config import Human0Config
 from .discriminator import EmbodimentDiscriminator, embodiment_loss, grad_reverse, grl_coefficient
@@ -293,12 +293,13 @@ class Human0(nn.Module):
 
     # ------------------------------------------------------------------ embeddings
     def embed_images(self, images: torch.Tensor) -> torch.Tensor:
-        """(B, N, 3, H, W) in [-1, 1] -> projected SigLIP tokens (B, N * T, backbone width)."""
+        """(B, N, 3, H, W) in [-1, 1] (or the loader's uint8 canvases, scaled here on the device)
+        -> projected SigLIP tokens (B, N * T, backbone width)."""
         if images.ndim != 5 or images.shape[2] != 3:
             raise ValueError(f"images: expected (B, ncam, 3, H, W), got {tuple(images.shape)}")
         bsz, ncam = images.shape[:2]
         s = self.cfg.vision.image_size
-        flat = resize_with_pad(images.flatten(0, 1).to(self.vision_proj.weight.dtype), s, s)
+        flat = resize_with_pad(canvas_to_model(images.flatten(0, 1), self.vision_proj.weight.dtype), s, s)
         feats = self.vision_tower(pixel_values=flat).last_hidden_state
         tokens = self.vision_proj(feats)
         return tokens.reshape(bsz, ncam * tokens.shape[1], tokens.shape[2])

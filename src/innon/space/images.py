@@ -64,15 +64,15 @@ def resize_with_pad(images, out_h: int, out_w: int):
     return x.reshape(*lead, 3, out_h, out_w)
 
 
-def image_to_model(img, out_h: int, out_w: int):
-    """uint8 (H, W, 3) or (N, H, W, 3) frame(s), numpy or torch -> float32 (.., 3, out_h, out_w) in [-1, 1].
+def image_to_canvas(img, out_h: int, out_w: int):
+    """uint8 (H, W, 3) or (N, H, W, 3) frame(s), numpy or torch -> uint8 (.., 3, out_h, out_w) canvas.
 
-    The content is resized in 8 bits (torch's uint8 antialiased bilinear kernel, the filter of
-    Pillow's ``BILINEAR`` as in openpi's ``resize_with_pad``), then scaled (``x * 2/255 - 1``, exact at 0 and
-    255) into the centre of a black (-1) canvas; a frame already of the output size is only
-    scaled. It runs on the CPU whatever the input's device (the result goes back there), so the
-    bits do not depend on where it runs. Cost for 240x320 -> 224x224, one thread: 0.25-0.35 ms (the
-    float path, scaling then :func:`resize_with_pad`, was 1.9-2.0 ms, measured the same way).
+    The model input before its scaling to [-1, 1] (:func:`canvas_to_model`): the content resized
+    in 8 bits (torch's uint8 antialiased bilinear kernel, the filter of Pillow's ``BILINEAR`` as in
+    openpi's ``resize_with_pad``) in the centre of a black (0) canvas; a frame already of the
+    output size is only transposed. The training loader hands these to the device (a quarter of
+    the float bytes) and the model scales them there. It runs on the CPU whatever the input's
+    device (the result goes back there), so the bits do not depend on where it runs.
     """
     import torch
     import torch.nn.functional as F
@@ -96,17 +96,39 @@ def image_to_model(img, out_h: int, out_w: int):
     rh, rw = fit_size(h, w, out_h, out_w)
     if (rh, rw) != (h, w):
         x = F.interpolate(x, size=(rh, rw), mode="bilinear", antialias=True, align_corners=False)
-    # the content is converted, scaled and shifted in place inside the canvas, and only the
-    # padding bands are filled: no pass over the whole canvas
-    out = torch.empty((x.shape[0], 3, out_h, out_w), dtype=torch.float32)
+    out = torch.empty((x.shape[0], 3, out_h, out_w), dtype=torch.uint8)
     top, left = (out_h - rh) // 2, (out_w - rw) // 2
+    # only the padding bands are filled: no extra pass over the whole canvas
     if rh < out_h:
-        out[:, :, :top] = -1.0
-        out[:, :, top + rh :] = -1.0
+        out[:, :, :top] = 0
+        out[:, :, top + rh :] = 0
     if rw < out_w:
-        out[:, :, top : top + rh, :left] = -1.0
-        out[:, :, top : top + rh, left + rw :] = -1.0
-    content = out[:, :, top : top + rh, left : left + rw]
-    content.copy_(x).mul_(2.0 / 255.0).sub_(1.0)
+        out[:, :, top : top + rh, :left] = 0
+        out[:, :, top : top + rh, left + rw :] = 0
+    out[:, :, top : top + rh, left : left + rw] = x
     out = out.reshape(*lead, 3, out_h, out_w)
     return out if device is None or device.type == "cpu" else out.to(device)
+
+
+def canvas_to_model(x, dtype=None):
+    """uint8 canvas(es) (.., 3, H, W), any device -> model input in [-1, 1] (``x * 2/255 - 1``,
+    exact at 0 and 255), in float32 then ``dtype``; float images are returned as they are.
+
+    The same float32 operations on every device, so the loader's float images and the device's
+    scaling of its uint8 ones are bit-identical.
+    """
+    import torch
+
+    if x.dtype == torch.uint8:
+        x = x.to(torch.float32).mul_(2.0 / 255.0).sub_(1.0)
+    return x if dtype is None else x.to(dtype)
+
+
+def image_to_model(img, out_h: int, out_w: int):
+    """uint8 (H, W, 3) or (N, H, W, 3) frame(s), numpy or torch -> float32 (.., 3, out_h, out_w) in [-1, 1].
+
+    :func:`image_to_canvas` then :func:`canvas_to_model`. Cost for 240x320 -> 224x224, one thread:
+    0.25-0.35 ms (the float path, scaling then :func:`resize_with_pad`, was 1.9-2.0 ms, measured
+    the same way).
+    """
+    return canvas_to_model(image_to_canvas(img, out_h, out_w))

@@ -241,6 +241,11 @@ def open_dataset(recipe: TrainRecipe, model_cfg, *, train: bool = True, mixture=
         image_width=model_cfg.vision.image_size,
         train=recipe.data.augment and train,
         augment_in=recipe.data.augment_in,
+        # the device scales uint8 images (bit-identical, a quarter of the bytes) unless the
+        # loader augments them per sample (float)
+        image_dtype="float32"
+        if recipe.data.augment and train and recipe.data.augment_in == "loader"
+        else "uint8",
         normalization=recipe.data.norm_mode,
         seed=recipe.seed,
     )
