@@ -5,7 +5,8 @@ A dataset written by innon (16 episodes x 150 frames, 240x320, the writer's defa
 process pinned to the same core), by:
 
 - ``innon``: `MixtureDataset` (indexed decoder, action chunk with padding flags and masks,
-  quantile normalisation, resize-with-pad to 224x224 in [-1, 1]);
+  quantile normalisation, resize-with-pad to 224x224, as the recipes load it: the uint8 canvas the
+  model scales to [-1, 1] on its device);
 - ``naive``: the same code, but every sample opens its video with PyAV and seeks
   (`benchmarks/loader.py`'s `NaiveDataset`);
 - ``lerobot``: LeRobot 0.6.1's own `LeRobotDataset` with ``delta_timestamps`` for the 50-step
@@ -15,7 +16,7 @@ process pinned to the same core), by:
 
 innon runs twice: its training output (224x224, the row that counts) and, for like with like
 with LeRobot (which returns the stored 240x320 frame in [0, 1] and no normalisation), at the
-stored size (``--same-output``'s row: 240x320, no resize). Prints the median samples/s of each
+stored size (``--same-output``'s row: 240x320, no resize, float32 as LeRobot's). Prints the median samples/s of each
 and the ratios. Run by hand (LeRobot is an outside reference, never a dependency):
 
     .venv/bin/python benchmarks/lerobot_loader.py [--lerobot-python /work/lerobot-venv/bin/python] [--samples 480] [--rounds 6]
@@ -113,7 +114,11 @@ def main() -> None:
     ready = json.loads(child.stdout.readline())
     loaders = {}
     for name, cfg in (
-        ("innon", LoaderConfig(action_horizon=HORIZON, train=False, normalization="quantile")),
+        # the recipes' loader: uint8 224x224 canvases the model scales on its device
+        (
+            "innon",
+            LoaderConfig(action_horizon=HORIZON, train=False, normalization="quantile", image_dtype="uint8"),
+        ),
         (
             "same-output",
             LoaderConfig(
@@ -121,7 +126,7 @@ def main() -> None:
                 train=False,
                 normalization="quantile",
                 image_height=240,
-                image_width=320,
+                image_width=320,  # float32 (3, 240, 320), as LeRobot's (in [-1, 1], not [0, 1])
             ),
         ),
     ):

@@ -1,10 +1,13 @@
 """Training-loader throughput: samples/s on one core at 240x320 with action chunks, vs a naive baseline.
 
 Writes a unified dataset with the real LeRobot v3 writer (default 16 episodes x 150 frames, the
-writer's default video encoding: all-intra GOP 1; ``--gop 4`` for the former default), then draws the same random sample indices (the mixture sampler's) through
+writer's default video encoding: all-intra GOP 1 with x264's fastdecode tuning; ``--gop 4`` and
+``--no-fast-decode`` for the former ones), then draws the same random sample indices (the
+mixture sampler's) through
 
 - ``innon``: ``MixtureDataset`` (packet-indexed shared decoder, chunks, normalisation, resize-with-pad
-  to 224x224, pi0 augmentation in training mode);
+  to 224x224, pi0 augmentation in training mode; the recipes' uint8 images where it does not
+  augment per sample);
 - ``naive``: the same dataset code, but each sample opens its video with PyAV, seeks to the frame
   (nearest keyframe before it) and decodes forward, as per-sample decoders do;
 
@@ -15,7 +18,7 @@ the naive loader gets the same indices, so it reopens the file for each of them)
 in the same process, one thread, and prints samples/s (median over 12 alternating slices), the
 ratio (median of the slices' paired ratios), and the peak RSS (plus its growth over the
 timed run, to show memory stays bounded). Every mode runs at the model's 224x224 output (the row
-that counts: it includes the resize-with-pad, ``innon.space.images.image_to_model``, which both
+that counts: it includes the resize-with-pad, ``innon.space.images.image_to_canvas``, which both
 loaders share); evaluation runs once more at the stored 240x320 frame (no resize, what LeRobot's
 loader returns), for like with like.
 
@@ -28,8 +31,9 @@ draws included, one thread), and the combined figure (loader + CPU augmentation 
 against the naive loader with per-sample augmentation and against the naive loader plus the
 same batched augmentation. On a GPU the augmentation runs on the accelerator instead.
 
-    .venv/bin/python benchmarks/loader.py [--episodes 16] [--frames 150] [--samples 600] [--gop G] [--root DIR]
-    .venv/bin/python benchmarks/loader.py --gop-sweep 1,2,4,8   # size / quality / speed per GOP
+    .venv/bin/python benchmarks/loader.py [--episodes 16] [--frames 150] [--samples 600] [--gop G]
+        [--no-fast-decode] [--root DIR]
+    .venv/bin/python benchmarks/loader.py --gop-sweep 1,2,4,8 [--content VIDEO]  # size / quality / speed
 """
 
 from __future__ import annotations
@@ -49,6 +53,7 @@ from innon.datasets.loader import LoaderConfig, MixtureDataset
 from innon.datasets.transforms import augment_batch, augment_params_for
 from innon.datasets.video import DEFAULT_SPEC, VideoSpec
 from innon.space import layout
+from innon.space.images import fit_size
 
 
 def _rss_mb() -> float:
@@ -177,40 +182,58 @@ def batch_augment_cost(ds: MixtureDataset, indices: np.ndarray, batch: int = 32,
     return float(np.median(times[1:]))
 
 
-def gop_sweep(gops: list[int], crf: int = DEFAULT_SPEC.crf, reads: int = 300, rounds: int = 5) -> None:
-    """Per GOP: video bytes, PSNR against the source frames, and the cost of one random frame
-    (decoded and converted to the 168x224 content size) through the indexed decoder and through
-    open + seek + decode, on one 150-frame episode of the benchmark scene, at the writer's crf."""
+def source_frames(path: str) -> np.ndarray:
+    """The sweep's content: the benchmark scene, or the first 150 frames of a video (e.g. a
+    rendered episode of ``make demo``: ``demo_out/videos/human0/language_id_1000000.mp4``)."""
+    if not path:
+        return scene(150, 3)
+    from innon.datasets.video import read_all
+
+    return read_all(path)[:150]
+
+
+def gop_sweep(
+    gops: list[int], crf: int = DEFAULT_SPEC.crf, reads: int = 300, rounds: int = 5, content: str = ""
+) -> None:
+    """Per GOP, with and without x264's fastdecode tuning: video bytes, PSNR against the source
+    frames, and the cost of one random frame (decoded and converted to the 168x224 content size)
+    through the indexed decoder and through open + seek + decode, on one episode of the
+    benchmark scene (or ``content``'s frames), at the writer's crf."""
     from innon.datasets.decoding import FrameDecoder
     from innon.datasets.video import encode_video, read_all
 
-    frames = scene(150, 3)
+    frames = source_frames(content)
     idx = np.random.default_rng(0).integers(0, len(frames), reads)
+    h, w = fit_size(frames.shape[1], frames.shape[2], 224, 224)
     with tempfile.TemporaryDirectory() as tmp:
         rows = []
         for g in gops:
-            path = str(Path(tmp) / f"g{g}.mp4")
-            encode_video(path, frames, fps=30, spec=VideoSpec(gop=g, crf=crf))
-            err = read_all(path).astype(np.float64) - frames
-            psnr = 10 * np.log10(255**2 / np.mean(err**2))
-            rows.append((g, path, Path(path).stat().st_size / len(frames), psnr, FrameDecoder()))
-        times: dict[int, dict[str, list[float]]] = {g: {"indexed": [], "open+seek": []} for g in gops}
+            for fast in (True, False):
+                path = str(Path(tmp) / f"g{g}_{int(fast)}.mp4")
+                encode_video(path, frames, fps=30, spec=VideoSpec(gop=g, crf=crf, fast_decode=fast))
+                err = read_all(path).astype(np.float64) - frames
+                psnr = 10 * np.log10(255**2 / np.mean(err**2))
+                rows.append(((g, fast), path, Path(path).stat().st_size / len(frames), psnr, FrameDecoder()))
+        times: dict = {k: {"indexed": [], "open+seek": []} for k, *_ in rows}
         for _ in range(rounds):  # interleaved rounds: the shared machine's load drifts
-            for g, path, _, _, dec in rows:
+            for k, path, _, _, dec in rows:
                 t = time.perf_counter()
                 for i in idx:
-                    dec.frame(path, int(i), size=(168, 224))
-                times[g]["indexed"].append((time.perf_counter() - t) / reads)
+                    dec.frame(path, int(i), size=(h, w))
+                times[k]["indexed"].append((time.perf_counter() - t) / reads)
                 t = time.perf_counter()
                 for i in idx[: reads // 3]:
-                    naive_frame(path, int(i), (168, 224))
-                times[g]["open+seek"].append((time.perf_counter() - t) / (reads // 3))
-    print(f"GOP sweep (one episode, 150 frames, crf {crf}; ms per random frame, median of {rounds}):")
-    for g, _, size, psnr, _ in rows:
-        fast, naive = (float(np.median(times[g][k])) * 1e3 for k in ("indexed", "open+seek"))
+                    naive_frame(path, int(i), (h, w))
+                times[k]["open+seek"].append((time.perf_counter() - t) / (reads // 3))
+    what = content or "the benchmark scene"
+    print(
+        f"encoding sweep ({what}, {len(frames)} frames, crf {crf}; ms per random frame, median of {rounds}):"
+    )
+    for (g, fast), _, size, psnr, _ in rows:
+        fast_ms, naive_ms = (float(np.median(times[(g, fast)][k])) * 1e3 for k in ("indexed", "open+seek"))
         print(
-            f"  GOP {g:2d}: {size / 1e3:5.2f} kB/frame  PSNR {psnr:5.2f} dB  indexed decoder {fast:5.2f} ms  "
-            f"open+seek {naive:5.2f} ms"
+            f"  GOP {g:2d} fast_decode {int(fast)}: {size / 1e3:5.2f} kB/frame  PSNR {psnr:5.2f} dB  "
+            f"indexed decoder {fast_ms:5.2f} ms  open+seek {naive_ms:5.2f} ms"
         )
 
 
@@ -222,12 +245,22 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=50)
     ap.add_argument("--gop", type=int, default=DEFAULT_SPEC.gop, help="GOP of the written videos")
     ap.add_argument("--root", type=Path, default=None, help="dataset folder (written if absent)")
-    ap.add_argument("--gop-sweep", default="", help="e.g. 1,2,4,8: only compare GOPs (size, PSNR, speed)")
+    ap.add_argument(
+        "--no-fast-decode", action="store_true", help="write the videos without x264's fastdecode tuning"
+    )
+    ap.add_argument(
+        "--gop-sweep",
+        default="",
+        help="e.g. 1,2,4,8: only compare encodings (GOP x fast_decode: size, PSNR, speed)",
+    )
+    ap.add_argument(
+        "--content", default="", help="the sweep's frames from this video (default: the benchmark scene)"
+    )
     ap.add_argument("--crf", type=int, default=DEFAULT_SPEC.crf, help="x264 crf of the GOP sweep")
     args = ap.parse_args()
     torch.set_num_threads(1)  # per-core figures: one worker = one core
     if args.gop_sweep:
-        gop_sweep([int(g) for g in args.gop_sweep.split(",")], args.crf)
+        gop_sweep([int(g) for g in args.gop_sweep.split(",")], args.crf, content=args.content)
         return
     tmp = None
     root = args.root
@@ -235,12 +268,14 @@ def main() -> None:
         tmp = tempfile.TemporaryDirectory()
         root = Path(tmp.name) / "bench"
     t = time.perf_counter()
-    write(root, args.episodes, args.frames, VideoSpec(gop=args.gop))
+    write(root, args.episodes, args.frames, VideoSpec(gop=args.gop, fast_decode=not args.no_fast_decode))
     info = json.loads((root / "meta" / "info.json").read_text())
     gop = info["features"][HEAD_IMAGE]["info"]["video.g"]
+    fast = info["features"][HEAD_IMAGE]["info"].get("video.fast_decode", 0)
     mp4 = sum(p.stat().st_size for p in root.rglob("*.mp4"))
     print(
         f"dataset: {info['total_episodes']} episodes, {info['total_frames']} frames at 240x320, GOP {gop}, "
+        f"fast_decode {fast}, "
         f"{mp4 / info['total_frames'] / 1e3:.2f} kB/frame of video ({time.perf_counter() - t:.1f} s)"
     )
     results = {}

@@ -140,3 +140,19 @@ def test_default_encoding_is_all_intra(tmp_path):
     with VideoReader(p) as r:
         assert list(r.info.keyframes) == list(range(9))
         assert list(r.read([8, 0, 4])[:, 0, 0, 0]) == list(read_all(p)[[8, 0, 4], 0, 0, 0])
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_fast_decode_is_x264s_fastdecode_tuning_and_recorded(tmp_path, fast):
+    # the options x264 writes into its SEI say what the decoder will have to do
+    p = tmp_path / "v.mp4"
+    spec = VideoSpec(fast_decode=fast)
+    encode_video(p, moving_frames(9), spec=spec)
+    sei = p.read_bytes()
+    assert (b"cabac=0" in sei, b"deblock=0" in sei) == (fast, fast)
+    assert (b"cabac=1" in sei, b"deblock=1" in sei) == (not fast, not fast)
+    assert spec.info(48, 64, 30)["video.fast_decode"] == int(fast)
+    assert VideoSpec().fast_decode  # the writer's default
+    with VideoReader(p) as r:  # still all-intra, and random access still exact
+        assert list(r.info.keyframes) == list(range(9))
+        np.testing.assert_array_equal(r.read([5, 1])[:, ..., 0], read_all(p)[[5, 1], ..., 0])

@@ -4,7 +4,8 @@ Encoding: H.264 (libx264), yuv420p, a short fixed GOP (`VideoSpec.gop`) and no B
 frame costs at most `gop - 1` extra decoded frames. The default is GOP 1 (all-intra): training reads
 frames at random, and a random frame of a GOP-g video costs (g + 1) / 2 decoded frames on average;
 all-intra halves the decoding cost of the loader against GOP 4 for ~20 % more bytes at the same crf
-(measured in docs/PIPELINE.md, "Choosing the GOP"). One encoder thread by default: the converters
+(measured in docs/PIPELINE.md, "Choosing the GOP"), and x264's fastdecode tuning halves it again
+for ~10 % more bytes (`VideoSpec.fast_decode`, "Choosing the encoding"). One encoder thread by default: the converters
 scale with worker processes, and a fixed thread count keeps the bitstream deterministic across
 machines (x264's output depends on its thread count).
 
@@ -53,17 +54,25 @@ class VideoSpec:
     crf: int = 20
     preset: str = "veryfast"
     threads: int = 1
+    # x264's tune=fastdecode (LeRobot's `fast_decode`): CAVLC, no deblocking, no weighted
+    # prediction. A random frame decodes 2.1-2.6x faster for ~10 % more bytes and -0.2 dB on
+    # rendered content (docs/PIPELINE.md, "Choosing the encoding"); decoding is the loader's
+    # largest cost. False gives the former encoding.
+    fast_decode: bool = True
 
     def options(self) -> dict[str, str]:
         # bf=0: no B-frames, so decode order == display order and seeking never needs future frames.
         # Fixed GOP (no scene-cut keyframes) so every frame is at most gop-1 frames after a keyframe.
         params = f"keyint={self.gop}:min-keyint={self.gop}:scenecut=0:bframes=0"
-        return {
+        opts = {
             "crf": str(self.crf),
             "preset": self.preset,
             "threads": str(self.threads),
             "x264-params": params,
         }
+        if self.fast_decode and self.codec in ("libx264", "h264"):
+            opts["tune"] = "fastdecode"
+        return opts
 
     def info(self, height: int, width: int, fps: float) -> dict:
         """The `info` block LeRobot v3 writes for a video feature."""
@@ -78,7 +87,7 @@ class VideoSpec:
             "video.g": int(self.gop),
             "video.crf": int(self.crf),
             "video.preset": self.preset,
-            "video.fast_decode": 0,
+            "video.fast_decode": int(self.fast_decode),
             "video.video_backend": "pyav",
             "video.extra_options": {"bf": 0},
             "is_depth_map": False,

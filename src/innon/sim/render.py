@@ -79,7 +79,9 @@ def write_mp4(path: str | Path, frames: np.ndarray, fps: float = 30.0, crf: int 
     pad_h, pad_w = frames.shape[1] % 2, frames.shape[2] % 2
     if pad_h or pad_w:
         frames = np.pad(frames, ((0, 0), (0, pad_h), (0, pad_w), (0, 0)), mode="edge")
-    encode_video(path, frames, fps=fps, spec=VideoSpec(gop=max(int(round(fps)), 1), crf=crf, threads=0))
+    # videos to watch (played in order): a GOP of a second, and deblocking kept
+    spec = VideoSpec(gop=max(int(round(fps)), 1), crf=crf, threads=0, fast_decode=False)
+    encode_video(path, frames, fps=fps, spec=spec)
     return path
 
 
