@@ -4,8 +4,8 @@ Encoding: H.264 (libx264), yuv420p, a short fixed GOP (`VideoSpec.gop`) and no B
 frame costs at most `gop - 1` extra decoded frames. The default is GOP 1 (all-intra): training reads
 frames at random, and a random frame of a GOP-g video costs (g + 1) / 2 decoded frames on average;
 all-intra halves the decoding cost of the loader against GOP 4 for ~20 % more bytes at the same crf
-(measured in docs/PIPELINE.md, "Choosing the GOP"), and x264's fastdecode tuning halves it again
-for ~10 % more bytes (`VideoSpec.fast_decode`, "Choosing the encoding"). One encoder thread by default: the converters
+(measured in docs/PIPELINE.md, "Choosing the GOP"), and x264's fastdecode tuning makes a random frame
+1.7-1.8x cheaper again for 10-35 % more bytes (`VideoSpec.fast_decode`, "Choosing the encoding"). One encoder thread by default: the converters
 scale with worker processes, and a fixed thread count keeps the bitstream deterministic across
 machines (x264's output depends on its thread count).
 
@@ -55,7 +55,7 @@ class VideoSpec:
     preset: str = "veryfast"
     threads: int = 1
     # x264's tune=fastdecode (LeRobot's `fast_decode`): CAVLC, no deblocking, no weighted
-    # prediction. A random frame decodes 2.1-2.6x faster for ~10 % more bytes and -0.2 dB on
+    # prediction. A random frame decodes 1.7-1.8x faster for 10 % more bytes and -0.2 dB on
     # rendered content (docs/PIPELINE.md, "Choosing the encoding"); decoding is the loader's
     # largest cost. False gives the former encoding.
     fast_decode: bool = True
