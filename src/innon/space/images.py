@@ -3,12 +3,13 @@
 openpi's resize-with-pad: keep the aspect ratio, resize the content to fit (out_h, out_w) with
 antialiased bilinear filtering, pad centred with black (-1), values in [-1, 1].
 
-- :func:`image_to_model` (uint8 frames): the training loader (evaluation transform and
-  batch-augmentation mode), the policy server and the evaluation runtime (through the server)
-  all call it, so a frame gives them bit-identical model inputs. It resizes in 8 bits with
-  torch's uint8 kernel: the filter of Pillow's ``BILINEAR`` resize, openpi's own (the same values
-  but for rare ±1 roundings, ``tests/datasets/test_transforms.py``), 4-5x faster than the float
-  kernel.
+- :func:`image_to_model` (uint8 frames) is :func:`image_to_canvas` (the 8-bit resize-with-pad,
+  uint8) then :func:`canvas_to_model` (the scaling to [-1, 1]). The training loader (evaluation
+  transform and batch-augmentation mode: the canvas, scaled by the model on its device), the
+  policy server and the evaluation runtime (through the server) all go through them, so a frame
+  gives them bit-identical model inputs. It resizes in 8 bits with torch's uint8 kernel: the
+  filter of Pillow's ``BILINEAR`` resize, openpi's own (the same values but for rare ±1
+  roundings, ``tests/datasets/test_transforms.py``), 4-5x faster than the float kernel.
 - :func:`resize_with_pad` (float images, any device): the model's own resize, for images handed
   to it at another size (the loader and the server never do). Against :func:`image_to_model` of
   the same frame it differs only by the 8-bit rounding of the latter: at most one level (2/255).
@@ -114,8 +115,8 @@ def canvas_to_model(x, dtype=None):
     """uint8 canvas(es) (.., 3, H, W), any device -> model input in [-1, 1] (``x * 2/255 - 1``,
     exact at 0 and 255), in float32 then ``dtype``; float images are returned as they are.
 
-    The same float32 operations on every device, so the loader's float images and the device's
-    scaling of its uint8 ones are bit-identical.
+    Two separate float32 operations (two kernels: no fused multiply-add), each exactly rounded,
+    so the loader's float images and the device's scaling of its uint8 ones are bit-identical.
     """
     import torch
 
