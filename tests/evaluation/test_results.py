@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -136,3 +137,7 @@ def test_cells_the_safety_filter_shaped_are_flagged():
     shaped = [trial("pi0", "language", "ood", k, False, clip=0.9) for k in range(3)]
     notes = filter_warnings(calm + shaped)
     assert len(notes) == 1 and "pi0 language/ood" in notes[0] and "90%" in notes[0]
+    assert "velocity limits" in notes[0]  # 3 velocity clips per trial against 1 limit clip
+    at_limits = [dataclasses.replace(t, safety={"velocity_clipped": 1, "limit_clipped": 40}) for t in shaped]
+    (note,) = filter_warnings(at_limits)
+    assert "mostly joint-limit clips" in note and "velocity and jump clips: 3" in note

@@ -28,7 +28,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -370,12 +370,25 @@ FILTER_WARNING = 0.3
 def filter_warnings(trials: Sequence[TrialRecord]) -> list[str]:
     """A note per cell whose trials the safety filter shaped (their commands were not the policy's)."""
     cells: dict[tuple[str, str], list[float]] = {}
+    kinds: dict[tuple[str, str], dict[str, int]] = {}
     for t in trials:
         cells.setdefault((t.variant, t.key), []).append(t.clip_fraction)
+        counts = kinds.setdefault((t.variant, t.key), {})
+        for name, n in t.safety.items():
+            counts[name] = counts.get(name, 0) + int(n)
+
+    def why(counts: Mapping[str, int]) -> str:
+        # the message names the clip kind that dominates: they mean different things
+        moving = counts.get("velocity_clipped", 0) + counts.get("jump_clipped", 0)
+        if counts.get("limit_clipped", 0) > moving:
+            return ("mostly joint-limit clips: commands at the edge of a joint's range or past it "
+                    "(the filter keeps the preset's limit_margin clear of each limit), not jumps; velocity and jump "
+                    f"clips: {moving}")  # fmt: skip
+        return "the policy's chunks ask for more than the joints' velocity limits, i.e. its predictions jump"
+
     return [
-        f"**{v} {k}: the safety filter changed {sum(c) / len(c):.0%} of the joint-steps** (the policy's "
-        "chunks ask for more than the joints' velocity limits, i.e. its predictions jump): these "
-        "outcomes are partly the filter's, not the policy's"
+        f"**{v} {k}: the safety filter changed {sum(c) / len(c):.0%} of the joint-steps** ({why(kinds[v, k])}): "
+        "these outcomes are partly the filter's, not the policy's"
         for (v, k), c in cells.items()
         if sum(c) / len(c) > FILTER_WARNING
     ]
