@@ -6,7 +6,10 @@ For each seed: the task instance, the planner's robot plan, the robot's exact in
 (``source="robot"``), one joint command per 30 Hz tick in a `TaskEnv` with physics, no rendering
 (`innon.evaluation.data.execute`). Prints each stage's successes / trials with its Wilson 95 %
 interval, the seeds that missed a stage, the plans not fully in the robot's reach (frames the
-inverse misses by more than 1 cm / 5 deg) and the time per episode. docs/EVALUATION.md lists
+inverse misses by more than 1 cm / 5 deg), the share of the demonstrations' joint-steps at the
+edge of a joint's range (inside the closed-loop safety filter's limit margin, where it counts a
+"limit clip" for a policy commanding the same) with the joints most often there, and the time
+per episode. docs/EVALUATION.md lists
 which seeds were used to develop the planner and which only to check it.
 """
 
@@ -33,8 +36,10 @@ def main() -> None:
     ap.add_argument("--robot", default="innon_humanoid")
     a = ap.parse_args()
 
+    import numpy as np
     from tqdm import tqdm
 
+    from innon.evaluation.closed_loop import ClosedLoopConfig
     from innon.evaluation.data import execute
     from innon.evaluation.env import matched_planner
     from innon.evaluation.planner import plan
@@ -54,13 +59,20 @@ def main() -> None:
     counts = dict.fromkeys(task.stages, 0)
     missed: dict[str, list[int]] = {s: [] for s in task.stages}
     unreached = []
+    lower, upper = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
+    # the safety filter's margin: at most a quarter of a joint's range (innon.serve.safety)
+    margin = np.minimum(ClosedLoopConfig().limit_margin, 0.25 * (upper - lower))
+    at_edge = []
     t0 = time.perf_counter()
     for seed in tqdm(seeds, desc=f"{a.task}/{a.split}", unit="episode"):
         p = plan(task.sample(seed, a.split), robot, None, cfg)
         reached = robot.retarget(p.state, p.mask, source="robot").reached
         if not reached.all():
             unreached.append((seed, round(float(reached.mean()), 3)))
-        ok = execute(p, robot, render=False)["outcome"]["success"]
+        run = execute(p, robot, render=False)
+        q = run["q_cmd"][1:]
+        at_edge.append(((q < lower + margin) | (q > upper - margin)).mean(0))
+        ok = run["outcome"]["success"]
         for s, v in ok.items():
             counts[s] += bool(v)
             if not v:
@@ -74,6 +86,12 @@ def main() -> None:
         lo, hi = wilson_interval(k, n)
         print(f"  {s:<12} {k:4d}/{n:<4d} [{lo:.2f}, {hi:.2f}]   missed: {missed[s]}")
     print(f"  plans not fully reached (seed, share of frames): {unreached}")
+    share = np.mean(at_edge, 0)
+    top = np.argsort(-share)[:6]
+    print(
+        f"  joint-steps at the edge of a joint's range (within {ClosedLoopConfig().limit_margin} of a limit): "
+        f"{share.mean():.1%}; most often: " + ", ".join(f"{robot.joint_names[j]} {share[j]:.0%}" for j in top)
+    )
 
 
 if __name__ == "__main__":
