@@ -10,7 +10,7 @@ from innon.datasets.decoding import FrameDecoder
 from innon.datasets.loader import LoaderConfig, MixtureDataset
 from innon.datasets.mixture import MixtureRecipe, MixtureSource
 from innon.serve import parse_request, serve_in_thread
-from innon.space.images import fit_size, image_to_model
+from innon.space.images import canvas_to_model, fit_size, image_to_model
 from innon.space.layout import DIM
 
 from ..datasets.conftest_pipeline import write_dataset
@@ -49,7 +49,9 @@ def test_server_and_evaluation_loader_give_bit_identical_model_inputs(serve_poli
     }
     state, mask = np.zeros(DIM, np.float32), np.ones(DIM, bool)
     batch = serve_policy.predict.batch({"head": frame}, "x", state, mask, "human")
-    assert torch.equal(batch["images"][0, 0].float(), loader_input)
+    # the server hands the model the loader's uint8 canvas, which it scales as in training
+    assert batch["images"].dtype == torch.uint8
+    assert torch.equal(canvas_to_model(batch["images"][0, 0]), loader_input)
 
     seen, hook = _capture_pixels(model)
     try:

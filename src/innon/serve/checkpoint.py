@@ -18,7 +18,7 @@ import numpy as np
 
 from innon.errors import UserError
 from innon.space import keys as K
-from innon.space.images import image_to_model
+from innon.space.images import image_to_canvas
 from innon.space.layout import DIM
 
 from .policy import HUMAN, Policy, RobotCache, ServeConfigError
@@ -95,12 +95,13 @@ class Human0Predictor:
         for cam in self.cameras:
             img = images.get(cam)
             if img is None:
-                frames.append(torch.full((3, s, s), -1.0))
+                frames.append(torch.zeros((3, s, s), dtype=torch.uint8))  # black (-1), masked
                 present.append(False)
                 continue
-            # with the loader's own function (8-bit resize, on the CPU): the model sees what it was
-            # trained on, bit for bit
-            frames.append(image_to_model(img, s, s))
+            # the loader's own canvas (8-bit resize, on the CPU), scaled by the model on its device
+            # as in training: the model sees what it was trained on, bit for bit, and a quarter of
+            # the float bytes cross to the device
+            frames.append(image_to_canvas(img, s, s))
             present.append(True)
         key = self.stats_embodiment(embodiment)
         norm_state = self.normalizer.normalize(state[None].astype(np.float32), key, STATE_FEATURE, mask[None])
@@ -111,7 +112,7 @@ class Human0Predictor:
         except PromptTooLongError as e:
             raise PolicyError(f"field 'prompt': {e}") from e
         return {
-            K.IMAGES: torch.stack(frames)[None].to(dev, dt),
+            K.IMAGES: torch.stack(frames)[None].to(dev),
             K.IMAGE_MASKS: torch.tensor([present], device=dev),
             K.TOKENS: tokens.to(dev),
             K.TOKEN_MASK: token_mask.to(dev),
