@@ -32,6 +32,7 @@ from innon.datasets.convert import (
 )
 from innon.datasets.lerobot import DatasetError, LeRobotWriter, list_parts, part_dir
 from innon.datasets.locks import HEARTBEAT_S, STALE_AFTER_S, LockHeld, OwnerLock, current_owner, tmp_pid
+from innon.datasets.video import VideoSpec
 from tests.datasets.convert_fixtures import write_egodex
 from tests.datasets.test_convert_faults import dataset_hashes, tree_hashes
 from tests.datasets.test_lerobot_format import episode
@@ -155,6 +156,20 @@ def test_refuses_other_options_and_unrelated_files(src4, reference, tmp_path):
     with pytest.raises(OutputRefused, match=r"is not empty \(notes.txt"):
         convert_dataset("egodex", src4, other, progress=False)
     assert sorted(p.name for p in other.iterdir()) == ["notes.txt"]
+    # A conversion begun before VideoSpec.fast_decode existed (no such key: the former encoding)
+    # resumes with --no-fast-decode and is refused, with that flag named, without it.
+    mpath = out / ".innon" / "manifest.json"
+    m = json.loads(mpath.read_text())
+    assert m["options"]["video"].pop("fast_decode") is True
+    mpath.write_text(json.dumps(m))
+    older = all_hashes(out)
+    with pytest.raises(OutputRefused, match=r"video: .*fast_decode.*--no-fast-decode"):
+        convert_dataset("egodex", src4, out, progress=False)
+    assert all_hashes(out) == older
+    former = ConvertOptions(video=VideoSpec(fast_decode=False))
+    assert convert_dataset("egodex", src4, out, opts=former, progress=False)["resumed"] == 4
+    m["options"]["video"]["fast_decode"] = True
+    mpath.write_text(json.dumps(m))
     # The same options resume; an empty folder is fine.
     assert convert_dataset("egodex", src4, out, progress=False)["resumed"] == 4
     empty = tmp_path / "empty"
@@ -469,3 +484,15 @@ def test_the_same_shard_twice_is_refused(src4, reference, tmp_path):
         holder.kill()
         holder.wait()
     assert convert_dataset("egodex", src4, out, progress=False)["resumed"] == 4
+
+
+def test_no_fast_decode_writes_the_former_encoding(src4, tmp_path):
+    out = tmp_path / "former"
+    assert (
+        main(["convert", "egodex", str(src4), str(out), "--no-progress", "--limit", "1", "--no-fast-decode"])
+        == 0
+    )
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["features"]["observation.images.head"]["info"]["video.fast_decode"] == 0
+    video = next((out / "videos").rglob("*.mp4")).read_bytes()
+    assert b"cabac=1" in video and b"deblock=1" in video

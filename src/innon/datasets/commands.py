@@ -21,6 +21,11 @@ class _Convert:
     confidence_threshold: float = arg(
         0.5, help="tracking confidence below which a joint is masked invalid", min=0.0, max=1.0
     )
+    fast_decode: bool = arg(
+        True,
+        help="encode with x264's fastdecode tuning (random frames decode 1.7-1.8x faster for 10-35 %% "
+        "more bytes); --no-fast-decode: the former encoding (and what conversions begun before it resume with)",
+    )
     limit: int | None = arg(None, help="convert only the first N source episodes (a quick look)", min=1)
     progress: bool = arg(True, help="show a progress bar")
     json: bool = arg(False, help="print the shard summary as JSON")
@@ -53,13 +58,17 @@ class _Convert:
     source = ""
 
     def run(self) -> int:
+        from dataclasses import replace
+
         from innon.errors import UserError
 
         from .convert import ConvertOptions, convert_dataset, parse_shard
+        from .video import DEFAULT_SPEC
 
         opts = ConvertOptions(
             robot_assets=str(self.robot_assets) if self.robot_assets else None,
             confidence_threshold=self.confidence_threshold,
+            video=replace(DEFAULT_SPEC, fast_decode=self.fast_decode),
         )
         shard = parse_shard(self.shard)
         if self.engine == "slurm":

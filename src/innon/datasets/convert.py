@@ -242,6 +242,9 @@ def _compare_manifest(out: Path, mpath: Path, manifest: dict) -> None:
         old = json.loads(mpath.read_text())
     except (OSError, ValueError) as e:
         raise OutputRefused(f"{mpath}: unreadable conversion manifest ({e}); use a new output folder") from e
+    if isinstance(old, dict) and isinstance(old.get("options", {}).get("video"), dict):
+        # conversions begun before VideoSpec.fast_decode existed encoded without it
+        old["options"]["video"].setdefault("fast_decode", False)
     if old == manifest:
         return
     if not isinstance(old, dict) or old.get("format") != manifest["format"]:
@@ -263,6 +266,20 @@ def _compare_manifest(out: Path, mpath: Path, manifest: dict) -> None:
             f"{k}: {old.get('options', {}).get(k)!r} then, {manifest['options'][k]!r} now" for k in differ
         )
         + "): rerun with the same options or use a new output folder"
+        + (
+            " (innon convert ... --no-fast-decode for fast_decode: False)"
+            if _fast_decode_differs(old, manifest)
+            else ""
+        )
+    )
+
+
+def _fast_decode_differs(old: dict, manifest: dict) -> bool:
+    was = old.get("options", {}).get("video", {})
+    return (
+        isinstance(was, dict)
+        and was.get("fast_decode") is False
+        and manifest["options"]["video"]["fast_decode"]
     )
 
 
