@@ -46,6 +46,7 @@ def main() -> None:
     from innon.evaluation.results import wilson_interval
     from innon.evaluation.tasks import VALIDATION_SEED_OFFSET, get_task
     from innon.robots import load_robot
+    from innon.serve.safety import SafetyConfig, SafetyFilter
 
     seeds = seed_range(a.seeds)
     if seeds.stop > VALIDATION_SEED_OFFSET:
@@ -59,9 +60,11 @@ def main() -> None:
     counts = dict.fromkeys(task.stages, 0)
     missed: dict[str, list[int]] = {s: [] for s in task.stages}
     unreached = []
-    lower, upper = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
-    # the safety filter's margin: at most a quarter of a joint's range (innon.serve.safety)
-    margin = np.minimum(ClosedLoopConfig().limit_margin, 0.25 * (upper - lower))
+    # the closed-loop safety filter's own margined limits (where it counts a limit clip)
+    margin = ClosedLoopConfig().limit_margin
+    limits = SafetyFilter(
+        robot.lower, robot.upper, robot.velocity_limit, 1 / 30, SafetyConfig(limit_margin=margin)
+    )
     at_edge = []
     t0 = time.perf_counter()
     for seed in tqdm(seeds, desc=f"{a.task}/{a.split}", unit="episode"):
@@ -71,7 +74,7 @@ def main() -> None:
             unreached.append((seed, round(float(reached.mean()), 3)))
         run = execute(p, robot, render=False)
         q = run["q_cmd"][1:]
-        at_edge.append(((q < lower + margin) | (q > upper - margin)).mean(0))
+        at_edge.append(((q < limits.lower) | (q > limits.upper)).mean(0))
         ok = run["outcome"]["success"]
         for s, v in ok.items():
             counts[s] += bool(v)
@@ -89,7 +92,7 @@ def main() -> None:
     share = np.mean(at_edge, 0)
     top = np.argsort(-share)[:6]
     print(
-        f"  joint-steps at the edge of a joint's range (within {ClosedLoopConfig().limit_margin} of a limit): "
+        f"  joint-steps at the edge of a joint's range (within {margin} of a limit): "
         f"{share.mean():.1%}; most often: " + ", ".join(f"{robot.joint_names[j]} {share[j]:.0%}" for j in top)
     )
 

@@ -37,7 +37,7 @@ from typing import Any
 from innon.atomic import write_text
 
 from .presets import EvalPreset, PresetError
-from .results import TrialRecord, write_results
+from .results import TrialRecord, summarize, write_results
 
 # fields a rerun into the same OUT may change: they select what to run, not how
 RESUMABLE_FIELDS = frozenset(
@@ -369,13 +369,6 @@ FILTER_WARNING = 0.3
 
 def filter_warnings(trials: Sequence[TrialRecord]) -> list[str]:
     """A note per cell whose trials the safety filter shaped (their commands were not the policy's)."""
-    cells: dict[tuple[str, str], list[float]] = {}
-    kinds: dict[tuple[str, str], dict[str, int]] = {}
-    for t in trials:
-        cells.setdefault((t.variant, t.key), []).append(t.clip_fraction)
-        counts = kinds.setdefault((t.variant, t.key), {})
-        for name, n in t.safety.items():
-            counts[name] = counts.get(name, 0) + int(n)
 
     def why(counts: Mapping[str, int]) -> str:
         # the message names the clip kind that dominates: they mean different things
@@ -387,10 +380,11 @@ def filter_warnings(trials: Sequence[TrialRecord]) -> list[str]:
         return "the policy's chunks ask for more than the joints' velocity limits, i.e. its predictions jump"
 
     return [
-        f"**{v} {k}: the safety filter changed {sum(c) / len(c):.0%} of the joint-steps** ({why(kinds[v, k])}): "
-        "these outcomes are partly the filter's, not the policy's"
-        for (v, k), c in cells.items()
-        if sum(c) / len(c) > FILTER_WARNING
+        f"**{v} {k}: the safety filter changed {c['clip_fraction_mean']:.0%} of the joint-steps** "
+        f"({why(c['safety'])}): these outcomes are partly the filter's, not the policy's"
+        for v, cells in summarize(trials).items()
+        for k, c in cells.items()
+        if c["clip_fraction_mean"] > FILTER_WARNING
     ]
 
 
