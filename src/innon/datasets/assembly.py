@@ -647,7 +647,6 @@ def finalize(
     task_index: dict[str, int] = {}
     emb_stats: dict[str, dict[str, RunningStats]] = {}
     aggregate: dict[str, _EntryAggregate] = {}
-    shapes: dict[str, tuple | None] = {}
     jobs: list = []
     embodiments: set[str] = set()
     layout = first.layout if first else ()
@@ -712,14 +711,13 @@ def finalize(
         flush()
     if jobs:
         _run_data_jobs(root, jobs, chunks_size, workers, progress)
-    for name, shape, _ in layout:
-        shapes[name] = shape
     # Files an earlier assembly wrote for slots that no longer have a part (stale output).
     for rel in sorted(old_files - new_files):
         (root / rel).unlink(missing_ok=True)
     _atomic_write_table(root / "meta" / "tasks.parquet", _tasks_table(tasks))
     # stats.json: state and action exactly (histograms merged over embodiments, in name order);
     # the other features aggregated from the per-episode entries as LeRobot itself aggregates.
+    shapes = {name: shape for name, shape, _ in layout}
     stats_json = {name: agg.entry(shapes.get(name)) for name, agg in aggregate.items()}
     emb = dict(sorted(emb_stats.items()))
     if emb:

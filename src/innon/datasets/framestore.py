@@ -27,8 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
+from innon.atomic import atomic_target
 from innon.space import DIM
 
+from .assembly import progress_bar
 from .lerobot import ACTION, ACTION_MASK, OBS_STATE, OBS_STATE_MASK, DatasetError, LeRobotDataset
 from .locks import LockHeld, OwnerLock, describe_owner
 
@@ -161,16 +163,11 @@ def frame_store(ds: LeRobotDataset, override: str | Path | None = None, progress
 def _build(ds: LeRobotDataset, path: Path, progress: bool) -> None:
     cols = ds.episode_columns(["episode_index", "length", "dataset_from_index", "dataset_to_index"])
     total = int(ds.num_frames)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     header = {"descr": np.lib.format.dtype_to_descr(RECORD), "fortran_order": False, "shape": (total,)}
     order = np.argsort(cols["dataset_from_index"], kind="stable")
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(order), desc=f"frame cache {ds.root.name}", unit="ep")
+    bar = progress_bar(len(order), f"frame cache {ds.root.name}", progress)
     try:
-        with open(tmp, "wb") as f:
+        with atomic_target(path) as tmp, open(tmp, "wb") as f:
             np.lib.format.write_array_header_2_0(f, header)
             offset = f.tell()
             for i in order:
@@ -194,13 +191,7 @@ def _build(ds: LeRobotDataset, path: Path, progress: bool) -> None:
                     rec[field] = fr[name]
                 f.seek(offset + lo * RECORD.itemsize)
                 f.write(rec.tobytes())
-                if bar is not None:
-                    bar.update(1)
+                bar.update(1)
             f.truncate(offset + total * RECORD.itemsize)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()

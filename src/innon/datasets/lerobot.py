@@ -23,7 +23,6 @@ file is written under a temporary name and renamed.
 from __future__ import annotations
 
 import json
-import os
 import socket
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -34,6 +33,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from innon.atomic import atomic_target
 from innon.atomic import write_bytes as _atomic_write_bytes
 from innon.errors import UserError
 from innon.space import DIM, FINGERS, SIDES, SLOTS
@@ -199,10 +199,8 @@ def _atomic_write_json(path: Path, obj: Any) -> None:
 
 
 def _atomic_write_table(path: Path, table: pa.Table) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    pq.write_table(table, tmp, compression="snappy")
-    os.replace(tmp, path)
+    with atomic_target(path) as tmp:
+        pq.write_table(table, tmp, compression="snappy")
 
 
 def _fixed_list(arr: np.ndarray, dtype: pa.DataType) -> pa.Array:

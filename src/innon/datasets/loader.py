@@ -46,7 +46,7 @@ from innon.space.keys import ACTION, ACTION_MASK, OBS_STATE, OBS_STATE_MASK
 from .decoding import FrameDecoder, index_video
 from .framestore import FIELD_OF, FrameStore, frame_store
 from .lerobot import DatasetError, LeRobotDataset
-from .mixture import MixtureRecipe, MixtureSampler, MixtureSource, get_recipe, select_episodes
+from .mixture import MixtureRecipe, MixtureSampler, MixtureSource, get_recipe
 from .normalize import Normalizer
 from .stats import RunningStats, load_stats_state, merge_groups
 from .transforms import AugmentConfig, ImageTransform, is_wrist_camera
@@ -153,20 +153,6 @@ def _episode_filter(cols: Mapping[str, np.ndarray], src: MixtureSource) -> np.nd
     if src.tasks:
         keep &= np.isin(cols["instruction"].astype(str), list(src.tasks))
     return keep
-
-
-def kept_episodes(ds: LeRobotDataset, src: MixtureSource) -> list[dict]:
-    """The episode rows of ``ds`` that pass the source's embodiment and task filters."""
-    eps = ds.episodes()
-    if not eps:
-        raise LoaderError(f"{ds.root}: dataset has no episodes")
-    kept = select_episodes(eps, src)
-    if not kept:
-        raise LoaderError(
-            f"{ds.root}: no episode left after the filters embodiments={list(src.embodiments)} "
-            f"tasks={list(src.tasks)} (dataset has {sorted({str(e.get('embodiment')) for e in eps})})"
-        )
-    return kept
 
 
 def open_dataset(src: MixtureSource, root: Path) -> LeRobotDataset:

@@ -15,6 +15,8 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
+from innon.atomic import atomic_target
+
 from .config import PACKAGE_ASSETS, RobotConfig
 
 
@@ -38,12 +40,9 @@ def search_roots(assets: str | Path | None = None) -> list[Path]:
 
 
 def download(url: str, dest: Path, timeout: float = 20.0) -> Path:
-    """Fetch one file atomically (temp name, then rename)."""
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dest.with_name(dest.name + ".part")
-    with urllib.request.urlopen(url, timeout=timeout) as r:  # noqa: S310 (URL from a config)
+    """Fetch one file atomically (temp name, then rename; the temporary is removed on failure)."""
+    with atomic_target(dest) as tmp, urllib.request.urlopen(url, timeout=timeout) as r:  # noqa: S310 (URL from a config)
         tmp.write_bytes(r.read())
-    tmp.replace(dest)
     return dest
 
 

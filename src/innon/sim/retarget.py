@@ -7,14 +7,13 @@ Sources: the built-in example (``example``), a ``.npz`` with ``state`` (T, 59) a
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from innon.atomic import atomic_target
 from innon.space.keys import OBS_STATE, OBS_STATE_MASK
 from innon.space.layout import DIM
 
@@ -157,13 +156,7 @@ def render_side_by_side(
 
 def _atomic_npz(path: str | Path, arrays: dict[str, Any]) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".npz", prefix=f".{path.stem}.", dir=path.parent)
-    os.close(fd)
-    try:
-        np.savez(tmp, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    # a file object: np.savez would append ".npz" to the temporary's name
+    with atomic_target(path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, **arrays)
     return path

@@ -235,17 +235,16 @@ def open_dataset(recipe: TrainRecipe, model_cfg, *, train: bool = True, mixture=
     from innon.datasets.loader import LoaderConfig, MixtureDataset
 
     mix = mixture if mixture is not None else mixture_for(recipe.data)
+    augment = recipe.data.augment and train
     cfg = LoaderConfig(
         action_horizon=model_cfg.action_horizon,
         image_height=model_cfg.vision.image_size,
         image_width=model_cfg.vision.image_size,
-        train=recipe.data.augment and train,
+        train=augment,
         augment_in=recipe.data.augment_in,
         # the device scales uint8 images (bit-identical, a quarter of the bytes) unless the
         # loader augments them per sample (float)
-        image_dtype="float32"
-        if recipe.data.augment and train and recipe.data.augment_in == "loader"
-        else "uint8",
+        image_dtype="float32" if augment and recipe.data.augment_in == "loader" else "uint8",
         normalization=recipe.data.norm_mode,
         seed=recipe.seed,
     )
