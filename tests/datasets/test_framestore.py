@@ -46,6 +46,21 @@ def test_the_cache_is_built_once_and_reused_without_the_data_files(tmp_path):
     assert not list((copy / ".innon" / "cache").glob(".frames-*.tmp-*"))  # nothing half written
 
 
+def test_a_killed_builds_temporary_is_removed_by_the_next_build(tmp_path):
+    root = tmp_path / "human"
+    write_dataset(root, HUMAN_EPISODES)
+    MixtureDataset.from_paths([root], EVAL)
+    folder = root / ".innon" / "cache"
+    (cache,) = folder.glob("frames-*.npy")
+    cache.unlink()
+    dead = folder / f".{cache.name}.tmp-999999"  # what a build killed mid-write leaves
+    dead.write_bytes(b"\0" * 4096)
+    other = folder / ".frames-0123456789abcdef0123.npy.tmp-999999"  # another fingerprint's: not ours
+    other.write_bytes(b"x")
+    MixtureDataset.from_paths([root], EVAL)
+    assert cache.is_file() and not dead.exists() and other.exists()
+
+
 def test_a_reassembled_dataset_gets_a_new_cache_and_the_old_one_goes(tmp_path):
     root = tmp_path / "robot"
     write_dataset(root, ROBOT_EPISODES)

@@ -32,7 +32,7 @@ from innon.space import DIM
 
 from .assembly import progress_bar
 from .lerobot import ACTION, ACTION_MASK, OBS_STATE, OBS_STATE_MASK, DatasetError, LeRobotDataset
-from .locks import LockHeld, OwnerLock, describe_owner
+from .locks import LockHeld, OwnerLock, describe_owner, remove_temporaries
 
 RECORD = np.dtype(
     [
@@ -152,6 +152,8 @@ def frame_store(ds: LeRobotDataset, override: str | Path | None = None, progress
             continue
         try:
             if not path.is_file():
+                # a killed build's temporary (as large as the cache): only this lock's holder writes it
+                remove_temporaries(folder.glob(f".{path.name}.tmp-*"))
                 _build(ds, path, progress)
                 for old in folder.glob("frames-*.npy"):
                     if old != path:  # superseded (reassembled or copied dataset); readers keep their fd
