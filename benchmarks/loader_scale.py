@@ -136,20 +136,14 @@ def write_dataset(root: Path, episodes: int, frames: int | np.ndarray, data_file
 
 def sparse_cache(root: Path) -> Path:
     """The frame cache of `root` as a sparse file of the right size (zeros; no disk used)."""
-    from innon.datasets.framestore import RECORD, cache_dir, fingerprint
+    from innon.datasets.framestore import RECORD, cache_path, write_header
     from innon.datasets.lerobot import LeRobotDataset
 
     ds = LeRobotDataset(root)
-    path = cache_dir(root) / f"frames-{fingerprint(ds)}.npy"
+    path = cache_path(ds)
     path.parent.mkdir(parents=True, exist_ok=True)
-    header = {
-        "descr": np.lib.format.dtype_to_descr(RECORD),
-        "fortran_order": False,
-        "shape": (ds.num_frames,),
-    }
     with open(path, "wb") as f:
-        np.lib.format.write_array_header_2_0(f, header)
-        f.truncate(f.tell() + ds.num_frames * RECORD.itemsize)
+        f.truncate(write_header(f, ds.num_frames) + ds.num_frames * RECORD.itemsize)
     return path
 
 

@@ -133,10 +133,22 @@ def cache_dir(root: Path, override: str | Path | None = None) -> Path:
     return base / "innon" / "frames" / hashlib.sha1(str(root.resolve()).encode()).hexdigest()[:16]
 
 
+def cache_path(ds: LeRobotDataset, override: str | Path | None = None) -> Path:
+    """The file of the dataset's frame cache (present or not)."""
+    return cache_dir(ds.root, override) / f"frames-{fingerprint(ds)}.npy"
+
+
+def write_header(f, rows: int) -> int:
+    """Write the ``.npy`` header of a ``rows``-record cache to ``f``; returns the data offset."""
+    header = {"descr": np.lib.format.dtype_to_descr(RECORD), "fortran_order": False, "shape": (rows,)}
+    np.lib.format.write_array_header_2_0(f, header)
+    return f.tell()
+
+
 def frame_store(ds: LeRobotDataset, override: str | Path | None = None, progress: bool = False) -> FrameStore:
     """The dataset's frame cache, built first if absent (waits while another process builds it)."""
-    folder = cache_dir(ds.root, override)
-    path = folder / f"frames-{fingerprint(ds)}.npy"
+    path = cache_path(ds, override)
+    folder = path.parent
     said = False
     while True:
         if path.is_file():
@@ -165,13 +177,11 @@ def frame_store(ds: LeRobotDataset, override: str | Path | None = None, progress
 def _build(ds: LeRobotDataset, path: Path, progress: bool) -> None:
     cols = ds.episode_columns(["episode_index", "length", "dataset_from_index", "dataset_to_index"])
     total = int(ds.num_frames)
-    header = {"descr": np.lib.format.dtype_to_descr(RECORD), "fortran_order": False, "shape": (total,)}
     order = np.argsort(cols["dataset_from_index"], kind="stable")
     bar = progress_bar(len(order), f"frame cache {ds.root.name}", progress)
     try:
         with atomic_target(path) as tmp, open(tmp, "wb") as f:
-            np.lib.format.write_array_header_2_0(f, header)
-            offset = f.tell()
+            offset = write_header(f, total)
             for i in order:
                 k, T = int(cols["episode_index"][i]), int(cols["length"][i])
                 lo, hi = int(cols["dataset_from_index"][i]), int(cols["dataset_to_index"][i])
