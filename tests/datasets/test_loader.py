@@ -142,6 +142,23 @@ def test_uint8_images_are_the_float_ones_before_their_scaling(data):
         MixtureDataset(_recipe(data), dataclasses.replace(EVAL, image_dtype="float16"))
 
 
+def test_a_null_instruction_falls_back_to_the_first_lerobot_task(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    root = tmp_path / "human"
+    write_dataset(root, HUMAN_EPISODES)
+    (table_path,) = (root / "meta" / "episodes").rglob("*.parquet")
+    t = pq.read_table(table_path)
+    want = t.column("tasks")[0].as_py()[0]
+    instr = pa.array(
+        [None] + t.column("instruction").to_pylist()[1:], type=t.schema.field("instruction").type
+    )
+    pq.write_table(t.set_column(t.schema.get_field_index("instruction"), "instruction", instr), table_path)
+    ds = MixtureDataset.from_paths([root], EVAL)
+    assert ds[0]["task"] == want != "None"
+
+
 def test_normalised_outputs_use_merged_per_embodiment_stats(data):
     cfg = LoaderConfig(action_horizon=4, train=False, normalization="zscore")
     ds = MixtureDataset(_recipe(data), cfg)

@@ -422,7 +422,8 @@ class LeRobotDataset:
                 raise DatasetError(str(self.root / "meta" / "episodes"), c, "column missing")
             col = table.column(c)
             if pa.types.is_string(col.type) or pa.types.is_large_string(col.type):
-                out[c] = np.array(col.to_pylist(), dtype=object)
+                # a null reads as "" (as the episode dicts' `or` fallbacks treat it), not "None"
+                out[c] = np.array(col.fill_null("").to_pylist(), dtype=object)
             elif pa.types.is_list(col.type):
                 out[c] = np.array([v[0] if v else "" for v in col.to_pylist()], dtype=object)
             else:
