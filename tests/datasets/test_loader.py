@@ -94,6 +94,27 @@ def test_fast_decoder_is_pixel_exact_against_sequential_decoding(data):
     assert dec.stats["fallback"] == 0 and dec.stats["indexed"] == 1
 
 
+def test_fast_decoder_keeps_a_bounded_set_of_open_videos(data):
+    import os
+
+    ds = MixtureDataset(_recipe(data), EVAL)
+    paths = list(dict.fromkeys(ds.sources[0].videos["observation.images.head"]))
+    assert len(paths) == 2
+    refs = {p: read_all(p) for p in paths}
+
+    def open_fds() -> int:
+        return len(os.listdir("/proc/self/fd"))
+
+    before = open_fds()
+    dec = FrameDecoder(max_files=1)
+    for rnd in range(3):
+        for p in paths:  # round robin over more videos than descriptors: each is reopened
+            np.testing.assert_array_equal(dec.frame(p, rnd), refs[p][rnd])
+            assert open_fds() - before <= 1
+    dec.close()
+    assert open_fds() == before
+
+
 def test_training_augmentation_is_seeded_and_off_at_evaluation(data):
     train = LoaderConfig(action_horizon=4, train=True, normalization="none", seed=3)
     a, b = MixtureDataset(_recipe(data), train), MixtureDataset(_recipe(data), train)

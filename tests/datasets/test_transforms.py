@@ -16,7 +16,14 @@ from innon.datasets.transforms import (
     color_jitter,
     draw_augment_params,
 )
-from innon.space.images import canvas_to_model, fit_size, image_to_canvas, image_to_model, resize_with_pad
+from innon.space.images import (
+    canvas_to_model,
+    fit_size,
+    image_to_canvas,
+    image_to_model,
+    resize_with_pad,
+    stack_canvases,
+)
 
 
 def _smooth(h=240, w=320):
@@ -56,6 +63,24 @@ def test_the_uint8_canvas_is_the_model_input_before_its_scaling():
     assert x[0, 0, 0].item() == -1.0 and x[0, 100, 0].item() == 1.0  # exact at both ends
     assert canvas_to_model(x) is x  # float images pass through
     assert canvas_to_model(c, torch.bfloat16).dtype == torch.bfloat16
+
+
+def test_canvases_are_channels_last_and_stack_and_scale_to_planar_model_inputs():
+    rng = np.random.default_rng(2)
+    frames = [rng.integers(0, 256, (240, 320, 3), dtype=np.uint8) for _ in range(3)]
+    canvases = [image_to_canvas(f, 224, 224) for f in frames]
+    for c in canvases:  # (3, H, W) over (H, W, 3) bytes: the layout the resize kernel writes
+        assert c.shape == (3, 224, 224) and c.movedim(0, -1).is_contiguous() and not c.is_contiguous()
+    pairs = stack_canvases([stack_canvases(canvases[:2]), stack_canvases(canvases[1:])])
+    plain = torch.stack([torch.stack(canvases[:2]), torch.stack(canvases[1:])])
+    assert pairs.shape == (2, 2, 3, 224, 224) and torch.equal(pairs, plain)
+    assert pairs.movedim(2, -1).is_contiguous()  # stacking kept the layout (no transposing copy)
+    x = canvas_to_model(pairs)
+    assert x.is_contiguous() and torch.equal(x, canvas_to_model(plain.contiguous()))
+    # other layouts (per-sample augmented float images) stack as they are
+    flt = [image_to_model(f, 224, 224) for f in frames]
+    assert all(f.is_contiguous() for f in flt) and torch.equal(stack_canvases(flt), torch.stack(flt))
+    assert stack_canvases(flt).is_contiguous()
 
 
 def test_resize_is_antialiased_and_the_same_for_single_frames_batches_and_tensors():

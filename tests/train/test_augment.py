@@ -42,6 +42,8 @@ def test_a_training_step_augments_the_batch_it_trains_on(mixed_dataset, tmp_path
     batch = data.collate([data.dataset[i] for i in ids])
     # the loader hands the device uint8 canvases; the augmentation scales them first
     assert batch["images"].dtype == torch.uint8
+    # channels-last through the collate (no per-sample transposing copy in the workers)
+    assert batch["images"].movedim(2, -1).is_contiguous()
     plain = canvas_to_model(batch["images"])
     augment_images(batch, data.augment, recipe.seed, 0, list(range(4)))
     torch.testing.assert_close(seen[0], batch["images"], rtol=0, atol=0)

@@ -84,10 +84,16 @@ def index_video(path: str | Path) -> PacketIndex:
 class FrameDecoder:
     """Decode single frames of many videos at random, with bounded memory. One per worker process."""
 
-    def __init__(self, max_indices: int = 4096, max_contexts: int = 4, fallback_readers: int = 4):
+    def __init__(
+        self, max_indices: int = 4096, max_contexts: int = 4, fallback_readers: int = 4, max_files: int = 64
+    ):
         self.max_indices = max_indices
         self.max_contexts = max_contexts
         self.fallback_readers = fallback_readers
+        self.max_files = max_files
+        # open descriptors of the latest videos read (pread needs no file position, so a forked
+        # worker may use the parent's): an open + close per sample costs more than the read
+        self._files: OrderedDict[str, int] = OrderedDict()
         self._indices: OrderedDict[str, PacketIndex] = OrderedDict()
         self._contexts: OrderedDict[tuple[str, bytes], list] = OrderedDict()  # key -> [ctx, path, last]
         self._fallback: OrderedDict[str, VideoReader] = OrderedDict()
@@ -99,7 +105,14 @@ class FrameDecoder:
     def __getstate__(self) -> dict:
         # Picklable for spawn-started DataLoader workers: indices travel, FFmpeg objects do not.
         state = self.__dict__.copy()
-        state.update(_contexts=OrderedDict(), _fallback=OrderedDict(), _reformatter=None, _forked=[], _pid=-1)
+        state.update(
+            _contexts=OrderedDict(),
+            _fallback=OrderedDict(),
+            _files=OrderedDict(),
+            _reformatter=None,
+            _forked=[],
+            _pid=-1,
+        )
         return state
 
     def _check_fork(self) -> None:
@@ -188,12 +201,9 @@ class FrameDecoder:
             start = k
         lo, hi = int(idx.pos[start]), int(idx.pos[i] + idx.size[i])
         try:
-            fd = os.open(idx.path, os.O_RDONLY)
-            try:
-                buf = os.pread(fd, hi - lo, lo)
-            finally:
-                os.close(fd)
+            buf = os.pread(self._descriptor(idx.path), hi - lo, lo)
         except OSError as e:
+            self._close_file(idx.path)
             raise VideoError(idx.path, f"cannot read: {e}") from e
         frame = None
         try:
@@ -211,6 +221,22 @@ class FrameDecoder:
             return self._fallback_frame(idx.path, i)
         entry[1], entry[2] = idx.path, i
         return self._to_rgb(frame, size)
+
+    def _descriptor(self, path: str) -> int:
+        fd = self._files.get(path)
+        if fd is None:
+            fd = os.open(path, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
+            self._files[path] = fd
+            while len(self._files) > self.max_files:
+                os.close(self._files.popitem(last=False)[1])
+        else:
+            self._files.move_to_end(path)
+        return fd
+
+    def _close_file(self, path: str) -> None:
+        fd = self._files.pop(path, None)
+        if fd is not None:
+            os.close(fd)
 
     def _to_rgb(self, frame, size: tuple[int, int] | None = None) -> np.ndarray:
         # One single-threaded swscale context per process: a threaded one created before a
@@ -239,7 +265,17 @@ class FrameDecoder:
             self._fallback.move_to_end(path)
         return r.read([i])[0]
 
+    def __del__(self):
+        for fd in getattr(self, "_files", {}).values():
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
     def close(self) -> None:
+        for fd in self._files.values():
+            os.close(fd)
+        self._files.clear()
         for r in self._fallback.values():
             r.close()
         self._fallback.clear()

@@ -18,7 +18,7 @@ import numpy as np
 
 from innon.errors import UserError
 from innon.space import keys as K
-from innon.space.images import image_to_canvas
+from innon.space.images import image_to_canvas, stack_canvases
 from innon.space.layout import DIM
 
 from .policy import HUMAN, Policy, RobotCache, ServeConfigError
@@ -95,7 +95,8 @@ class Human0Predictor:
         for cam in self.cameras:
             img = images.get(cam)
             if img is None:
-                frames.append(torch.zeros((3, s, s), dtype=torch.uint8))  # black (-1), masked
+                # black (-1), masked; channels-last like the canvases beside it
+                frames.append(torch.zeros((s, s, 3), dtype=torch.uint8).movedim(-1, -3))
                 present.append(False)
                 continue
             # the loader's own canvas (8-bit resize, on the CPU), scaled by the model on its device
@@ -112,7 +113,7 @@ class Human0Predictor:
         except PromptTooLongError as e:
             raise PolicyError(f"field 'prompt': {e}") from e
         return {
-            K.IMAGES: torch.stack(frames)[None].to(dev),
+            K.IMAGES: stack_canvases(frames)[None].to(dev),
             K.IMAGE_MASKS: torch.tensor([present], device=dev),
             K.TOKENS: tokens.to(dev),
             K.TOKEN_MASK: token_mask.to(dev),

@@ -71,9 +71,15 @@ def image_to_canvas(img, out_h: int, out_w: int):
     The model input before its scaling to [-1, 1] (:func:`canvas_to_model`): the content resized
     in 8 bits (torch's uint8 antialiased bilinear kernel, the filter of Pillow's ``BILINEAR`` as in
     openpi's ``resize_with_pad``) in the centre of a black (0) canvas; a frame already of the
-    output size is only transposed. The training loader hands these to the device (a quarter of
-    the float bytes) and the model scales them there. It runs on the CPU whatever the input's
-    device (the result goes back there), so the bits do not depend on where it runs.
+    output size is only copied. The training loader hands these to the device (a quarter of the
+    float bytes) and the model scales them there. It runs on the CPU whatever the input's device
+    (the result goes back there), so the bits do not depend on where it runs.
+
+    The canvas is channels-last in memory (``torch.channels_last``: a (3, H, W) view of (H, W, 3)
+    bytes), the layout the resize kernel writes: turning it planar costs a transposing copy
+    (~45 us per 224x224 frame on one core, a sixth of the loader's image work), which
+    :func:`canvas_to_model` does instead on the batch, on its device. Stack canvases with
+    :func:`stack_canvases` to keep the layout.
     """
     import torch
     import torch.nn.functional as F
@@ -92,23 +98,38 @@ def image_to_canvas(img, out_h: int, out_w: int):
         raise ValueError(f"expected uint8 images, got {t.dtype}")
     lead, (h, w) = t.shape[:-3], t.shape[-3:-1]
     # (N, 3, H, W) as a channels-last view of the (H, W, 3) frames: no copy, and the layout the
-    # uint8 kernel's vectorised path reads
+    # uint8 kernel's vectorised path reads (and writes)
     x = t.contiguous().reshape(-1, h, w, 3).permute(0, 3, 1, 2)
     rh, rw = fit_size(h, w, out_h, out_w)
     if (rh, rw) != (h, w):
         x = F.interpolate(x, size=(rh, rw), mode="bilinear", antialias=True, align_corners=False)
-    out = torch.empty((x.shape[0], 3, out_h, out_w), dtype=torch.uint8)
+    hwc = torch.empty((x.shape[0], out_h, out_w, 3), dtype=torch.uint8)
     top, left = (out_h - rh) // 2, (out_w - rw) // 2
     # only the padding bands are filled: no extra pass over the whole canvas
     if rh < out_h:
-        out[:, :, :top] = 0
-        out[:, :, top + rh :] = 0
+        hwc[:, :top] = 0
+        hwc[:, top + rh :] = 0
     if rw < out_w:
-        out[:, :, top : top + rh, :left] = 0
-        out[:, :, top : top + rh, left + rw :] = 0
-    out[:, :, top : top + rh, left : left + rw] = x
-    out = out.reshape(*lead, 3, out_h, out_w)
+        hwc[:, top : top + rh, :left] = 0
+        hwc[:, top : top + rh, left + rw :] = 0
+    hwc[:, top : top + rh, left : left + rw] = x.permute(0, 2, 3, 1)  # same layout: a plain copy
+    out = hwc.reshape(*lead, out_h, out_w, 3).movedim(-1, -3)
     return out if device is None or device.type == "cpu" else out.to(device)
+
+
+def stack_canvases(canvases):
+    """``torch.stack`` of (.., 3, H, W) images that keeps channels-last canvases channels-last.
+
+    A plain stack writes its result planar, transposing every canvas on the way (~70 us per
+    224x224 frame); stacking their (.., H, W, 3) views is a plain copy. Images of any other
+    layout are stacked as they are. Same shape and values either way.
+    """
+    import torch
+
+    hwc = [c.movedim(-3, -1) for c in canvases]
+    if hwc and all(v.is_contiguous() for v in hwc):
+        return torch.stack(hwc).movedim(-1, -3)
+    return torch.stack(list(canvases))
 
 
 def canvas_to_model(x, dtype=None):
@@ -121,7 +142,9 @@ def canvas_to_model(x, dtype=None):
     import torch
 
     if x.dtype == torch.uint8:
-        x = x.to(torch.float32).mul_(2.0 / 255.0).sub_(1.0)
+        # planar (the model's layout) in uint8 first: a channels-last canvas is a quarter of the
+        # bytes to transpose there than in float
+        x = x.contiguous().to(torch.float32).mul_(2.0 / 255.0).sub_(1.0)
     return x if dtype is None else x.to(dtype)
 
 

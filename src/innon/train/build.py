@@ -199,8 +199,11 @@ class ModelCollate:
     def __call__(self, samples: list[dict]) -> dict:
         import torch
 
+        from innon.space.images import stack_canvases
+
         b: dict[str, Any] = {
-            K.IMAGES: torch.stack([torch.stack([s[k] for k in self.image_keys]) for s in samples]),
+            # channels-last canvases stay so (the model makes them planar on its device)
+            K.IMAGES: stack_canvases([stack_canvases([s[k] for k in self.image_keys]) for s in samples]),
             K.IMAGE_MASKS: torch.ones(len(samples), len(self.image_keys), dtype=torch.bool),
             # which cameras are wrist cameras (no crop/rotation in the batched augmentation)
             K.IMAGE_IS_WRIST: torch.tensor([self.wrist] * len(samples), dtype=torch.bool),
