@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
@@ -180,3 +181,61 @@ def test_bad_episode_is_refused_and_nothing_written(tmp_path):
     w.close()
     assert not list((tmp_path / "ds").rglob("*.mp4")) and not list((tmp_path / "ds").rglob("*.tmp*"))
     assert LeRobotDataset(tmp_path / "ds").num_episodes == 0
+
+
+def _one_data_file(root, dst, shuffle: bool):
+    """A copy of dataset ``root`` whose episodes share one data file (LeRobot's own layout), its
+    rows in episode order or interleaved across episodes."""
+    import shutil
+
+    shutil.copytree(root, dst, ignore=shutil.ignore_patterns(".innon"))
+    files = sorted((dst / "data").rglob("*.parquet"))
+    rows = pa.concat_tables([pq.read_table(f) for f in files])
+    for f in files:
+        f.unlink()
+    if shuffle:
+        rows = rows.take(np.random.default_rng(0).permutation(rows.num_rows))
+    pq.write_table(rows, dst / "data" / "chunk-000" / "file-000.parquet")
+    for f in (dst / "meta" / "episodes").rglob("*.parquet"):
+        t = pq.read_table(f)
+        i = t.schema.get_field_index("data/file_index")
+        zeros = pa.array(np.zeros(t.num_rows, np.int64), t.schema.field(i).type)
+        pq.write_table(t.set_column(i, t.schema.field(i), zeros), f)
+    return dst
+
+
+@pytest.mark.parametrize("shuffle", [False, True], ids=["in-order", "interleaved"])
+def test_a_data_file_holding_many_episodes_reads_as_its_episodes(written, tmp_path, shuffle):
+    from innon.datasets.framestore import frame_store
+
+    root, eps = written
+    merged = LeRobotDataset(_one_data_file(root, tmp_path / "merged", shuffle))
+    assert len(list((merged.root / "data").rglob("*.parquet"))) == 1
+    for k in (2, 0, 1, 1, 2):  # any order, repeats
+        fr = merged.frames(k, columns=["observation.state", "action_mask", "frame_index"])
+        # rows keep the file's order (interleaved: episode k's frames, in the file's order)
+        order = np.argsort(fr["frame_index"])
+        assert shuffle or (order == np.arange(len(eps[k]))).all()
+        np.testing.assert_array_equal(fr["frame_index"][order], np.arange(len(eps[k])))
+        np.testing.assert_array_equal(fr["observation.state"][order], eps[k].state)
+        np.testing.assert_array_equal(fr["action_mask"][order], eps[k].action_mask)
+    if not shuffle:  # the frame cache built from the shared file is the per-file one
+        a = frame_store(LeRobotDataset(root), override=tmp_path / "c1")
+        b = frame_store(merged, override=tmp_path / "c2")
+        assert a.read(0, a.rows).tobytes() == b.read(0, b.rows).tobytes()
+
+
+def test_a_shared_data_file_missing_rows_of_one_episode_names_it_and_writes_no_cache(written, tmp_path):
+    from innon.datasets.framestore import frame_store
+
+    root, eps = written
+    merged = _one_data_file(root, tmp_path / "merged", shuffle=False)
+    data = next((merged / "data").rglob("*.parquet"))
+    t = pq.read_table(data)
+    last_of_1 = int(np.flatnonzero(np.asarray(t.column("episode_index")) == 1)[-1])
+    pq.write_table(pa.concat_tables([t.slice(0, last_of_1), t.slice(last_of_1 + 1)]), data)
+    with pytest.raises(
+        DatasetError, match=r"episode 1: length: .*file-000.parquet: 3 rows, episode length 4"
+    ):
+        frame_store(LeRobotDataset(merged), override=tmp_path / "cache")
+    assert not [p for p in (tmp_path / "cache").rglob("*") if p.is_file() and "lock" not in p.name]

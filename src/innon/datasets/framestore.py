@@ -31,7 +31,7 @@ from innon.atomic import atomic_target
 from innon.space import DIM
 
 from .assembly import progress_bar
-from .lerobot import ACTION, ACTION_MASK, OBS_STATE, OBS_STATE_MASK, DatasetError, LeRobotDataset
+from .lerobot import ACTION, ACTION_MASK, OBS_STATE, OBS_STATE_MASK, DatasetError, LeRobotDataset, data_path
 from .locks import LockHeld, OwnerLock, describe_owner, remove_temporaries
 
 RECORD = np.dtype(
@@ -175,35 +175,56 @@ def frame_store(ds: LeRobotDataset, override: str | Path | None = None, progress
 
 
 def _build(ds: LeRobotDataset, path: Path, progress: bool) -> None:
-    cols = ds.episode_columns(["episode_index", "length", "dataset_from_index", "dataset_to_index"])
+    cols = ds.episode_columns(
+        [
+            "episode_index",
+            "length",
+            "dataset_from_index",
+            "dataset_to_index",
+            "data/chunk_index",
+            "data/file_index",
+        ]
+    )
     total = int(ds.num_frames)
     order = np.argsort(cols["dataset_from_index"], kind="stable")
+    # one read and one conversion per data file (LeRobot's hold many episodes), in row order
+    files = list(zip(cols["data/chunk_index"][order].tolist(), cols["data/file_index"][order].tolist()))
+    by_file: dict[tuple[int, int], list[int]] = {}
+    for i, f in zip(order.tolist(), files):
+        by_file.setdefault(f, []).append(i)
     bar = progress_bar(len(order), f"frame cache {ds.root.name}", progress)
     try:
         with atomic_target(path) as tmp, open(tmp, "wb") as f:
             offset = write_header(f, total)
-            for i in order:
-                k, T = int(cols["episode_index"][i]), int(cols["length"][i])
-                lo, hi = int(cols["dataset_from_index"][i]), int(cols["dataset_to_index"][i])
-                where = f"{ds.root}: episode {k}"
-                if hi - lo != T or lo < 0 or hi > total:
-                    raise DatasetError(
-                        where, "dataset_from_index", f"rows {lo}:{hi} for {T} frames of {total}"
-                    )
-                try:
-                    fr = ds.frames(k, columns=list(FIELD_OF))
-                except DatasetError as err:
-                    raise DatasetError(where, err.field, str(err)) from err
-                rec = np.empty(T, RECORD)
-                for name, field in FIELD_OF.items():
-                    if name not in fr:
-                        raise DatasetError(where, name, "data file lacks this column")
-                    if len(fr[name]) != T:
-                        raise DatasetError(where, name, f"{len(fr[name])} rows, episode length {T}")
-                    rec[field] = fr[name]
-                f.seek(offset + lo * RECORD.itemsize)
-                f.write(rec.tobytes())
-                bar.update(1)
+            for (chunk, file), members in by_file.items():
+                fr = rows = None
+                for i in members:
+                    k, T = int(cols["episode_index"][i]), int(cols["length"][i])
+                    lo, hi = int(cols["dataset_from_index"][i]), int(cols["dataset_to_index"][i])
+                    where = f"{ds.root}: episode {k}"
+                    if hi - lo != T or lo < 0 or hi > total:
+                        raise DatasetError(
+                            where, "dataset_from_index", f"rows {lo}:{hi} for {T} frames of {total}"
+                        )
+                    if fr is None:
+                        try:
+                            fr, rows = ds.file_frames(chunk, file, columns=list(FIELD_OF))
+                        except DatasetError as err:
+                            raise DatasetError(where, err.field, str(err)) from err
+                    sel = rows.get(k)
+                    n = 0 if sel is None else sel[1] if isinstance(sel, tuple) else len(sel)
+                    if n != T:
+                        file_path = ds.root / data_path(chunk, file)
+                        raise DatasetError(where, "length", f"{file_path}: {n} rows, episode length {T}")
+                    take = slice(sel[0], sel[0] + T) if isinstance(sel, tuple) else sel
+                    rec = np.empty(T, RECORD)
+                    for name, field in FIELD_OF.items():
+                        if name not in fr:
+                            raise DatasetError(where, name, "data file lacks this column")
+                        rec[field] = fr[name][take]
+                    f.seek(offset + lo * RECORD.itemsize)
+                    f.write(rec.tobytes())
+                    bar.update(1)
             f.truncate(offset + total * RECORD.itemsize)
     finally:
         bar.close()

@@ -319,6 +319,45 @@ def _read_parquet(path: Path, columns: Sequence[str] | None = None) -> pa.Table:
         raise DatasetError(str(path), "parquet", f"unreadable, truncated or corrupt ({e})") from None
 
 
+def _episode_rows(episode_index: np.ndarray) -> dict[int, tuple[int, int] | np.ndarray]:
+    """Episode -> its rows in a data file: (start, length) when they are consecutive (files written
+    in order), else their row numbers in file order."""
+    ep = np.asarray(episode_index, np.int64)
+    if not ep.size:
+        return {}
+    order = None if bool(np.all(ep[1:] >= ep[:-1])) else np.argsort(ep, kind="stable")
+    sorted_ep = ep if order is None else ep[order]
+    starts = np.r_[0, np.flatnonzero(np.diff(sorted_ep)) + 1]
+    stops = np.r_[starts[1:], ep.size]
+    if order is None:
+        return {int(ep[a]): (int(a), int(b - a)) for a, b in zip(starts, stops)}
+    return {int(sorted_ep[a]): order[a:b] for a, b in zip(starts, stops)}
+
+
+def _rows_of(t: pa.Table, rows: dict, k: int) -> pa.Table:
+    sel = rows.get(k)
+    if sel is None:
+        return t.slice(0, 0)
+    if isinstance(sel, tuple):
+        return t.slice(*sel)  # consecutive rows (LeRobot's and innon's files): no copy
+    return t.take(sel)
+
+
+def _to_numpy(t: pa.Table, columns: Sequence[str] | None) -> dict[str, np.ndarray]:
+    out = {}
+    for name in t.column_names:
+        if columns is not None and name not in columns:
+            continue
+        col = t.column(name).combine_chunks()
+        if pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type):
+            n = col.type.list_size if pa.types.is_fixed_size_list(col.type) else None
+            vals = col.flatten().to_numpy(zero_copy_only=False)
+            out[name] = np.array(vals.reshape(len(col), n if n else -1))
+        else:
+            out[name] = np.array(col.to_numpy(zero_copy_only=False))
+    return out
+
+
 class LeRobotDataset:
     """Read a unified (LeRobot v3) dataset: info, episode table, frames as numpy, video frames."""
 
@@ -378,7 +417,8 @@ class LeRobotDataset:
                 str(self.root), "meta/episodes", f"{n} episodes, info.json says {self.info['total_episodes']}"
             )
         self._frames_cache: dict[tuple, pa.Table] = {}
-        self._file_cache: tuple[tuple, pa.Table] | None = None
+        # the last data file read: (path, columns), its table, and where each episode's rows are
+        self._file_cache: tuple[tuple, pa.Table, dict] | None = None
 
     def _read_episodes(self, stats: bool) -> pa.Table | None:
         if not self._episode_files:
@@ -448,28 +488,35 @@ class LeRobotDataset:
             )
         return self.episodes()[k] if self.num_episodes < 64 else self._episodes.slice(k, 1).to_pylist()[0]
 
+    def _data_file(self, path: Path, columns: Sequence[str] | None) -> tuple[pa.Table, dict]:
+        """A data file's table (``columns`` and episode_index) and where each episode's rows are.
+
+        LeRobot's own datasets hold many episodes per file: each file is read once (the last one
+        is kept), and the episodes' rows come from one pass over its episode_index column
+        (filtering the file per episode would be quadratic in the episodes per file)."""
+        key = (path, None if columns is None else tuple(columns))
+        if self._file_cache is not None and self._file_cache[0] == key:
+            return self._file_cache[1], self._file_cache[2]
+        cols = None if columns is None else list(dict.fromkeys([*columns, "episode_index"]))
+        try:
+            t = _read_parquet(path, cols)
+        except DatasetError:  # a column is missing (or the file is bad): find out which
+            t = _read_parquet(path)
+            if cols is not None:
+                t = t.select([c for c in cols if c in t.column_names])
+        if "episode_index" not in t.column_names:
+            raise DatasetError(str(path), "episode_index", "column missing")
+        rows = _episode_rows(np.asarray(t.column("episode_index")))
+        self._file_cache = (key, t, rows)
+        return t, rows
+
     def _episode_table(self, k: int, columns: Sequence[str] | None = None) -> pa.Table:
         key = (k, tuple(columns) if columns is not None else None)
         if key not in self._frames_cache:
             ep = self.episode(k)
             path = self.root / data_path(ep["data/chunk_index"], ep["data/file_index"])
-            cols = None if columns is None else list(dict.fromkeys([*columns, "episode_index"]))
-            # LeRobot's own datasets hold many episodes per file: read each file once.
-            if self._file_cache is not None and self._file_cache[0] == (path, key[1]):
-                t = self._file_cache[1]
-            else:
-                try:
-                    t = _read_parquet(path, cols)
-                except DatasetError:  # a column is missing (or the file is bad): find out which
-                    t = _read_parquet(path)
-                    if cols is not None:
-                        t = t.select([c for c in cols if c in t.column_names])
-                if "episode_index" not in t.column_names:
-                    raise DatasetError(str(path), "episode_index", "column missing")
-                self._file_cache = ((path, key[1]), t)
-            ep_col = np.asarray(t.column("episode_index"))
-            if not (ep_col == k).all():
-                t = t.filter(pa.compute.equal(t.column("episode_index"), k))
+            t, rows = self._data_file(path, columns)
+            t = _rows_of(t, rows, k)
             if t.num_rows != ep["length"]:
                 raise DatasetError(
                     str(path), "length", f"{t.num_rows} rows for episode {k}, table says {ep['length']}"
@@ -480,19 +527,17 @@ class LeRobotDataset:
     def frames(self, k: int, columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
         """Per-frame columns of episode k as numpy arrays ((T, D) for vectors); `columns` picks
         some (absent ones are left out; the caller names what it misses)."""
-        t = self._episode_table(k, columns)
-        out = {}
-        for name in t.column_names:
-            if columns is not None and name not in columns:
-                continue
-            col = t.column(name).combine_chunks()
-            if pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type):
-                n = col.type.list_size if pa.types.is_fixed_size_list(col.type) else None
-                vals = col.flatten().to_numpy(zero_copy_only=False)
-                out[name] = np.array(vals.reshape(len(col), n if n else -1))
-            else:
-                out[name] = np.array(col.to_numpy(zero_copy_only=False))
-        return out
+        return _to_numpy(self._episode_table(k, columns), columns)
+
+    def file_frames(
+        self, chunk: int, file: int, columns: Sequence[str] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[int, tuple[int, int] | np.ndarray]]:
+        """Every row of one data file as numpy arrays (as :meth:`frames`, episode_index included),
+        and where each episode's rows are in them: ``(start, length)`` when consecutive, else row
+        numbers. For readers that visit every episode (the frame cache): one conversion per file
+        instead of one per episode."""
+        t, rows = self._data_file(self.root / data_path(chunk, file), columns)
+        return _to_numpy(t, None if columns is None else [*columns, "episode_index"]), rows
 
     def video_path(self, k: int, key: str = HEAD_IMAGE) -> Path:
         ep = self.episode(k)
