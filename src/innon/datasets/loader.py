@@ -30,6 +30,8 @@ lengths, absent or incomplete statistics; each error names the file (and episode
 
 from __future__ import annotations
 
+import bisect
+
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -289,6 +291,8 @@ class MixtureDataset(torch.utils.data.Dataset):
                 )
         self.sizes = np.array([s.size for s in self.sources], np.int64)
         self.offsets = np.concatenate([[0], np.cumsum(self.sizes)[:-1]]).astype(np.int64)
+        self._offsets = tuple(self.offsets.tolist())
+        self._steps = np.arange(config.action_horizon)
         if normalizer is None and config.normalization != "none":
             merged = merge_groups(*(s.stats for s in self.sources if s.stats))
             merged = {
@@ -403,11 +407,12 @@ class MixtureDataset(torch.utils.data.Dataset):
         """Global index -> (source, kept-episode position, frame within the episode)."""
         if not 0 <= index < len(self):
             raise IndexError(f"index {index} out of range 0..{len(self) - 1}")
-        s = int(np.searchsorted(self.offsets, index, side="right") - 1)
-        local = index - int(self.offsets[s])
-        src = self.sources[s]
-        e = int(np.searchsorted(src.starts, local, side="right") - 1)
-        return s, e, local - int(src.starts[e])
+        # bisect over the few sources' offsets (a tuple); the episodes' starts are numpy
+        s = bisect.bisect_right(self._offsets, index) - 1
+        local = index - self._offsets[s]
+        starts = self.sources[s].starts
+        e = int(starts.searchsorted(local, side="right")) - 1
+        return s, e, local - int(starts[e])
 
     # ------------------------------------------------------------------ samples
     def __getitem__(self, index: int) -> dict[str, Any]:
@@ -417,11 +422,12 @@ class MixtureDataset(torch.utils.data.Dataset):
         H = self.config.action_horizon
         T = int(src.lengths[e])
         row0 = int(src.rows[e])
-        valid = f + np.arange(H) < T
+        n = min(H, T - f)  # steps inside the episode
+        valid = self._steps < n
         # This frame and the next ones of the chunk, one read; steps past the episode's end repeat
         # the last action, masked.
-        rec = src.frames.read(row0 + f, row0 + min(f + H, T))
-        steps = np.minimum(np.arange(H), len(rec) - 1)
+        rec = src.frames.read(row0 + f, row0 + f + n)
+        steps = self._steps if n == H else np.minimum(self._steps, n - 1)
         emb = src.embodiment[e]
         state = rec[FIELD_OF[OBS_STATE]][0]
         state_mask = rec[FIELD_OF[OBS_STATE_MASK]][0]

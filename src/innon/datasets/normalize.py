@@ -228,7 +228,7 @@ class Normalizer:
             y = x * sc + off if inverse else (x - off) / sc
             return torch.where(keep, y, x)
         x = np.asarray(x)
-        dt = x.dtype if np.issubdtype(x.dtype, np.floating) else np.float32
+        dt = x.dtype if x.dtype.kind == "f" else np.float32
         keep = kn if mask is None else kn & np.asarray(mask, bool)
         # Compute in float64, return in the input's float type (float32 stays float32).
         xd = x.astype(np.float64)
