@@ -193,7 +193,9 @@ class FrameDecoder:
         self._check_fork()
         entry = self._context(idx)
         ctx, last_path, last = entry
-        k = int(idx.keyframes[np.searchsorted(idx.keyframes, i, side="right") - 1])
+        kf = idx.keyframes
+        # all-intra (the writer's GOP 1): every frame is its own keyframe, no search
+        k = i if len(kf) == len(idx.pos) else int(kf[kf.searchsorted(i, side="right") - 1])
         if last_path == idx.path and k <= last < i:
             start = last + 1  # same GOP, ahead of the decoder: keep going
             self.stats["continued"] += 1
