@@ -207,9 +207,16 @@ def test_task_env_friction_is_elliptic_and_checked(robot):
     import mujoco
 
     from innon.evaluation.env import TaskEnvConfig
+    from innon.sim.interface import MujocoRobot, MujocoRobotConfig
 
     inst = get_task("language").sample(0, "id")
     with TaskEnv(robot, inst) as env:
         assert env.model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC and env.model.opt.impratio == 10.0
+    # the plain simulator (the serve one) grasps with the same contact model
+    with MujocoRobot(robot) as sim:
+        assert sim.model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC and sim.model.opt.impratio == 10.0
+    soft = MujocoRobotConfig(friction_cone="pyramidal", impratio=1.0)
+    with TaskEnv(robot, inst, TaskEnvConfig(sim=soft)) as env:
+        assert env.model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL and env.model.opt.impratio == 1.0
     with pytest.raises(ValueError, match="friction_cone"):
-        TaskEnv(robot, inst, TaskEnvConfig(friction_cone="round"))
+        TaskEnv(robot, inst, TaskEnvConfig(sim=MujocoRobotConfig(friction_cone="round")))

@@ -43,11 +43,6 @@ class TaskEnvConfig:
     release_tol: float = 0.01  # m: no hand link this close to a placed object (pick_place)
     tilt_deg: float = 60.0  # bimanual: the vessel's axis this far from vertical ...
     over_tol: float = 0.1  # m: ... with its centre this close (horizontally) to the receiver's, above it
-    # contact friction as MuJoCo recommends for grasping: elliptic cones with friction "harder"
-    # than the normal force (impratio > 1; not recommended with pyramidal cones). With MuJoCo's
-    # defaults (pyramidal, 1) a held object creeps out of a grasp under friction alone
-    friction_cone: str = "elliptic"
-    impratio: float = 10.0
 
 
 _HOME: dict[tuple[str, str], np.ndarray] = {}
@@ -100,19 +95,12 @@ def matched_planner(robot: Any, cfg: PlannerConfig = DEFAULT_PLANNER) -> Planner
     return replace(cfg, head_pitch_deg=pitch, human_head_height=(height, height))
 
 
-_CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
-
-
 class TaskEnv(MujocoRobot):
     """A robot in MuJoCo at the table of ``instance``; `success()` is the task's staged success."""
 
     def __init__(self, robot: Any, instance: TaskInstance, cfg: TaskEnvConfig = TaskEnvConfig(), q0=None):
         from dataclasses import replace
 
-        if cfg.friction_cone not in _CONES:
-            raise ValueError(
-                f"TaskEnvConfig.friction_cone must be one of {tuple(_CONES)}, got {cfg.friction_cone!r}"
-            )
         self.instance = instance
         self.env_cfg = cfg
         self.task = get_task(instance.task)
@@ -121,8 +109,6 @@ class TaskEnv(MujocoRobot):
         super().__init__(robot, replace(cfg.sim, tabletop=instance.tabletop()), q0=q_start)
         self._q_start = q_start
         m = self.model
-        m.opt.cone = _CONES[cfg.friction_cone]
-        m.opt.impratio = float(cfg.impratio)
         prefix = f"{self.name}/"
         links = hand_links_of(robot, self.source.description_path)
         if not links:

@@ -96,6 +96,12 @@ class MujocoRobotConfig:
     # hands (so the two views differ in whose arm is in them, not in a trunk the human lacks)
     head_camera_arms_only: bool = True
     hand_friction: float = 1.5
+    # contact friction as MuJoCo recommends for grasping: elliptic cones with friction "harder"
+    # than the normal force (impratio > 1; not recommended with pyramidal cones). With MuJoCo's
+    # defaults (pyramidal, 1) a held object creeps out of a grasp under friction alone. Here, not
+    # in the evaluation's TaskEnv alone, so that every simulator (the serve one too) grasps alike
+    friction_cone: str = "elliptic"  # or "pyramidal"
+    impratio: float = 10.0
 
 
 def _head_frame(robot: Any, cfg: MujocoRobotConfig, body_names: list[str]) -> tuple[str, np.ndarray]:
@@ -114,12 +120,19 @@ def _head_frame(robot: Any, cfg: MujocoRobotConfig, body_names: list[str]) -> tu
     )
 
 
+_CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+
+
 class MujocoRobot(RobotInterface):
     """A robot (an `innon.robots` robot, a `RobotSource` or a description path) simulated in MuJoCo."""
 
     def __init__(
         self, robot: Any, cfg: MujocoRobotConfig = MujocoRobotConfig(), q0: np.ndarray | None = None
     ):
+        if cfg.friction_cone not in _CONES:
+            raise ValueError(
+                f"MujocoRobotConfig.friction_cone must be one of {tuple(_CONES)}, got {cfg.friction_cone!r}"
+            )
         self.cfg = cfg
         self.source = robot_source(robot)
         self.name = self.source.name
@@ -152,6 +165,8 @@ class MujocoRobot(RobotInterface):
 
         def extra(spec: mujoco.MjSpec) -> None:
             spec.option.timestep = 1.0 / (self.control_rate * cfg.physics_substeps)
+            spec.option.cone = _CONES[cfg.friction_cone]
+            spec.option.impratio = float(cfg.impratio)
             for b in spec.bodies:
                 if b.name.startswith(prefix) and cfg.gravity_compensation:
                     b.gravcomp = 1.0
