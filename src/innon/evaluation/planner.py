@@ -333,6 +333,13 @@ _HAND_PROXY = np.array(
 )
 
 
+def _in_hand(grasp: np.ndarray, centre: np.ndarray, side: str, cfg: PlannerConfig) -> np.ndarray:
+    """Where an object grasped at ``grasp`` (wrist pose, A) with its centre at ``centre`` sits in
+    the wrist frame once the grasp has closed: it settles towards the palm by ``cfg.settle``."""
+    sgn = 1.0 if side == "left" else -1.0
+    return grasp[:3, :3].T @ (centre - grasp[:3, 3]) + np.asarray(cfg.settle) * [1.0, sgn, 1.0]
+
+
 def _clear_yaw(
     instance: TaskInstance, k: int, side: str, yaw0: float, pose_at, cfg: PlannerConfig
 ) -> tuple[float, bool]:
@@ -446,7 +453,6 @@ def _plan_reach_lift(
     if place:
         from innon.sim.tabletop import BIN_WALL
 
-        sgn = 1.0 if side == "left" else -1.0
         # the object's centre over the box (a little jitter), released just above its floor,
         # carried with its bottom clear of the rim
         top = -instance.scene.table_below_head
@@ -462,8 +468,7 @@ def _plan_reach_lift(
         turn = yaw_rotation(
             np.array(np.arctan2(box_c[1] - sh[1], box_c[0] - sh[0]) - np.arctan2(c[1] - sh[1], c[0] - sh[0]))
         )
-        # where the object sits in the hand once the grasp has closed (it settles towards the palm)
-        in_hand = grasp[:3, :3].T @ (c_grasp - grasp[:3, 3]) + np.asarray(cfg.settle) * [1.0, sgn, 1.0]
+        in_hand = _in_hand(grasp, c_grasp, side, cfg)
         lowered = make_pose(turn @ grasp[:3, :3], drop - turn @ grasp[:3, :3] @ in_hand)
         carried = make_pose(lowered[:3, :3], carry_c - lowered[:3, :3] @ in_hand)
         carried[2, 3] = max(carried[2, 3], lifted[2, 3])
@@ -583,8 +588,7 @@ def _plan_bimanual(
     brought = {}
     for s, at in (("left", meet), ("right", vessel_at)):
         G = g[s].grasp
-        in_hand = G[:3, :3].T @ (g[s].centre - G[:3, 3])
-        in_hand = in_hand + np.asarray(cfg.settle) * [1.0, 1.0 if s == "left" else -1.0, 1.0]
+        in_hand = _in_hand(G, g[s].centre, s, cfg)
         R = G[:3, :3]
         if s == "right":
             R = yaw_rotation(np.array(bearing - np.arctan2(R[1, 0], R[0, 0]))) @ R
