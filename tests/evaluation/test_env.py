@@ -85,6 +85,14 @@ def test_lift_needs_the_object_held_up_by_a_hand(robot):
         env.reset()
         assert env.success() == {"reach": False, "lift": False}
         assert np.allclose(env.read_joint_positions(), home_q(robot), atol=1e-2)
+    # the start posture follows the planner's rest (cached per config, not per robot alone)
+    from dataclasses import replace
+
+    from innon.evaluation.planner import DEFAULT_PLANNER
+
+    curled = home_q(robot, replace(DEFAULT_PLANNER, curl_rest=0.6))
+    assert np.abs(curled - home_q(robot)).max() > 0.05
+    assert np.array_equal(home_q(robot), home_q(robot, DEFAULT_PLANNER))
 
 
 def test_human_and_robot_views_of_the_same_table_match(robot):
