@@ -53,7 +53,7 @@ from innon.datasets.loader import LoaderConfig, MixtureDataset
 from innon.datasets.transforms import augment_batch, augment_params_for
 from innon.datasets.video import DEFAULT_SPEC, VideoSpec
 from innon.space import layout
-from innon.space.images import fit_size
+from innon.space.images import fit_size, stack_canvases
 
 
 def _rss_mb() -> float:
@@ -169,7 +169,9 @@ def compare(fast: MixtureDataset, naive: MixtureDataset, indices: np.ndarray, ro
 def batch_augment_cost(ds: MixtureDataset, indices: np.ndarray, batch: int = 32, rounds: int = 15) -> float:
     """Seconds per sample of the train step's batched augmentation (parameter draws + one warp and
     colour matrix over a collated (batch, ncam, 3, H, W) batch of the loader's images), CPU."""
-    imgs = torch.stack([torch.stack([ds[int(i)][k] for k in ds.image_keys]) for i in indices[:batch]])
+    # collated as the training collate does (channels-last canvases stay so: the augmentation
+    # pays their transpose to planar, as in training)
+    imgs = stack_canvases([stack_canvases([ds[int(i)][k] for k in ds.image_keys]) for i in indices[:batch]])
     wrist = torch.tensor(ds.wrist_cameras)
     cfg = ds.batch_augment
     times = []

@@ -183,18 +183,21 @@ def test_bad_episode_is_refused_and_nothing_written(tmp_path):
     assert LeRobotDataset(tmp_path / "ds").num_episodes == 0
 
 
-def _one_data_file(root, dst, shuffle: bool):
+def _one_data_file(root, dst, rows_order: str = "in-order"):
     """A copy of dataset ``root`` whose episodes share one data file (LeRobot's own layout), its
-    rows in episode order or interleaved across episodes."""
+    rows in episode order, with the episodes in reverse order (each one's rows still one run), or
+    interleaved across episodes."""
     import shutil
 
     shutil.copytree(root, dst, ignore=shutil.ignore_patterns(".innon"))
     files = sorted((dst / "data").rglob("*.parquet"))
     rows = pa.concat_tables([pq.read_table(f) for f in files])
+    if rows_order == "reversed":
+        rows = pa.concat_tables([pq.read_table(f) for f in reversed(files)])
+    elif rows_order == "interleaved":
+        rows = rows.take(np.random.default_rng(0).permutation(rows.num_rows))
     for f in files:
         f.unlink()
-    if shuffle:
-        rows = rows.take(np.random.default_rng(0).permutation(rows.num_rows))
     pq.write_table(rows, dst / "data" / "chunk-000" / "file-000.parquet")
     for f in (dst / "meta" / "episodes").rglob("*.parquet"):
         t = pq.read_table(f)
@@ -204,12 +207,13 @@ def _one_data_file(root, dst, shuffle: bool):
     return dst
 
 
-@pytest.mark.parametrize("shuffle", [False, True], ids=["in-order", "interleaved"])
-def test_a_data_file_holding_many_episodes_reads_as_its_episodes(written, tmp_path, shuffle):
+@pytest.mark.parametrize("rows_order", ["in-order", "reversed", "interleaved"])
+def test_a_data_file_holding_many_episodes_reads_as_its_episodes(written, tmp_path, rows_order):
     from innon.datasets.framestore import frame_store
 
     root, eps = written
-    merged = LeRobotDataset(_one_data_file(root, tmp_path / "merged", shuffle))
+    shuffle = rows_order == "interleaved"
+    merged = LeRobotDataset(_one_data_file(root, tmp_path / "merged", rows_order))
     assert len(list((merged.root / "data").rglob("*.parquet"))) == 1
     for k in (2, 0, 1, 1, 2):  # any order, repeats
         fr = merged.frames(k, columns=["observation.state", "action_mask", "frame_index"])
@@ -219,17 +223,20 @@ def test_a_data_file_holding_many_episodes_reads_as_its_episodes(written, tmp_pa
         np.testing.assert_array_equal(fr["frame_index"][order], np.arange(len(eps[k])))
         np.testing.assert_array_equal(fr["observation.state"][order], eps[k].state)
         np.testing.assert_array_equal(fr["action_mask"][order], eps[k].action_mask)
-    if not shuffle:  # the frame cache built from the shared file is the per-file one
+    if not shuffle:  # the frame cache built from the shared file is the per-file one (any episode order)
         a = frame_store(LeRobotDataset(root), override=tmp_path / "c1")
         b = frame_store(merged, override=tmp_path / "c2")
         assert a.read(0, a.rows).tobytes() == b.read(0, b.rows).tobytes()
+    else:  # an episode's frames in file order would be out of order: the cache refuses them
+        with pytest.raises(DatasetError, match=r"episode \d: episode_index: .*rows are not consecutive"):
+            frame_store(merged, override=tmp_path / "c2")
 
 
 def test_a_shared_data_file_missing_rows_of_one_episode_names_it_and_writes_no_cache(written, tmp_path):
     from innon.datasets.framestore import frame_store
 
     root, eps = written
-    merged = _one_data_file(root, tmp_path / "merged", shuffle=False)
+    merged = _one_data_file(root, tmp_path / "merged")
     data = next((merged / "data").rglob("*.parquet"))
     t = pq.read_table(data)
     last_of_1 = int(np.flatnonzero(np.asarray(t.column("episode_index")) == 1)[-1])

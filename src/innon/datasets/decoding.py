@@ -268,16 +268,16 @@ class FrameDecoder:
         return r.read([i])[0]
 
     def __del__(self):
-        for fd in getattr(self, "_files", {}).values():
+        files = getattr(self, "_files", {})
+        while files:
             try:
-                os.close(fd)
+                os.close(files.popitem()[1])
             except OSError:
                 pass
 
     def close(self) -> None:
-        for fd in self._files.values():
-            os.close(fd)
-        self._files.clear()
+        while self._files:  # each forgotten before its close: a failed close is never retried
+            os.close(self._files.popitem()[1])
         for r in self._fallback.values():
             r.close()
         self._fallback.clear()

@@ -216,7 +216,19 @@ def _build(ds: LeRobotDataset, path: Path, progress: bool) -> None:
                     if n != T:
                         file_path = ds.root / data_path(chunk, file)
                         raise DatasetError(where, "length", f"{file_path}: {n} rows, episode length {T}")
-                    take = slice(sel[0], sel[0] + T) if isinstance(sel, tuple) else sel
+                    if T == 0:  # nothing to write (innon's writer refuses them; other writers may not)
+                        bar.update(1)
+                        continue
+                    if not isinstance(sel, tuple) and np.any(np.diff(sel) != 1):
+                        # rows in file order would be the episode's frames out of order
+                        raise DatasetError(
+                            where,
+                            "episode_index",
+                            f"{ds.root / data_path(chunk, file)}: the episode's rows are not consecutive "
+                            "(LeRobot v3 keeps each episode's rows in one run)",
+                        )
+                    first = int(sel[0])  # the run's first row (a (start, length) pair or row numbers)
+                    take = slice(first, first + T)
                     rec = np.empty(T, RECORD)
                     for name, field in FIELD_OF.items():
                         if name not in fr:

@@ -31,7 +31,6 @@ lengths, absent or incomplete statistics; each error names the file (and episode
 from __future__ import annotations
 
 import bisect
-
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
