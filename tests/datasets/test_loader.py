@@ -113,6 +113,13 @@ def test_fast_decoder_keeps_a_bounded_set_of_open_videos(data):
             assert open_fds() - before <= 1
     dec.close()
     assert open_fds() == before
+    # the dataset's own descriptors (videos and frame cache) go with close(), and come back on use
+    ds[0]
+    assert open_fds() > before
+    ds.close()
+    assert open_fds() == before
+    ds[0]
+    ds.close()
 
 
 def test_training_augmentation_is_seeded_and_off_at_evaluation(data):

@@ -487,6 +487,13 @@ class MixtureDataset(torch.utils.data.Dataset):
                 self._token_cache[task] = tok
         return tok
 
+    def close(self) -> None:
+        """Release the open video and frame-cache descriptors now, not at garbage collection (a
+        later sample opens them again)."""
+        self.decoder.close()
+        for src in self.sources:
+            src.frames.close()
+
     def describe(self) -> dict[str, Any]:
         """Sizes per source and embodiment (frames), for logs and `innon dataset mix`."""
         per_emb: dict[str, int] = {}
