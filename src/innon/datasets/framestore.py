@@ -219,7 +219,7 @@ def _build(ds: LeRobotDataset, path: Path, progress: bool) -> None:
                     if T == 0:  # nothing to write (innon's writer refuses them; other writers may not)
                         bar.update(1)
                         continue
-                    if not isinstance(sel, tuple) and np.any(np.diff(sel) != 1):
+                    if not isinstance(sel, tuple):
                         # rows in file order would be the episode's frames out of order
                         raise DatasetError(
                             where,
@@ -227,8 +227,7 @@ def _build(ds: LeRobotDataset, path: Path, progress: bool) -> None:
                             f"{ds.root / data_path(chunk, file)}: the episode's rows are not consecutive "
                             "(LeRobot v3 keeps each episode's rows in one run)",
                         )
-                    first = int(sel[0])  # the run's first row (a (start, length) pair or row numbers)
-                    take = slice(first, first + T)
+                    take = slice(sel[0], sel[0] + T)
                     rec = np.empty(T, RECORD)
                     for name, field in FIELD_OF.items():
                         if name not in fr:

@@ -320,18 +320,20 @@ def _read_parquet(path: Path, columns: Sequence[str] | None = None) -> pa.Table:
 
 
 def _episode_rows(episode_index: np.ndarray) -> dict[int, tuple[int, int] | np.ndarray]:
-    """Episode -> its rows in a data file: (start, length) when they are consecutive (files written
-    in order), else their row numbers in file order."""
+    """Episode -> its rows in a data file: (start, length) when they are one run (files written an
+    episode at a time, in any episode order), else their row numbers in file order."""
     ep = np.asarray(episode_index, np.int64)
     if not ep.size:
         return {}
-    order = None if bool(np.all(ep[1:] >= ep[:-1])) else np.argsort(ep, kind="stable")
-    sorted_ep = ep if order is None else ep[order]
+    order = np.argsort(ep, kind="stable")  # rows of one episode stay in file order
+    sorted_ep = ep[order]
     starts = np.r_[0, np.flatnonzero(np.diff(sorted_ep)) + 1]
     stops = np.r_[starts[1:], ep.size]
-    if order is None:
-        return {int(ep[a]): (int(a), int(b - a)) for a, b in zip(starts, stops)}
-    return {int(sorted_ep[a]): order[a:b] for a, b in zip(starts, stops)}
+    run = order[stops - 1] - order[starts] == stops - starts - 1  # ascending rows: a run iff no gap
+    return {
+        int(sorted_ep[a]): (int(order[a]), int(b - a)) if one else order[a:b]
+        for a, b, one in zip(starts, stops, run)
+    }
 
 
 def _rows_of(t: pa.Table, rows: dict, k: int) -> pa.Table:
@@ -339,7 +341,7 @@ def _rows_of(t: pa.Table, rows: dict, k: int) -> pa.Table:
     if sel is None:
         return t.slice(0, 0)
     if isinstance(sel, tuple):
-        return t.slice(*sel)  # consecutive rows (LeRobot's and innon's files): no copy
+        return t.slice(*sel)  # one run of rows (LeRobot's and innon's files): no copy
     return t.take(sel)
 
 
@@ -533,7 +535,7 @@ class LeRobotDataset:
         self, chunk: int, file: int, columns: Sequence[str] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[int, tuple[int, int] | np.ndarray]]:
         """Every row of one data file as numpy arrays (as :meth:`frames`, episode_index included),
-        and where each episode's rows are in them: ``(start, length)`` when consecutive, else row
+        and where each episode's rows are in them: ``(start, length)`` when one run, else row
         numbers. For readers that visit every episode (the frame cache): one conversion per file
         instead of one per episode."""
         t, rows = self._data_file(self.root / data_path(chunk, file), columns)

@@ -50,11 +50,8 @@ _HOME: dict[tuple[str, str], np.ndarray] = {}
 
 def home_q(robot: Any, cfg: PlannerConfig = DEFAULT_PLANNER) -> np.ndarray:
     """The robot's start posture: its exact inverse of the planner's rest poses (hands at rest)."""
-    key = (
-        robot.name,
-        str(robot.description_path),
-        repr(cfg),
-    )  # another config, another pose (it holds a dict: repr, not hash)
+    # another config, another pose (the config holds a dict: keyed by its repr, not its hash)
+    key = (robot.name, str(robot.description_path), repr(cfg))
     if key not in _HOME:
         from innon.space import HumanCentricState, mask_from_parts
 
